@@ -1,0 +1,395 @@
+"""The whole app's configuration: one frozen pydantic model tree, read from TOML plus the environment.
+
+* A TOML file gives the values; environment variables ``FLIGHT_APP_<SECTION>__<KEY>`` (nested keys
+  joined with ``__``, e.g. ``FLIGHT_APP_PLANNER__LLM__MODEL=gpt-4o``) override it.
+* Every section rejects unknown keys and every value carries its unit in its name (``_m``, ``_s``,
+  ``_deg``, ``_mps``, ``_pct``, ``_hz``).
+* Safety bounds have hard ceilings in code (``HARD_*``): a config may tighten them, never loosen them.
+* Secrets (the LLM API key) are ``SecretStr``: masked in ``config show``, in logs and in errors.
+
+No default here needs hardware to validate: without a file the app connects to
+``udpin://0.0.0.0:14540`` (PX4 SITL and ``flight-app sim-px4``) with a 100 m fence around home and a
+30 m ceiling.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+ENV_PREFIX = "FLIGHT_APP_"
+
+# Hard ceilings: the config may choose smaller values, never larger ones.
+HARD_MAX_STEP_M = 50.0
+HARD_MAX_VERTICAL_STEP_M = 10.0
+HARD_MAX_TURN_DEG = 180.0
+HARD_MAX_HORIZONTAL_SPEED_MPS = 12.0
+HARD_MAX_VERTICAL_SPEED_MPS = 3.0
+HARD_MAX_CEILING_M = 120.0  # the common legal ceiling for small UAS (EU open category, FAA part 107)
+HARD_MAX_DISTANCE_FROM_HOME_M = 5000.0
+HARD_MIN_SETPOINT_RATE_HZ = 10.0  # below ~2 Hz PX4 leaves offboard; 10 Hz keeps ramps smooth
+
+
+class ConfigError(Exception):
+    """A configuration that cannot be used; the message names the key, the bad value and what is allowed."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class MountConfig(_Section):
+    """Camera optical centre relative to the body FRD origin and the mount's rotation."""
+
+    offset_forward_m: float = Field(0.10, ge=-2.0, le=2.0)
+    offset_right_m: float = Field(0.0, ge=-2.0, le=2.0)
+    offset_down_m: float = Field(0.05, ge=-2.0, le=2.0)
+    pitch_deg: float = Field(-30.0, ge=-90.0, le=30.0, description="negative looks down")
+    yaw_deg: float = Field(0.0, ge=-180.0, le=180.0)
+    roll_deg: float = Field(0.0, ge=-180.0, le=180.0)
+
+
+class CameraConfig(_Section):
+    source: Literal["realsense", "playback", "sim"] = "sim"
+    serial: str | None = Field(None, description="RealSense serial number; None = the first one found")
+    playback_file: Path | None = None
+    playback_real_time: bool = False
+    width_px: int = Field(640, ge=64, le=1920)
+    height_px: int = Field(480, ge=48, le=1080)
+    fps: Literal[6, 15, 30, 60, 90] = 30
+    depth_min_m: float = Field(0.3, ge=0.0, le=10.0)
+    depth_max_m: float = Field(20.0, gt=0.0, le=65.0)
+    decimation: int = Field(1, ge=1, le=8, description="map every n-th pixel in each direction")
+    spatial_filter: bool = False
+    temporal_filter: bool = False
+    hole_filling: bool = False
+    frame_timeout_s: float = Field(1.0, gt=0.0, le=10.0)
+    reconnect_attempts: int = Field(5, ge=0, le=100)
+    pose_max_age_s: float = Field(0.1, gt=0.0, le=1.0, description="drop frames whose pose is older")
+    mount: MountConfig = MountConfig()
+
+    @model_validator(mode="after")
+    def _check(self) -> CameraConfig:
+        if self.depth_min_m >= self.depth_max_m:
+            raise ValueError(f"depth_min_m ({self.depth_min_m}) must be below depth_max_m ({self.depth_max_m})")
+        if self.source == "playback" and self.playback_file is None:
+            raise ValueError("source 'playback' needs playback_file")
+        return self
+
+
+class PerceptionConfig(_Section):
+    backend: Literal["ground_truth", "onnx", "remote"] = "ground_truth"
+    manifest: Path = Path("models/manifest.toml")
+    providers: tuple[Literal["tensorrt", "cuda", "cpu"], ...] = ("tensorrt", "cuda", "cpu")
+    tensorrt_cache_dir: Path = Path("/var/cache/flight-app/tensorrt")
+    box_threshold: float = Field(0.35, ge=0.0, le=1.0)
+    text_threshold: float = Field(0.25, ge=0.0, le=1.0)
+    matcher: Literal["tfidf"] = "tfidf"
+    match_threshold: float = Field(0.8, ge=0.0, le=1.0, description="TF-IDF cosine; the paper's 0.8")
+    remote_url: str | None = Field(None, description="KServe v2 / Triton HTTP base URL of the ground station")
+    remote_timeout_s: float = Field(1.0, gt=0.0, le=30.0)
+    remote_retries: int = Field(1, ge=0, le=5)
+    fallback_to_local: bool = True
+
+    @model_validator(mode="after")
+    def _check(self) -> PerceptionConfig:
+        if self.backend == "remote" and not self.remote_url:
+            raise ValueError("backend 'remote' needs remote_url")
+        if self.remote_url is not None and not self.remote_url.startswith(("http://", "https://")):
+            raise ValueError(f"remote_url must start with http:// or https://, got {self.remote_url!r}")
+        if not self.providers:
+            raise ValueError("providers must name at least one of tensorrt, cuda, cpu")
+        return self
+
+
+class MappingConfig(_Section):
+    voxel_m: float = Field(1.0, ge=0.1, le=10.0)
+    stmr_cells: int = Field(20, ge=5, le=51)
+    stmr_cell_m: float = Field(5.0, ge=0.5, le=50.0)
+    orientation: Literal["north-up", "heading-up"] = "north-up"
+    height_layer: bool = Field(False, description="add the max obstacle height per cell to the prompt")
+
+
+class LlmConfig(_Section):
+    base_url: str = "http://127.0.0.1:8000/v1"
+    model: str = "gpt-4o"
+    api_key: SecretStr | None = Field(None, description="prefer the env var or api_key_file")
+    api_key_file: Path | None = Field(None, description="e.g. $CREDENTIALS_DIRECTORY/llm_api_key")
+    connect_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
+    read_timeout_s: float = Field(20.0, gt=0.0, le=300.0)
+    deadline_s: float = Field(30.0, gt=0.0, le=600.0, description="total per request, retries included")
+    max_retries: int = Field(2, ge=0, le=10)
+    output_mode: Literal["json_schema", "json_object", "text"] = "json_schema"
+    temperature: float = Field(0.0, ge=0.0, le=2.0)
+    max_tokens: int = Field(800, ge=16, le=16384)
+
+    @field_validator("base_url")
+    @classmethod
+    def _http(cls, v: str) -> str:
+        if not v.startswith(("http://", "https://")):
+            raise ValueError(f"must start with http:// or https://, got {v!r}")
+        return v.rstrip("/")
+
+
+class PlannerConfig(_Section):
+    kind: Literal["heuristic", "llm", "random", "sampling", "scripted"] = "heuristic"
+    spatial_format: Literal["stmr", "topo", "metric"] = "stmr"
+    history_len: int = Field(10, ge=0, le=100)
+    step_timeout_s: float = Field(30.0, gt=0.0, le=600.0)
+    max_steps: int = Field(100, ge=1, le=1000)
+    llm: LlmConfig = LlmConfig()
+
+
+class VehicleConfig(_Section):
+    url: str = Field("udpin://0.0.0.0:14540", description="udpin://, udpout://, tcpin://, tcpout://, serial://")
+    connect_timeout_s: float = Field(10.0, gt=0.0, le=120.0)
+    command_timeout_s: float = Field(5.0, gt=0.0, le=60.0)
+    telemetry_max_age_s: float = Field(0.5, gt=0.0, le=5.0)
+    takeoff_altitude_m: float = Field(10.0, ge=1.0, le=HARD_MAX_CEILING_M)
+
+    @field_validator("url")
+    @classmethod
+    def _scheme(cls, v: str) -> str:
+        schemes = ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+        if not v.startswith(schemes):
+            raise ValueError(f"must start with one of {', '.join(schemes)} (udp:// is deprecated), got {v!r}")
+        return v
+
+
+class LimitsConfig(_Section):
+    max_step_m: float = Field(20.0, gt=0.0, le=HARD_MAX_STEP_M)
+    max_vertical_step_m: float = Field(5.0, gt=0.0, le=HARD_MAX_VERTICAL_STEP_M)
+    max_turn_deg: float = Field(180.0, gt=0.0, le=HARD_MAX_TURN_DEG)
+    max_horizontal_speed_mps: float = Field(3.0, gt=0.0, le=HARD_MAX_HORIZONTAL_SPEED_MPS)
+    max_vertical_speed_mps: float = Field(1.0, gt=0.0, le=HARD_MAX_VERTICAL_SPEED_MPS)
+    max_yaw_rate_deg_s: float = Field(45.0, gt=0.0, le=180.0)
+    braking_accel_mps2: float = Field(2.0, gt=0.0, le=10.0, description="for the stopping distance v^2/2a")
+    position_uncertainty_m: float = Field(1.0, ge=0.0, le=20.0)
+    setpoint_rate_hz: float = Field(20.0, ge=HARD_MIN_SETPOINT_RATE_HZ, le=50.0)
+
+
+class GeofenceConfig(_Section):
+    """The app's own fence. It must lie inside PX4's fence with a margin (checked before take-off)."""
+
+    polygon_ned_m: tuple[tuple[float, float], ...] | None = Field(
+        None, description="(north, east) vertices in local NED metres"
+    )
+    polygon_latlon_deg: tuple[tuple[float, float], ...] | None = Field(
+        None, description="(lat, lon) vertices, converted at the home position"
+    )
+    max_distance_from_home_m: float = Field(100.0, gt=0.0, le=HARD_MAX_DISTANCE_FROM_HOME_M)
+    floor_m: float = Field(2.0, ge=0.0, le=50.0, description="lowest altitude above home in flight")
+    ceiling_m: float = Field(30.0, gt=0.0, le=HARD_MAX_CEILING_M)
+    margin_m: float = Field(3.0, ge=0.0, le=100.0, description="added to stopping distance + uncertainty")
+    px4_fence_margin_m: float = Field(10.0, ge=0.0, le=500.0, description="app fence inside PX4's by this")
+
+    @model_validator(mode="after")
+    def _check(self) -> GeofenceConfig:
+        if self.floor_m >= self.ceiling_m:
+            raise ValueError(f"floor_m ({self.floor_m}) must be below ceiling_m ({self.ceiling_m})")
+        if self.polygon_ned_m is not None and self.polygon_latlon_deg is not None:
+            raise ValueError("give polygon_ned_m or polygon_latlon_deg, not both")
+        for name in ("polygon_ned_m", "polygon_latlon_deg"):
+            poly = getattr(self, name)
+            if poly is None:
+                continue
+            if len(poly) < 3:
+                raise ValueError(f"{name} needs at least 3 vertices, got {len(poly)}")
+            if not all(math.isfinite(c) for vertex in poly for c in vertex):
+                raise ValueError(f"{name} has a non-finite coordinate")
+        if self.polygon_latlon_deg is not None:
+            for lat, lon in self.polygon_latlon_deg:
+                if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                    raise ValueError(f"polygon_latlon_deg vertex ({lat}, {lon}) is not a valid lat/lon")
+        return self
+
+
+class SafetyConfig(_Section):
+    limits: LimitsConfig = LimitsConfig()
+    geofence: GeofenceConfig = GeofenceConfig()
+
+
+FailsafeAction = Literal["hover", "land", "return"]
+
+
+class FailsafeConfig(_Section):
+    """What the app does when something goes wrong, each with its deadline. PX4's own failsafes stay
+    armed underneath (see ``px4_profile``)."""
+
+    planner_failure_action: FailsafeAction = "hover"
+    planner_escalate_after_n: int = Field(3, ge=1, le=100)
+    planner_escalate_after_s: float = Field(60.0, gt=0.0, le=3600.0)
+    planner_escalate_action: FailsafeAction = "return"
+    camera_stale_s: float = Field(1.0, gt=0.0, le=30.0)
+    camera_stale_land_after_s: float = Field(10.0, gt=0.0, le=300.0)
+    telemetry_stale_land_after_s: float = Field(5.0, gt=0.0, le=300.0)
+    battery_return_pct: float = Field(30.0, ge=5.0, le=90.0)
+    battery_land_pct: float = Field(15.0, ge=0.0, le=90.0)
+    gps_min_satellites: int = Field(8, ge=4, le=40)
+    gps_degraded_action: Literal["hover", "land"] = "land"
+    progress_timeout_s: float = Field(30.0, gt=0.0, le=600.0)
+    tracking_error_m: float = Field(5.0, gt=0.0, le=100.0)
+    geofence_breach_action: Literal["return", "land"] = "return"
+    shutdown_deadline_s: float = Field(20.0, gt=0.0, le=120.0)
+    mission_end: FailsafeAction = "land"
+
+    @model_validator(mode="after")
+    def _check(self) -> FailsafeConfig:
+        if self.battery_land_pct >= self.battery_return_pct:
+            raise ValueError(
+                f"battery_land_pct ({self.battery_land_pct}) must be below battery_return_pct "
+                f"({self.battery_return_pct})"
+            )
+        return self
+
+
+#: The approved PX4 parameter profile: what the pre-flight check insists on and ``--apply-profile``
+#: writes. Integers are INT32 parameters, floats FLOAT (PX4 refuses the wrong type).
+DEFAULT_PX4_PROFILE: dict[str, int | float] = {
+    "COM_OF_LOSS_T": 1.0,  # offboard stream lost for 1 s -> COM_OBL_RC_ACT
+    "COM_OBL_RC_ACT": 5,  # ... -> Hold (not Position, impossible without RC)
+    "NAV_DLL_ACT": 2,  # data link lost -> Return
+    "NAV_RCL_ACT": 2,  # RC lost -> Return
+    "COM_LOW_BAT_ACT": 3,  # return at critical, land at emergency battery
+    "GF_ACTION": 3,  # PX4 fence breach -> Return
+    "GF_MAX_HOR_DIST": 120.0,  # PX4's cylinder, outside the app's 100 m with margin
+    "GF_MAX_VER_DIST": 40.0,
+    "MPC_XY_VEL_MAX": 5.0,
+    "MPC_Z_VEL_MAX_UP": 2.0,
+    "MPC_Z_VEL_MAX_DN": 1.5,
+    "RTL_RETURN_ALT": 30.0,
+}
+
+
+class Px4ProfileConfig(_Section):
+    params: dict[str, int | float] = Field(default_factory=lambda: dict(DEFAULT_PX4_PROFILE))
+    float_tolerance: float = Field(1e-3, ge=0.0, le=1.0)
+
+    @field_validator("params")
+    @classmethod
+    def _names(cls, v: dict[str, int | float]) -> dict[str, int | float]:
+        for name, value in v.items():
+            if not (1 <= len(name) <= 16 and name.replace("_", "").isalnum() and name.upper() == name):
+                raise ValueError(f"{name!r} is not a PX4 parameter name (upper case, <= 16 characters)")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value}")
+        return v
+
+
+class RecorderConfig(_Section):
+    enabled: bool = True
+    directory: Path = Path("recordings")
+    image_format: Literal["png", "jpeg"] = "jpeg"
+    jpeg_quality: int = Field(90, ge=10, le=100)
+    queue_size: int = Field(256, ge=8, le=65536)
+    min_free_disk_mb: int = Field(500, ge=0, le=1_000_000, description="below this, stop recording images")
+
+
+class LoggingConfig(_Section):
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    format: Literal["auto", "json", "console"] = Field("auto", description="auto: console on a TTY, else JSON")
+
+
+class AppConfig(BaseSettings):
+    """The whole configuration. Build with :func:`load_config`."""
+
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX, env_nested_delimiter="__", extra="forbid", frozen=True, case_sensitive=False
+    )
+
+    camera: CameraConfig = CameraConfig()
+    perception: PerceptionConfig = PerceptionConfig()
+    mapping: MappingConfig = MappingConfig()
+    planner: PlannerConfig = PlannerConfig()
+    vehicle: VehicleConfig = VehicleConfig()
+    safety: SafetyConfig = SafetyConfig()
+    failsafe: FailsafeConfig = FailsafeConfig()
+    px4_profile: Px4ProfileConfig = Px4ProfileConfig()
+    recorder: RecorderConfig = RecorderConfig()
+    logging: LoggingConfig = LoggingConfig()
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        # Environment first: it overrides the file's values (passed as init kwargs). No .env files.
+        return (env_settings, init_settings)
+
+
+def load_config(path: Path | str | None = None) -> AppConfig:
+    """Read the TOML file (or only defaults when ``path`` is None) and apply the ``FLIGHT_APP_*``
+    environment overrides. Raises :class:`ConfigError` with one line per problem:
+    ``key.path: what is wrong (got value)``.
+    """
+    data: dict[str, Any] = {}
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"cannot read config file {p}: {exc.strerror or exc}") from exc
+        try:
+            data = tomli.loads(text)
+        except tomli.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
+    try:
+        return AppConfig(**data)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, source=str(path) if path else "defaults")) from None
+
+
+_SECRET_KEYS = ("api_key", "token", "password", "secret")
+
+
+def format_validation_error(exc: ValidationError, source: str) -> str:
+    lines = [f"invalid configuration ({source}):"]
+    for err in exc.errors(include_url=False):
+        key = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        value = err.get("input")
+        shown = "***" if any(s in key for s in _SECRET_KEYS) else _short_repr(value)
+        msg = err["msg"]
+        if err["type"] == "extra_forbidden":
+            msg = "unknown key (not allowed; check the spelling against config/flight-app.example.toml)"
+        if err["type"] in ("value_error", "assertion_error") and msg.startswith("Value error, "):
+            msg = msg[len("Value error, ") :]
+        lines.append(f"  {key}: {msg} (got {shown})")
+    return "\n".join(lines)
+
+
+def _short_repr(value: Any) -> str:
+    if isinstance(value, dict):
+        return "a table"
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
+def config_to_toml_dict(config: AppConfig) -> dict[str, Any]:
+    """The effective configuration as plain TOML-able data; secrets masked, None values left out."""
+    data: dict[str, Any] = _drop_none(config.model_dump(mode="json"))
+    return data
+
+
+def _drop_none(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _drop_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_drop_none(v) for v in value]
+    return value

@@ -1,0 +1,89 @@
+"""structlog setup: JSON lines when stderr is not a terminal (journald, files), a readable console
+otherwise; a flight id bound to every record; secrets never written.
+
+Log records go to stderr so that stdout stays free for command output (``--json``).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import secrets
+import sys
+import time
+from collections.abc import MutableMapping
+from typing import Any, Literal, TextIO
+
+import structlog
+from pydantic import SecretStr
+
+_SECRET_KEY_RE = re.compile(r"(api[_-]?key|token|secret|password|passwd|authorization|credential)", re.I)
+_MASK = "***"
+_LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
+_registered_secrets: set[str] = set()
+
+
+def register_secret(value: str | SecretStr | None) -> None:
+    """Make every later log record mask this exact string wherever it appears (keys, URLs, errors)."""
+    if value is None:
+        return
+    raw = value.get_secret_value() if isinstance(value, SecretStr) else value
+    if len(raw) >= 4:  # masking very short strings would mangle ordinary text
+        _registered_secrets.add(raw)
+
+
+def redact_secrets(_logger: Any, _method: str, event_dict: MutableMapping[str, Any]) -> MutableMapping[str, Any]:
+    """structlog processor: mask values of secret-looking keys, SecretStr values and registered secrets."""
+    for key, value in list(event_dict.items()):
+        if _SECRET_KEY_RE.search(key) or isinstance(value, SecretStr):
+            event_dict[key] = _MASK
+        elif isinstance(value, str) and _registered_secrets:
+            event_dict[key] = _scrub(value)
+    return event_dict
+
+
+def _scrub(text: str) -> str:
+    for secret in _registered_secrets:
+        if secret in text:
+            text = text.replace(secret, _MASK)
+    return text
+
+
+def new_flight_id() -> str:
+    """A sortable, unique flight id: UTC start time plus 4 random hex digits, e.g. 20261214T052600Z-3f2a."""
+    return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + secrets.token_hex(2)
+
+
+def configure_logging(
+    level: str = "info",
+    fmt: Literal["auto", "json", "console"] = "auto",
+    flight_id: str | None = None,
+    stream: TextIO | None = None,
+) -> str:
+    """Configure structlog for the process and bind ``flight_id`` (a new one if None); returns it."""
+    out = stream if stream is not None else sys.stderr
+    use_json = fmt == "json" or (fmt == "auto" and not out.isatty())
+    renderer: Any = structlog.processors.JSONRenderer() if use_json else structlog.dev.ConsoleRenderer(colors=False)
+    structlog.configure(
+        processors=[
+            structlog.contextvars.merge_contextvars,
+            structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True),
+            structlog.processors.StackInfoRenderer(),
+            structlog.processors.format_exc_info,
+            redact_secrets,
+            renderer,
+        ],
+        wrapper_class=structlog.make_filtering_bound_logger(_LEVELS[level.lower()]),
+        logger_factory=structlog.PrintLoggerFactory(file=out),
+        cache_logger_on_first_use=False,
+    )
+    fid = flight_id or new_flight_id()
+    structlog.contextvars.clear_contextvars()
+    structlog.contextvars.bind_contextvars(flight_id=fid)
+    return fid
+
+
+def get_logger(name: str) -> Any:
+    """A structlog logger carrying ``logger=name``."""
+    return structlog.get_logger().bind(logger=name)
