@@ -1,0 +1,453 @@
+"""The growing 3-D semantic voxel map and its top-down projection. Pure numpy, no I/O, no clock.
+
+Storage: the (north, east) plane is cut into square tiles of ``TILE`` x ``TILE`` voxel columns; a
+dict holds only the tiles that have been seen. Inside a tile the occupied voxels are kept as sorted
+arrays (a packed int64 key per voxel: column within the tile, then the vertical index), with a hit
+count and the majority label, plus a sorted sparse table of (voxel, label) -> count for the labelled
+voxels only. Integrating a frame touches only the few tiles it sees, so its cost does not grow with
+the size of the map, and there is no fixed world size.
+
+Indices: ``i = floor(north / voxel_m)``, ``j = floor(east / voxel_m)``, ``u = floor(-down / voxel_m)``
+(u grows upwards, so "highest voxel" is "largest u"). Each index must lie in ``[-2**20, 2**20)``;
+beyond that a coordinate is rejected with a ValueError rather than overflowing a packed key.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from flight_app.mapping import stmr as stmr_mod
+
+TILE_BITS = 5
+TILE = 1 << TILE_BITS  # voxel columns per tile side
+COLS_PER_TILE = TILE * TILE
+INDEX_LIMIT = 1 << 20  # |voxel index| per axis
+U_BITS = 21
+U_MASK = (1 << U_BITS) - 1
+LABEL_BITS = 8
+MAX_LABEL = (1 << LABEL_BITS) - 1  # labels are 0..255; 0 = unlabelled (occupancy and height only)
+_EMPTY_U = np.iinfo(np.int32).min
+# Per-frame reductions use a dense bincount over the frame's bounding box when it is this small (a
+# D435 frustum at 20 m is ~10^4 voxels), else a sort (np.unique); both give the same result.
+_DENSE_LIMIT = 1 << 21
+_TILE_OFFSET = 1 << 15  # tile indices are within +-2**15, packed into one int64 per tile for grouping
+_MAX_CONNECT_M = 100.0  # mark_visited joins consecutive positions closer than this with a line
+
+
+@dataclass(frozen=True)
+class IntegrateStats:
+    """What one :meth:`SemanticMap.integrate` call did (for logs and the recorder)."""
+
+    points_in: int
+    points_dropped_nonfinite: int
+    voxels_touched: int
+    voxels_new: int
+    tiles_touched: int
+
+
+@dataclass(frozen=True)
+class TopDown:
+    """A top-down raster of the map over voxel columns ``i0 .. i0+H-1`` (north) x ``j0 .. j0+W-1``
+    (east). ``label``: winning label per column (0 = none); ``height_m``: top of the highest occupied
+    voxel above the NED origin (NaN where nothing was seen); ``visited``: the UAV flew over it."""
+
+    i0: int
+    j0: int
+    voxel_m: float
+    label: npt.NDArray[np.int16]
+    height_m: npt.NDArray[np.float32]
+    visited: npt.NDArray[np.bool_]
+
+
+class _Tile:
+    """The voxels of one TILE x TILE block of columns. Arrays are replaced, never resized in place."""
+
+    __slots__ = (
+        "dirty",
+        "hits",
+        "keys",
+        "lab_col",
+        "lab_label",
+        "label",
+        "pair_counts",
+        "pair_keys",
+        "top_label",
+        "top_u",
+        "visited",
+    )
+
+    def __init__(self) -> None:
+        self.keys = np.empty(0, np.int64)  # (col << U_BITS) | (u + INDEX_LIMIT), sorted, unique
+        self.hits = np.empty(0, np.uint32)
+        self.label = np.empty(0, np.uint8)  # majority label per voxel
+        self.pair_keys = np.empty(0, np.int64)  # (voxel key << LABEL_BITS) | label, sorted, unique
+        self.pair_counts = np.empty(0, np.uint32)
+        self.visited: npt.NDArray[np.bool_] | None = None
+        self.dirty = True
+        self.top_u = np.full(COLS_PER_TILE, _EMPTY_U, np.int32)
+        self.top_label = np.zeros(COLS_PER_TILE, np.uint8)
+        self.lab_col = np.empty(0, np.int64)
+        self.lab_label = np.empty(0, np.uint8)
+
+    def nbytes(self) -> int:
+        arrays = (self.keys, self.hits, self.label, self.pair_keys, self.pair_counts, self.top_u)
+        extra = (self.top_label, self.lab_col, self.lab_label)
+        total = sum(a.nbytes for a in arrays) + sum(a.nbytes for a in extra)
+        return total + (self.visited.nbytes if self.visited is not None else 0)
+
+    def add_hits(self, keys: npt.NDArray[np.int64], hits: npt.NDArray[np.int64]) -> int:
+        """Merge sorted unique voxel keys with their hit counts; returns how many voxels are new."""
+        pos = np.searchsorted(self.keys, keys)
+        found = pos < self.keys.size
+        found[found] = self.keys[pos[found]] == keys[found]
+        self.hits[pos[found]] += hits[found].astype(np.uint32)
+        new = ~found
+        n_new = int(new.sum())
+        if n_new:
+            at = pos[new]
+            self.keys = np.insert(self.keys, at, keys[new])
+            self.hits = np.insert(self.hits, at, hits[new].astype(np.uint32))
+            self.label = np.insert(self.label, at, np.zeros(n_new, np.uint8))
+        self.dirty = True
+        return n_new
+
+    def add_labels(self, pair_keys: npt.NDArray[np.int64], counts: npt.NDArray[np.int64]) -> None:
+        """Merge sorted unique (voxel, label) keys with counts, then re-elect the touched voxels' labels.
+
+        The voxels must already exist (every labelled point is also a hit)."""
+        pos = np.searchsorted(self.pair_keys, pair_keys)
+        found = pos < self.pair_keys.size
+        found[found] = self.pair_keys[pos[found]] == pair_keys[found]
+        self.pair_counts[pos[found]] += counts[found].astype(np.uint32)
+        new = ~found
+        if new.any():
+            self.pair_keys = np.insert(self.pair_keys, pos[new], pair_keys[new])
+            self.pair_counts = np.insert(self.pair_counts, pos[new], counts[new].astype(np.uint32))
+        touched = np.unique(pair_keys >> LABEL_BITS)
+        # Each touched voxel's pairs are one contiguous run of the sorted pair table.
+        start = np.searchsorted(self.pair_keys, touched << LABEL_BITS)
+        stop = np.searchsorted(self.pair_keys, (touched + 1) << LABEL_BITS)
+        lengths = stop - start
+        run_starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
+        gather = np.repeat(start - run_starts, lengths) + np.arange(int(lengths.sum()))
+        labels = (self.pair_keys[gather] & MAX_LABEL).astype(np.int64)
+        # Most hits wins; on a tie the lower label id wins (MAX_LABEL - label is larger for it).
+        score = self.pair_counts[gather].astype(np.int64) * (MAX_LABEL + 1) + (MAX_LABEL - labels)
+        best = np.maximum.reduceat(score, run_starts)
+        winners = (MAX_LABEL - (best % (MAX_LABEL + 1))).astype(np.uint8)
+        self.label[np.searchsorted(self.keys, touched)] = winners
+        self.dirty = True
+
+    def refresh_topdown(self) -> None:
+        """Recompute the per-column top voxel and the labelled-voxel index after changes."""
+        if not self.dirty:
+            return
+        col = self.keys >> U_BITS
+        u = (self.keys & U_MASK) - INDEX_LIMIT
+        # Keys are sorted by column then u: the last voxel of each column run is the highest.
+        last = np.flatnonzero(np.concatenate((col[1:] != col[:-1], [True]))) if col.size else col
+        self.top_u = np.full(COLS_PER_TILE, _EMPTY_U, np.int32)
+        self.top_u[col[last]] = u[last]
+        self.top_label = np.zeros(COLS_PER_TILE, np.uint8)
+        self.top_label[col[last]] = self.label[last]
+        labelled = self.label > 0
+        self.lab_col = col[labelled]
+        self.lab_label = self.label[labelled]
+        self.dirty = False
+
+
+class SemanticMap:
+    """A growing labelled voxel map in local NED.
+
+    ``integrate`` adds labelled points, ``mark_visited`` the UAV's path, ``topdown`` and ``stmr`` read
+    it. Labels are small integers: 0 means "unlabelled" (still occupancy and height), 1..255 are
+    landmark ids, usually 1-based positions in the mission's vocabulary; ``label_names`` gives them
+    their phrases for the STMR legend.
+    """
+
+    def __init__(self, voxel_m: float = 1.0, label_names: Mapping[int, str] | None = None) -> None:
+        if not (math.isfinite(voxel_m) and 0.01 <= voxel_m <= 100.0):
+            raise ValueError(f"voxel_m must be within [0.01, 100] m, got {voxel_m}")
+        self.voxel_m = float(voxel_m)
+        self._tiles: dict[tuple[int, int], _Tile] = {}
+        self._last_visited: tuple[float, float] | None = None
+        self.label_names: dict[int, str] = {}
+        if label_names:
+            self.set_label_names(label_names)
+
+    # ----------------------------------------------------------------------------------- writing
+    def set_label_names(self, label_names: Mapping[int, str]) -> None:
+        """Name the landmark ids (1..255) for the STMR legend; replaces earlier names."""
+        names: dict[int, str] = {}
+        for label, name in label_names.items():
+            if not 1 <= int(label) <= MAX_LABEL:
+                raise ValueError(f"label id {label} out of range 1..{MAX_LABEL}")
+            names[int(label)] = str(name)
+        self.label_names = names
+
+    def integrate(self, points_ned: npt.ArrayLike, labels: npt.ArrayLike) -> IntegrateStats:
+        """Add points (N, 3) in local NED metres with integer labels (N,) (0 = unlabelled).
+
+        Points with a NaN or inf coordinate are dropped and counted. A label outside 0..255, a
+        non-integer label array, mismatched shapes or a coordinate beyond the representable range
+        (``2**20`` voxels from the origin on any axis) raise ValueError naming the offending value;
+        nothing is written then.
+        """
+        pts = np.asarray(points_ned, dtype=np.float64)
+        lab = np.asarray(labels)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise ValueError(f"points_ned must be an (N, 3) array, got shape {pts.shape}")
+        if lab.shape != (pts.shape[0],):
+            raise ValueError(f"labels must have shape ({pts.shape[0]},), got {lab.shape}")
+        n_in = pts.shape[0]
+        if n_in == 0:
+            return IntegrateStats(0, 0, 0, 0, 0)
+        if lab.dtype == np.bool_ or not np.issubdtype(lab.dtype, np.integer):
+            raise ValueError(f"labels must be integers 0..{MAX_LABEL}, got dtype {lab.dtype}")
+        lo, hi = int(lab.min()), int(lab.max())
+        if lo < 0 or hi > MAX_LABEL:
+            raise ValueError(f"label {lo if lo < 0 else hi} out of range 0..{MAX_LABEL}")
+        n_bad = 0
+        if not np.isfinite(pts).all():  # flat check first: the per-row one is the slow path
+            finite = np.isfinite(pts).all(axis=1)
+            n_bad = n_in - int(np.count_nonzero(finite))
+            pts, lab = pts[finite], lab[finite]
+            if pts.shape[0] == 0:
+                return IntegrateStats(n_in, n_bad, 0, 0, 0)
+        # Work on contiguous 1-D arrays per axis: numpy reduces (N, 3) along axis 0 several times slower.
+        inv = 1.0 / self.voxel_m
+        axes = (np.floor(pts[:, 0] * inv), np.floor(pts[:, 1] * inv), np.floor(pts[:, 2] * -inv))
+        base = np.empty(3, np.int64)
+        span = np.empty(3, np.int64)
+        for axis, (name, f) in enumerate(zip(("north", "east", "down"), axes, strict=True)):
+            lo_f, hi_f = float(f.min()), float(f.max())
+            if lo_f < -INDEX_LIMIT or hi_f >= INDEX_LIMIT:
+                col = pts[:, axis]
+                worst = float(col[np.argmax(np.abs(col))])
+                raise ValueError(
+                    f"{name} coordinate {worst:g} m is beyond the map's representable range "
+                    f"(+-{INDEX_LIMIT * self.voxel_m:g} m at voxel_m={self.voxel_m:g})"
+                )
+            base[axis] = int(lo_f)
+            span[axis] = int(hi_f) - int(lo_f) + 1
+        idx = tuple(f.astype(np.int64) - b for f, b in zip(axes, base, strict=True))
+        voxels, hits, pairs = _reduce_frame(idx, base, span, lab.astype(np.int64, copy=False), hi)
+        return self._merge(voxels, hits, pairs, n_in, n_bad)
+
+    def _merge(
+        self,
+        voxels: npt.NDArray[np.int64],
+        hits: npt.NDArray[np.int64],
+        pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None,
+        n_in: int,
+        n_bad: int,
+    ) -> IntegrateStats:
+        n_new = 0
+        tiles_touched = 0
+        for (ti, tj), sel in _group_by_tile(voxels):
+            tile = self._tiles.get((ti, tj))
+            if tile is None:
+                tile = self._tiles[(ti, tj)] = _Tile()
+            keys = _local_keys(voxels[sel])
+            order = np.argsort(keys)
+            n_new += tile.add_hits(keys[order], hits[sel][order])
+            tiles_touched += 1
+        if pairs is not None:
+            pvox, plabel, pcount = pairs
+            for (ti, tj), sel in _group_by_tile(pvox):
+                pkeys = (_local_keys(pvox[sel]) << LABEL_BITS) | plabel[sel]
+                order = np.argsort(pkeys)
+                self._tiles[(ti, tj)].add_labels(pkeys[order], pcount[sel][order])
+        return IntegrateStats(n_in, n_bad, int(voxels.shape[0]), n_new, tiles_touched)
+
+    def mark_visited(self, position_ned: Sequence[float] | npt.ArrayLike, *, connect: bool = True) -> None:
+        """Remember that the UAV flew over ``position_ned`` (3,) NED metres.
+
+        With ``connect`` the straight segment from the previous position is marked too (when it is
+        shorter than 100 m; a longer jump is a new start, not a path across the map)."""
+        p = np.asarray(position_ned, dtype=np.float64)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"position_ned must be 3 finite numbers, got {position_ned!r}")
+        n, e = float(p[0]), float(p[1])
+        if max(abs(n), abs(e)) >= INDEX_LIMIT * self.voxel_m:
+            raise ValueError(f"position {n:g}, {e:g} m is beyond the map's representable range")
+        prev = self._last_visited
+        if connect and prev is not None and math.hypot(n - prev[0], e - prev[1]) <= _MAX_CONNECT_M:
+            steps = max(1, math.ceil(math.hypot(n - prev[0], e - prev[1]) / (0.5 * self.voxel_m)))
+            t = np.linspace(0.0, 1.0, steps + 1)
+            ns, es = prev[0] + t * (n - prev[0]), prev[1] + t * (e - prev[1])
+        else:
+            ns, es = np.array([n]), np.array([e])
+        i = np.floor(ns / self.voxel_m).astype(np.int64)
+        j = np.floor(es / self.voxel_m).astype(np.int64)
+        for ti, tj in set(zip((i >> TILE_BITS).tolist(), (j >> TILE_BITS).tolist(), strict=True)):
+            tile = self._tiles.get((ti, tj))
+            if tile is None:
+                tile = self._tiles[(ti, tj)] = _Tile()
+            if tile.visited is None:
+                tile.visited = np.zeros(COLS_PER_TILE, np.bool_)
+            sel = ((i >> TILE_BITS) == ti) & ((j >> TILE_BITS) == tj)
+            tile.visited[(i[sel] & (TILE - 1)) * TILE + (j[sel] & (TILE - 1))] = True
+        self._last_visited = (n, e)
+
+    # ----------------------------------------------------------------------------------- reading
+    @property
+    def voxel_count(self) -> int:
+        return sum(t.keys.size for t in self._tiles.values())
+
+    @property
+    def tile_count(self) -> int:
+        return len(self._tiles)
+
+    def nbytes(self) -> int:
+        """Bytes held by the map's arrays (the dict and Python objects add ~200 B per tile)."""
+        return sum(t.nbytes() for t in self._tiles.values())
+
+    def topdown(
+        self, i_range: tuple[int, int], j_range: tuple[int, int], priority_labels: Iterable[int] = ()
+    ) -> TopDown:
+        """Top-down raster over voxel columns ``i_range[0] <= i < i_range[1]`` (north) and
+        ``j_range[0] <= j < j_range[1]`` (east).
+
+        Per column: the label of the highest occupied voxel, except that a label in
+        ``priority_labels`` (the current sub-goal's) anywhere in the column wins (the highest such
+        voxel if several); the height of the top of the highest voxel; and whether the UAV flew over.
+        """
+        i0, i1 = i_range
+        j0, j1 = j_range
+        if i1 <= i0 or j1 <= j0:
+            raise ValueError(f"empty range {i_range} x {j_range}")
+        h, w = i1 - i0, j1 - j0
+        label = np.zeros((h, w), np.int16)
+        top_u = np.full((h, w), _EMPTY_U, np.int32)
+        visited = np.zeros((h, w), np.bool_)
+        prio = np.fromiter((int(p) for p in priority_labels), dtype=np.int64)
+        for ti in range(i0 >> TILE_BITS, ((i1 - 1) >> TILE_BITS) + 1):
+            for tj in range(j0 >> TILE_BITS, ((j1 - 1) >> TILE_BITS) + 1):
+                tile = self._tiles.get((ti, tj))
+                if tile is None:
+                    continue
+                tile.refresh_topdown()
+                # Overlap of this tile with the requested range, in tile-local and raster indices.
+                a0, a1 = max(i0, ti * TILE), min(i1, (ti + 1) * TILE)
+                b0, b1 = max(j0, tj * TILE), min(j1, (tj + 1) * TILE)
+                la = slice(a0 - ti * TILE, a1 - ti * TILE)
+                lb = slice(b0 - tj * TILE, b1 - tj * TILE)
+                ra, rb = slice(a0 - i0, a1 - i0), slice(b0 - j0, b1 - j0)
+                tile_label = tile.top_label.astype(np.int16)
+                if prio.size and tile.lab_col.size:
+                    hit = np.isin(tile.lab_label, prio)
+                    if hit.any():
+                        # lab_* are in key order (column, then height): the last per column is highest.
+                        tile_label[tile.lab_col[hit]] = tile.lab_label[hit]
+                label[ra, rb] = tile_label.reshape(TILE, TILE)[la, lb]
+                top_u[ra, rb] = tile.top_u.reshape(TILE, TILE)[la, lb]
+                if tile.visited is not None:
+                    visited[ra, rb] = tile.visited.reshape(TILE, TILE)[la, lb]
+        height = np.where(top_u == _EMPTY_U, np.nan, (top_u.astype(np.float64) + 1.0) * self.voxel_m)
+        return TopDown(i0, j0, self.voxel_m, label, height.astype(np.float32), visited)
+
+    def stmr(
+        self,
+        center_ned: Sequence[float] | npt.ArrayLike,
+        heading_deg: float = 0.0,
+        cells: int = 20,
+        cell_m: float = 5.0,
+        orientation: str = "north-up",
+        priority_labels: Iterable[int] = (),
+        *,
+        label_names: Mapping[int, str] | None = None,
+        height_layer: bool = False,
+    ) -> stmr_mod.Stmr:
+        """The STMR window around ``center_ned`` (see :func:`flight_app.mapping.stmr.encode`)."""
+        return stmr_mod.encode(
+            self,
+            center_ned,
+            heading_deg=heading_deg,
+            cells=cells,
+            cell_m=cell_m,
+            orientation=orientation,
+            priority_labels=tuple(priority_labels),
+            label_names=self.label_names if label_names is None else dict(label_names),
+            height_layer=height_layer,
+        )
+
+
+def _reduce_frame(
+    idx: tuple[npt.NDArray[np.int64], ...],
+    base: npt.NDArray[np.int64],
+    span: npt.NDArray[np.int64],
+    labels: npt.NDArray[np.int64],
+    max_label: int,
+) -> tuple[
+    npt.NDArray[np.int64],
+    npt.NDArray[np.int64],
+    tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None,
+]:
+    """Points' voxel indices relative to ``base`` (three 1-D arrays within ``span``) -> unique voxels
+    (M, 3) with hit counts, and for the labelled points the unique (voxel, label) pairs with counts.
+    Linear indices are taken over the points' bounding box, so they cannot overflow (the box is at
+    most 2**21 per axis)."""
+    vol = int(span[0]) * int(span[1]) * int(span[2])
+    lin = idx[0] * span[1]
+    lin += idx[1]
+    lin *= span[2]
+    lin += idx[2]
+    occ, hits = _count(lin, vol)
+    voxels = _decode(occ, base, span)
+    pairs = None
+    labelled = labels > 0
+    if max_label > 0 and labelled.any():
+        n_labels = max_label + 1
+        plin, pcount = _count(lin[labelled] * n_labels + labels[labelled], vol * n_labels)
+        pairs = (_decode(plin // n_labels, base, span), plin % n_labels, pcount)
+    return voxels, hits, pairs
+
+
+def _count(lin: npt.NDArray[np.int64], size: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Unique values of ``lin`` (all in ``[0, size)``) with their counts, sorted."""
+    if size <= _DENSE_LIMIT:
+        counts = np.bincount(lin, minlength=size)
+        present = np.flatnonzero(counts)
+        return present.astype(np.int64), counts[present].astype(np.int64)
+    values, counts = np.unique(lin, return_counts=True)
+    return values.astype(np.int64), counts.astype(np.int64)
+
+
+def _decode(
+    lin: npt.NDArray[np.int64], base: npt.NDArray[np.int64], span: npt.NDArray[np.int64]
+) -> npt.NDArray[np.int64]:
+    out = np.empty((lin.size, 3), np.int64)
+    rest, out[:, 2] = np.divmod(lin, span[2])
+    out[:, 0], out[:, 1] = np.divmod(rest, span[1])
+    out += base
+    return out
+
+
+def _local_keys(voxels: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """Voxel indices (M, 3) of one tile -> packed tile-local keys (column, then height)."""
+    col = (voxels[:, 0] & (TILE - 1)) * TILE + (voxels[:, 1] & (TILE - 1))
+    return (col << U_BITS) | (voxels[:, 2] + INDEX_LIMIT)
+
+
+def _group_by_tile(voxels: npt.NDArray[np.int64]) -> list[tuple[tuple[int, int], npt.NDArray[np.intp]]]:
+    """Split voxel rows by the tile they fall in: [((ti, tj), row indices), ...]."""
+    ti = voxels[:, 0] >> TILE_BITS  # arithmetic shift: floor division, right for negative indices too
+    tj = voxels[:, 1] >> TILE_BITS
+    code = ((ti + _TILE_OFFSET) << 16) | (tj + _TILE_OFFSET)
+    first = code[0]
+    if code.size and bool(np.all(code == first)):  # the common case: a frame inside one tile
+        return [((int(ti[0]), int(tj[0])), np.arange(code.size))]
+    order = np.argsort(code, kind="stable")
+    sorted_code = code[order]
+    cuts = np.flatnonzero(sorted_code[1:] != sorted_code[:-1]) + 1
+    groups = []
+    for sel in np.split(order, cuts):
+        k = int(sel[0])
+        groups.append(((int(ti[k]), int(tj[k])), sel))
+    return groups

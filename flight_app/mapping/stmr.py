@@ -1,0 +1,259 @@
+"""STMR encoding: the top-down map around the UAV pooled into a small integer matrix plus its prompt text.
+
+The Semantic-Topo-Metric Representation of Gao et al. (arXiv 2410.08500): a ``cells x cells`` window of
+``cell_m`` metre cells centred on the UAV. Cell values: the most frequent non-zero landmark label
+among the top-down columns inside the cell (ties: the current sub-goal's labels first, then the lower
+id); if none, -1 where the UAV's past trajectory crossed the cell; else 0.
+
+Orientation:
+
+* ``north-up`` (the paper's): row 0 is the north edge, column 0 the west edge. Cell (r, c) has its
+  centre at ``north + (cells//2 - r) * cell_m``, ``east + (c - cells//2) * cell_m``.
+* ``heading-up``: row 0 is straight ahead, column 0 is to the left; the same formula in the UAV's
+  yawed frame (forward, right).
+
+The UAV is always in row ``cells // 2``, column ``cells // 2`` (0-based). Pure numpy; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import TYPE_CHECKING, Any, Literal, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from flight_app.mapping.semantic_map import TopDown
+
+Orientation = Literal["north-up", "heading-up"]
+ORIENTATIONS: tuple[str, ...] = ("north-up", "heading-up")
+VISITED = -1
+_MAX_SUB = 16  # samples per cell and axis at most
+_COMPASS = (
+    "north",
+    "north-east",
+    "east",
+    "south-east",
+    "south",
+    "south-west",
+    "west",
+    "north-west",
+)
+
+
+class TopDownSource(Protocol):
+    """What the encoder needs from a map (``SemanticMap`` provides it)."""
+
+    voxel_m: float
+
+    def topdown(
+        self, i_range: tuple[int, int], j_range: tuple[int, int], priority_labels: Sequence[int] = ()
+    ) -> TopDown: ...
+
+
+@dataclass(frozen=True)
+class Stmr:
+    """One STMR window.
+
+    ``matrix``: int16 (cells, cells) of 0 / -1 / label id; ``heights_m``: float32 (cells, cells), the
+    highest obstacle top in metres above the NED origin seen in each cell (NaN where nothing was
+    seen); ``legend``: label id -> phrase for every named landmark and every id in the matrix;
+    ``text``: the prompt rendering.
+    """
+
+    matrix: npt.NDArray[np.int16]
+    heights_m: npt.NDArray[np.float32]
+    legend: dict[int, str]
+    center_ned: tuple[float, float, float]
+    heading_deg: float
+    cells: int
+    cell_m: float
+    orientation: str
+    text: str
+
+    @property
+    def uav_cell(self) -> tuple[int, int]:
+        """(row, column), 0-based."""
+        return (self.cells // 2, self.cells // 2)
+
+    @property
+    def chars(self) -> int:
+        return len(self.text)
+
+    @property
+    def approx_tokens(self) -> int:
+        return estimate_tokens(self.text)
+
+    def cell_center_ned(self, row: int, col: int) -> tuple[float, float]:
+        """(north, east) metres of the centre of cell (row, col)."""
+        fwd = (self.cells // 2 - row) * self.cell_m
+        right = (col - self.cells // 2) * self.cell_m
+        dn, de = _rotate(fwd, right, self.heading_deg if self.orientation == "heading-up" else 0.0)
+        return (self.center_ned[0] + dn, self.center_ned[1] + de)
+
+
+_TOKEN_RE = re.compile(r" ?[A-Za-z]+| ?\d{1,3}| ?[^\sA-Za-z\d]+|\s+")
+
+
+def estimate_tokens(text: str) -> int:
+    """A tokenizer-free estimate of BPE tokens (cl100k-like): a word, a run of up to three digits, a
+    run of punctuation, each with its leading space, or a run of white space counts one. It overcounts
+    long rare words a little; use it to compare formats, not to bill."""
+    return len(_TOKEN_RE.findall(text))
+
+
+def heading_words(heading_deg: float) -> str:
+    """Eight-point compass word for a heading (0 = north, 90 = east)."""
+    return _COMPASS[round((heading_deg % 360.0) / 45.0) % 8]
+
+
+def _rotate(fwd: Any, right: Any, heading_deg: float) -> tuple[Any, Any]:
+    """Body-yawed (forward, right) offsets -> (north, east) offsets for the given heading."""
+    h = math.radians(heading_deg)
+    c, s = math.cos(h), math.sin(h)
+    return fwd * c - right * s, fwd * s + right * c
+
+
+def encode(
+    source: TopDownSource,
+    center_ned: Sequence[float] | npt.ArrayLike,
+    *,
+    heading_deg: float = 0.0,
+    cells: int = 20,
+    cell_m: float = 5.0,
+    orientation: str = "north-up",
+    priority_labels: Sequence[int] = (),
+    label_names: Mapping[int, str] | None = None,
+    height_layer: bool = False,
+) -> Stmr:
+    """Pool the map's top-down projection into the STMR window around ``center_ned``.
+
+    Each cell is sampled on a grid of ``round(cell_m / voxel_m)``^2 points (at least 1, at most 16
+    per axis), each reading the top-down column it falls in; this handles any ratio of cell to voxel size and the
+    rotated window of ``heading-up`` the same way.
+    """
+    center = np.asarray(center_ned, dtype=np.float64)
+    if center.shape != (3,) or not np.all(np.isfinite(center)):
+        raise ValueError(f"center_ned must be 3 finite numbers, got {center_ned!r}")
+    if not math.isfinite(heading_deg):
+        raise ValueError(f"heading_deg must be finite, got {heading_deg}")
+    if not isinstance(cells, int) or not 3 <= cells <= 101:
+        raise ValueError(f"cells must be an integer in 3..101, got {cells!r}")
+    if not (math.isfinite(cell_m) and 0.1 <= cell_m <= 1000.0):
+        raise ValueError(f"cell_m must be within [0.1, 1000] m, got {cell_m}")
+    if orientation not in ORIENTATIONS:
+        raise ValueError(f"orientation must be one of {ORIENTATIONS}, got {orientation!r}")
+    prio = tuple(int(p) for p in priority_labels)
+    voxel = source.voxel_m
+    f_grid, r_grid = _sample_offsets(cells, cell_m, min(_MAX_SUB, max(1, round(cell_m / voxel))))
+    sub = f_grid.shape[0] // cells
+    rot = heading_deg if orientation == "heading-up" else 0.0
+    dn, de = _rotate(f_grid, r_grid, rot)
+    i = np.floor((center[0] + dn) / voxel).astype(np.int64)
+    j = np.floor((center[1] + de) / voxel).astype(np.int64)
+    td = source.topdown((int(i.min()), int(i.max()) + 1), (int(j.min()), int(j.max()) + 1), prio)
+    ri, rj = i - td.i0, j - td.j0
+    # Regroup samples to (cell, samples): sample grid index (row*sub + a, col*sub + b).
+    shape = (cells, sub, cells, sub)
+    per_cell = (cells * cells, sub * sub)
+    lab = td.label[ri, rj].reshape(shape).transpose(0, 2, 1, 3).reshape(per_cell).astype(np.int64)
+    vis = td.visited[ri, rj].reshape(shape).transpose(0, 2, 1, 3).reshape(per_cell)
+    hgt = td.height_m[ri, rj].reshape(shape).transpose(0, 2, 1, 3).reshape(per_cell)
+
+    pooled = _pool_labels(lab, prio)
+    pooled = np.where((pooled == 0) & vis.any(axis=1), VISITED, pooled)
+    matrix: npt.NDArray[np.int16] = pooled.reshape(cells, cells).astype(np.int16)
+    top = np.where(np.isnan(hgt), -np.inf, hgt).max(axis=1)
+    heights = np.where(np.isfinite(top), top, np.nan).reshape(cells, cells).astype(np.float32)
+
+    legend = dict(sorted((label_names or {}).items()))
+    for v in np.unique(matrix[matrix > 0]).tolist():
+        legend.setdefault(int(v), f"landmark {v}")
+    centre = (float(center[0]), float(center[1]), float(center[2]))
+    text = render_text(matrix, heights if height_layer else None, legend, heading_deg, cell_m, orientation)
+    return Stmr(matrix, heights, legend, centre, heading_deg % 360.0, cells, cell_m, orientation, text)
+
+
+@lru_cache(maxsize=8)
+def _sample_offsets(cells: int, cell_m: float, sub: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """(forward, right) metre offsets of the ``sub`` x ``sub`` samples of every cell, as two
+    (cells*sub, cells*sub) grids indexed [row*sub + a, col*sub + b]. Cached: the same every step."""
+    half = cells // 2
+    within = (np.arange(sub) + 0.5) * (cell_m / sub) - cell_m / 2  # centred, e.g. -2..2 for sub=5
+    idx = np.arange(cells)
+    fwd = ((half - idx)[:, None] * cell_m - within[None, :]).reshape(-1)
+    right = ((idx - half)[:, None] * cell_m + within[None, :]).reshape(-1)
+    f_grid, r_grid = np.meshgrid(fwd, right, indexing="ij")
+    f_grid.setflags(write=False)
+    r_grid.setflags(write=False)
+    return f_grid, r_grid
+
+
+def _pool_labels(lab: npt.NDArray[np.int64], prio: tuple[int, ...]) -> npt.NDArray[np.int64]:
+    """Per row of samples: the most frequent non-zero label; ties -> priority labels, then lower id."""
+    n_cells = lab.shape[0]
+    n_labels = int(lab.max()) + 1 if lab.size else 1
+    if n_labels <= 1:
+        return np.zeros(n_cells, np.int64)
+    counts = np.bincount(
+        (np.arange(n_cells)[:, None] * n_labels + lab).reshape(-1), minlength=n_cells * n_labels
+    ).reshape(n_cells, n_labels)
+    counts[:, 0] = 0
+    ids = np.arange(n_labels)
+    is_prio = np.isin(ids, np.asarray(prio, dtype=np.int64))
+    # Lexicographic key in one integer: count, then priority, then lower id.
+    key = counts * (2 * n_labels) + is_prio * n_labels + (n_labels - 1 - ids)
+    best = key.argmax(axis=1)
+    return np.where(counts[np.arange(n_cells), best] > 0, best, 0)
+
+
+def render_text(
+    matrix: npt.NDArray[np.integer],
+    heights_m: npt.NDArray[np.floating] | None,
+    legend: Mapping[int, str],
+    heading_deg: float,
+    cell_m: float,
+    orientation: str,
+) -> str:
+    """The matrix as prompt text: a header stating size, scale, orientation, UAV cell, heading and
+    legend, then aligned rows with row / column numbers; the UAV's cell is shown as ``U`` (its value is
+    stated in the header)."""
+    cells = matrix.shape[0]
+    half = cells // 2
+    span = cells * cell_m
+    heading = heading_deg % 360.0
+    if orientation == "north-up":
+        axes = "north-up: row 0 is the north edge, column 0 the west edge"
+    else:
+        axes = f"heading-up: row 0 is straight ahead ({heading_words(heading)}), column 0 is to the left"
+    present = {int(v) for v in np.unique(matrix) if v > 0}
+    legend_parts = [f"{k} = {v}" + ("" if k in present else " (not in view)") for k, v in legend.items()]
+    lines = [
+        f"Map: {cells}x{cells} cells of {cell_m:g} m ({span:g} m x {span:g} m), {axes}.",
+        f"UAV: row {half}, column {half} (marked U; its cell holds {int(matrix[half, half])}), "
+        f"facing {heading_words(heading)} ({heading:.0f} deg).",
+        "Cells: 0 = nothing seen, -1 = flown over, n = landmark n.",
+        "Legend: " + ("; ".join(legend_parts) if legend_parts else "no landmarks yet") + ".",
+    ]
+    lines += _grid_lines(matrix.astype(np.int64).tolist(), half)
+    if heights_m is not None:
+        lines.append("Obstacle top per cell, metres above take-off (. = nothing seen):")
+        hm = [["." if math.isnan(h) else str(round(h)) for h in row] for row in heights_m.tolist()]
+        lines += _grid_lines(hm, half)
+    return "\n".join(lines)
+
+
+def _grid_lines(rows: list[list[int]] | list[list[str]], half: int) -> list[str]:
+    tokens = [[str(v) for v in row] for row in rows]
+    tokens[half][half] = "U"
+    width = max(*(len(t) for row in tokens for t in row), len(str(len(rows[0]) - 1)))
+    label_w = len(str(len(rows) - 1))
+    out = [" " * label_w + "".join(f" {c:>{width}}" for c in range(len(rows[0])))]
+    for r, row in enumerate(tokens):
+        out.append(f"{r:>{label_w}}" + "".join(f" {t:>{width}}" for t in row))
+    return out
