@@ -1,0 +1,1 @@
+"""Evaluation: navigation metrics (pure) and, later, the closed-loop evaluator."""
