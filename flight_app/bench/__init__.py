@@ -1,0 +1,1 @@
+"""Benchmarks behind `flight-app bench ...`: they print figures and never assert timings."""
