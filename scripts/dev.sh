@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# One entry point for people and CI: sets up .venv (once per pyproject change), then runs a task.
+#   scripts/dev.sh demo   set up, then run the main job (the mapping benchmark until the simulated mission lands)
+#   scripts/dev.sh test   set up, then lint (ruff, mypy, vermin for Python 3.10) and run the whole test suite
+#   scripts/dev.sh lint   set up, then lint only
+#   scripts/dev.sh setup  set up only
+# Environment: PYTHON (interpreter for the venv, default python3; >= 3.10), VENV (default .venv).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+VENV=${VENV:-.venv}
+
+setup() {
+  "$PY" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else "flight-app needs Python >= 3.10")'
+  if [ ! -x "$VENV/bin/python" ]; then
+    "$PY" -m venv "$VENV"
+  fi
+  local stamp
+  stamp="$VENV/.installed-$(sha256sum pyproject.toml | cut -c1-16)"
+  if [ ! -f "$stamp" ]; then
+    "$VENV/bin/python" -m pip install --quiet --upgrade pip
+    "$VENV/bin/python" -m pip install --quiet -e '.[dev]'
+    rm -f "$VENV"/.installed-*
+    touch "$stamp"
+  fi
+}
+
+lint() {
+  "$VENV/bin/ruff" check flight_app tests
+  "$VENV/bin/ruff" format --check --quiet flight_app tests
+  "$VENV/bin/mypy"
+  # The Jetson runs Python 3.10 (JetPack 6): nothing newer may creep into the app.
+  "$VENV/bin/vermin" --target=3.10- --violations --no-tips --quiet flight_app
+}
+
+task=${1:-test}
+shift || true
+case "$task" in
+  setup) setup ;;
+  lint) setup; lint ;;
+  test) setup; lint; "$VENV/bin/python" -m pytest "$@" ;;
+  demo) setup; "$VENV/bin/flight-app" bench mapping "$@" ;;
+  *) echo "usage: scripts/dev.sh demo|test|lint|setup [args]" >&2; exit 2 ;;
+esac

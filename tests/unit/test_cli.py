@@ -1,0 +1,61 @@
+"""The command line as a user runs it: exit codes, stdout vs stderr, JSON output."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from flight_app import __version__
+from flight_app.cli import main
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "flight-app.example.toml"
+
+
+def test_version_via_python_m():
+    out = subprocess.run([sys.executable, "-m", "flight_app", "--version"], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == f"flight-app {__version__}"
+
+
+def test_no_command_prints_help_and_exits_2(capsys):
+    assert main([]) == 2
+    assert "config" in capsys.readouterr().err
+
+
+def test_config_validate(capsys, tmp_path):
+    assert main(["config", "validate", str(EXAMPLE)]) == 0
+    assert "valid" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[mapping]\nvoxel_m = -1\n")
+    assert main(["config", "validate", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "mapping.voxel_m" in err and "-1" in err and "greater than or equal to 0.1" in err
+    assert main(["config", "validate", str(tmp_path / "nope.toml")]) == 2
+
+
+def test_config_show_masks_secrets(capsys, monkeypatch):
+    import tomli
+
+    monkeypatch.setenv("FLIGHT_APP_PLANNER__LLM__API_KEY", "sk-do-not-print")
+    assert main(["config", "show", "--config", str(EXAMPLE)]) == 0
+    out = capsys.readouterr().out
+    assert "sk-do-not-print" not in out
+    data = tomli.loads(out)
+    assert data["planner"]["llm"]["api_key"] == "**********"
+    assert data["vehicle"]["url"] == "serial:///dev/ttyTHS1:921600"
+
+
+def test_usage_error_exits_2():
+    with pytest.raises(SystemExit) as exc:
+        main(["config", "validate"])
+    assert exc.value.code == 2
+
+
+def test_bench_mapping_json(capsys):
+    assert main(["bench", "mapping", "--json", "--frames", "3", "--prefill-voxels", "20000"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    for case in ("empty_full", "large_full", "empty_decimated_2x", "large_decimated_2x"):
+        assert data[case]["points_per_frame"] > 0
+        assert data[case]["whole"]["median_ms"] > 0
+    assert data["large_full"]["voxels_before"] >= 20000
+    assert set(data["summary"]) == set(data["targets"])

@@ -1,0 +1,126 @@
+"""Configuration: defaults, the shipped example, env overrides, hard ceilings, clear errors."""
+
+from pathlib import Path
+
+import pydantic
+import pytest
+from flight_app.config import HARD_MAX_STEP_M, AppConfig, ConfigError, config_to_toml_dict, load_config
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "flight-app.example.toml"
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "c.toml"
+    p.write_text(text)
+    return p
+
+
+def _error(path: Path) -> str:
+    with pytest.raises(ConfigError) as exc:
+        load_config(path)
+    return str(exc.value)
+
+
+def test_defaults_connect_to_sitl_with_the_default_fence():
+    c = load_config(None)
+    assert c.vehicle.url == "udpin://0.0.0.0:14540"
+    assert c.safety.geofence.max_distance_from_home_m == 100.0
+    assert c.safety.geofence.ceiling_m == 30.0
+    assert c.mapping.stmr_cells == 20 and c.mapping.stmr_cell_m == 5.0
+    assert c.perception.match_threshold == 0.8
+
+
+def test_shipped_example_is_valid_and_sets_values():
+    c = load_config(EXAMPLE)
+    assert c.camera.source == "realsense" and c.camera.decimation == 2
+    assert c.planner.kind == "llm"
+    assert c.px4_profile.params["GF_ACTION"] == 3 and isinstance(c.px4_profile.params["GF_ACTION"], int)
+    assert isinstance(c.px4_profile.params["COM_OF_LOSS_T"], float)
+
+
+def test_config_is_frozen():
+    c = load_config(None)
+    with pytest.raises(pydantic.ValidationError):
+        c.safety.limits.max_step_m = 40.0  # type: ignore[misc]
+
+
+def test_unknown_key_is_named(tmp_path):
+    p = _write(tmp_path, "[safety.limits]\nmax_stepp_m = 5\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    assert "safety.limits.max_stepp_m: unknown key" in str(exc.value)
+
+
+def test_bad_value_names_key_value_and_what_is_allowed(tmp_path):
+    p = _write(tmp_path, '[camera]\nsource = "webcam"\n[safety.limits]\nmax_horizontal_speed_mps = -1\n')
+    msg = _error(p)
+    assert "camera.source" in msg and "'webcam'" in msg and "'realsense'" in msg
+    assert "safety.limits.max_horizontal_speed_mps" in msg and "greater than 0" in msg and "-1" in msg
+
+
+def test_hard_ceilings_cannot_be_loosened(tmp_path):
+    p = _write(tmp_path, f"[safety.limits]\nmax_step_m = {HARD_MAX_STEP_M + 1}\n")
+    assert "less than or equal to 50" in _error(p)
+    p = _write(tmp_path, "[safety.geofence]\nceiling_m = 500\n")
+    assert "ceiling_m" in _error(p)
+    # Tightening is fine.
+    p = _write(tmp_path, "[safety.limits]\nmax_step_m = 5\n")
+    assert load_config(p).safety.limits.max_step_m == 5
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("[safety.geofence]\nfloor_m = 40\nceiling_m = 30\n", "floor_m"),
+        ("[safety.geofence]\npolygon_ned_m = [[0.0, 0.0], [1.0, 1.0]]\n", "at least 3 vertices"),
+        ("[camera]\ndepth_min_m = 5\ndepth_max_m = 2\n", "depth_min_m"),
+        ("[failsafe]\nbattery_land_pct = 40\n", "battery_land_pct"),
+        ('[vehicle]\nurl = "udp://:14540"\n', "udp:// is deprecated"),
+        ('[perception]\nbackend = "remote"\n', "remote_url"),
+        ("[px4_profile.params]\ngf_action = 3\n", "not a PX4 parameter name"),
+        ("[camera]\nwidth_px = nan\n", "width_px"),
+    ],
+)
+def test_cross_field_checks(tmp_path, text, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(_write(tmp_path, text))
+
+
+def test_environment_overrides_the_file(tmp_path, monkeypatch):
+    p = _write(tmp_path, '[planner.llm]\nmodel = "from-file"\n[safety.limits]\nmax_step_m = 10\n')
+    monkeypatch.setenv("FLIGHT_APP_PLANNER__LLM__MODEL", "from-env")
+    monkeypatch.setenv("FLIGHT_APP_SAFETY__GEOFENCE__CEILING_M", "25")
+    c = load_config(p)
+    assert c.planner.llm.model == "from-env"
+    assert c.safety.geofence.ceiling_m == 25.0
+    assert c.safety.limits.max_step_m == 10.0
+    monkeypatch.setenv("FLIGHT_APP_SAFETY__LIMITS__MAX_STEP_M", "999")
+    with pytest.raises(ConfigError, match="max_step_m"):
+        load_config(p)
+
+
+def test_secrets_are_masked_in_dumps_and_errors(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLIGHT_APP_PLANNER__LLM__API_KEY", "sk-very-secret")
+    c = load_config(None)
+    assert c.planner.llm.api_key is not None and c.planner.llm.api_key.get_secret_value() == "sk-very-secret"
+    assert "sk-very-secret" not in str(config_to_toml_dict(c))
+    assert "sk-very-secret" not in repr(c)
+    p = _write(tmp_path, "[planner.llm]\napi_key = 12345\n")
+    monkeypatch.delenv("FLIGHT_APP_PLANNER__LLM__API_KEY")
+    msg = _error(p)
+    assert "planner.llm.api_key" in msg and "12345" not in msg
+
+
+def test_unreadable_and_invalid_files(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_config(tmp_path / "missing.toml")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(_write(tmp_path, "[camera\n"))
+
+
+def test_defaults_round_trip_through_toml(tmp_path):
+    import tomli_w
+
+    data = config_to_toml_dict(AppConfig())
+    p = _write(tmp_path, tomli_w.dumps(data))
+    assert load_config(p) == AppConfig()

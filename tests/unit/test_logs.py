@@ -1,0 +1,38 @@
+"""Logging: JSON lines off a terminal, console on one, flight id on every record, secrets masked."""
+
+import io
+import json
+
+from flight_app.logs import configure_logging, get_logger, register_secret
+from pydantic import SecretStr
+
+
+class _Tty(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def test_json_lines_with_flight_id_and_secrets_masked():
+    buf = io.StringIO()
+    fid = configure_logging(stream=buf, flight_id="F-1")
+    assert fid == "F-1"
+    register_secret("sk-live-123456")
+    log = get_logger("test")
+    log.info("llm.request", api_key="sk-live-123456", url="https://x/?key=sk-live-123456", key2=SecretStr("zz"))
+    log.debug("hidden")  # below the default level
+    lines = buf.getvalue().splitlines()
+    assert len(lines) == 1
+    rec = json.loads(lines[0])
+    assert rec["flight_id"] == "F-1" and rec["event"] == "llm.request" and rec["level"] == "info"
+    assert rec["logger"] == "test" and "timestamp" in rec
+    assert "sk-live-123456" not in lines[0]
+    assert rec["api_key"] == "***" and rec["key2"] == "***"
+
+
+def test_console_on_a_terminal_and_new_flight_ids():
+    buf = _Tty()
+    a = configure_logging(stream=buf)
+    get_logger("t").warning("camera.stale", age_s=1.5)
+    assert "camera.stale" in buf.getvalue() and not buf.getvalue().lstrip().startswith("{")
+    assert a in buf.getvalue()
+    assert configure_logging(stream=io.StringIO()) != a

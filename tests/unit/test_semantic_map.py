@@ -1,0 +1,189 @@
+"""SemanticMap: majority pooling, column priority, heights, trajectory, storage, bad input."""
+
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+from flight_app.mapping import SemanticMap
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+
+def _pts(*rows):
+    return np.array(rows, dtype=np.float64)
+
+
+def _column(m: SemanticMap, n: float, e: float, priority=()):
+    i, j = int(np.floor(n / m.voxel_m)), int(np.floor(e / m.voxel_m))
+    td = m.topdown((i, i + 1), (j, j + 1), priority)
+    return int(td.label[0, 0]), float(td.height_m[0, 0]), bool(td.visited[0, 0])
+
+
+def test_majority_label_per_voxel_and_lower_id_wins_ties():
+    m = SemanticMap(voxel_m=1.0)
+    m.integrate(_pts(*[(0.5, 0.5, -0.5)] * 3, *[(0.2, 0.8, -0.1)] * 2), np.array([2, 2, 2, 1, 1]))
+    assert _column(m, 0.5, 0.5)[0] == 2
+    m.integrate(_pts(*[(0.5, 0.5, -0.5)] * 2), np.array([1, 1]))  # label 1 now has 4 hits, label 2 has 3
+    assert _column(m, 0.5, 0.5)[0] == 1
+    m.integrate(_pts((0.5, 0.5, -0.5)), np.array([2]))  # 4 : 4 -> the lower id
+    assert _column(m, 0.5, 0.5)[0] == 1
+
+
+def test_unlabelled_points_count_as_occupancy_and_height():
+    m = SemanticMap()
+    m.integrate(_pts((3.5, 3.5, -2.5), (3.5, 3.5, -7.2)), np.array([4, 0]))
+    label, height, _ = _column(m, 3.5, 3.5)
+    assert height == 8.0  # top face of the voxel 7..8 m above the origin
+    assert label == 0  # the top voxel is unlabelled
+    assert _column(m, 3.5, 3.5, priority=(4,))[0] == 4  # ...but a sub-goal label anywhere wins
+    # Unlabelled points do not vote against labels in their voxel.
+    m.integrate(_pts(*[(3.5, 3.5, -2.5)] * 5), np.zeros(5, np.int64))
+    assert _column(m, 3.5, 3.5, priority=(4,))[0] == 4
+
+
+def test_column_priority_rule():
+    m = SemanticMap()
+    # Column: road (1) at ground, building (2) on top.
+    m.integrate(_pts((0.5, 0.5, -0.5), (0.5, 0.5, -9.5)), np.array([1, 2]))
+    assert _column(m, 0.5, 0.5)[0] == 2
+    assert _column(m, 0.5, 0.5, priority=(1,))[0] == 1
+    assert _column(m, 0.5, 0.5, priority=(3,))[0] == 2
+    # Several priority labels in one column: the highest of them.
+    m.integrate(_pts((0.5, 0.5, -4.5)), np.array([3]))
+    assert _column(m, 0.5, 0.5, priority=(1, 3))[0] == 3
+
+
+def test_negative_coordinates_and_tile_boundaries():
+    m = SemanticMap(voxel_m=1.0)
+    pts = _pts((-0.5, -0.5, -1), (-32.5, 31.5, -1), (31.9, -32.1, -1), (32.0, 32.0, -1))
+    m.integrate(pts, np.array([1, 2, 3, 4]))
+    assert m.tile_count == 4
+    for (n, e, _), lab in zip(pts, [1, 2, 3, 4], strict=True):
+        assert _column(m, n, e)[0] == lab
+
+
+def test_trajectory_marks_the_segment_between_positions():
+    m = SemanticMap()
+    m.mark_visited([0.5, 0.5, -10.0])
+    m.mark_visited([0.5, 20.5, -10.0])
+    td = m.topdown((0, 1), (0, 21))
+    assert td.visited.all()
+    m.mark_visited([500.0, 500.0, -10.0])  # a jump > 100 m: a new start, not a line across the map
+    assert not m.topdown((100, 101), (100, 101)).visited.any()
+    m.mark_visited([600.5, 500.5, -10.0], connect=False)
+    assert not m.topdown((550, 551), (500, 501)).visited.any()
+    assert m.topdown((600, 601), (500, 501)).visited.all()
+
+
+def test_empty_and_nonfinite_input():
+    m = SemanticMap()
+    st0 = m.integrate(np.empty((0, 3)), np.empty(0, np.int64))
+    assert st0.points_in == 0 and m.voxel_count == 0
+    stats = m.integrate(_pts((1, 1, -1), (np.nan, 0, 0), (0, np.inf, 0), (0, 0, -np.inf)), np.array([1, 2, 3, 4]))
+    assert stats.points_dropped_nonfinite == 3 and stats.voxels_touched == 1
+    assert m.voxel_count == 1
+    stats = m.integrate(_pts((np.nan, 0, 0)), np.array([1]))
+    assert stats.points_dropped_nonfinite == 1 and m.voxel_count == 1
+
+
+@pytest.mark.parametrize(
+    ("labels", "match"),
+    [
+        (np.array([256]), "label 256 out of range"),
+        (np.array([-1]), "label -1 out of range"),
+        (np.array([1.0]), "must be integers"),
+        (np.array([True]), "must be integers"),
+        (np.array([1, 2]), "shape"),
+    ],
+)
+def test_bad_labels_raise_and_write_nothing(labels, match):
+    m = SemanticMap()
+    with pytest.raises(ValueError, match=match):
+        m.integrate(_pts((1, 1, -1)), labels)
+    assert m.voxel_count == 0
+
+
+@pytest.mark.parametrize("bad", [(1e7, 0, 0), (0, -1e7, 0), (0, 0, 2e6)])
+def test_coordinates_beyond_the_representable_range_are_rejected(bad):
+    m = SemanticMap(voxel_m=1.0)
+    with pytest.raises(ValueError, match="representable range") as exc:
+        m.integrate(_pts((1, 1, -1), bad), np.array([1, 1]))
+    assert "1e+07" in str(exc.value) or "2e+06" in str(exc.value)
+    assert m.voxel_count == 0
+    with pytest.raises(ValueError, match="representable"):
+        m.mark_visited([1e7, 0, 0])
+
+
+def test_bad_shapes_and_voxel_size():
+    with pytest.raises(ValueError, match=r"\(N, 3\)"):
+        SemanticMap().integrate(np.zeros((4, 2)), np.zeros(4, np.int64))
+    with pytest.raises(ValueError, match="voxel_m"):
+        SemanticMap(voxel_m=0.0)
+    with pytest.raises(ValueError, match="position_ned"):
+        SemanticMap().mark_visited([0, np.nan, 0])
+    with pytest.raises(ValueError, match="label id"):
+        SemanticMap(label_names={0: "nothing"})
+
+
+def test_large_frame_bounding_box_takes_the_sort_path():
+    # Points kilometres apart make the frame's box too big for the dense count: same result via sort.
+    m = SemanticMap()
+    pts = _pts((0.5, 0.5, -1), (3000.5, -4000.5, -1), (0.5, 0.5, -1))
+    stats = m.integrate(pts, np.array([1, 2, 1]))
+    assert stats.voxels_touched == 2
+    assert _column(m, 3000.5, -4000.5)[0] == 2
+
+
+def test_storage_stays_compact():
+    m = SemanticMap()
+    rng = np.random.default_rng(1)
+    n = np.repeat(np.arange(300) + 0.5, 300)
+    e = np.tile(np.arange(300) + 0.5, 300)
+    m.integrate(np.stack([n, e, -rng.uniform(0, 3, n.size)], axis=1), rng.integers(0, 4, n.size))
+    assert m.voxel_count >= 90_000
+    assert m.nbytes() / m.voxel_count < 40.0
+
+
+def _reference(batches, voxel_m):
+    """Brute force: per voxel a Counter of labels; per column the top voxel and its label."""
+    hist: dict[tuple[int, int, int], Counter] = defaultdict(Counter)
+    for pts, labels in batches:
+        for p, lab in zip(pts, labels, strict=True):
+            key = (int(np.floor(p[0] / voxel_m)), int(np.floor(p[1] / voxel_m)), int(np.floor(-p[2] / voxel_m)))
+            hist[key][int(lab)] += 0  # occupancy
+            if lab:
+                hist[key][int(lab)] += 1
+    columns: dict[tuple[int, int], tuple[int, int]] = {}
+    for (i, j, u), c in hist.items():
+        labelled = {k: v for k, v in c.items() if k and v}
+        best = min(labelled, key=lambda k: (-labelled[k], k)) if labelled else 0
+        if (i, j) not in columns or u > columns[(i, j)][0]:
+            columns[(i, j)] = (u, best)
+    return columns
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    voxel_m=st.sampled_from([0.5, 1.0, 2.0]),
+    batches=st.integers(1, 4),
+)
+def test_matches_a_brute_force_reference(seed, voxel_m, batches):
+    rng = np.random.default_rng(seed)
+    data = []
+    m = SemanticMap(voxel_m=voxel_m)
+    for _ in range(batches):
+        n = int(rng.integers(1, 300))
+        pts = rng.uniform(-70, 70, (n, 3))
+        pts[:, 2] = rng.uniform(-10, 2, n)
+        labels = rng.integers(0, 4, n)
+        m.integrate(pts, labels)
+        data.append((pts, labels))
+    ref = _reference(data, voxel_m)
+    lo = min(c for key in ref for c in key)
+    hi = max(c for key in ref for c in key) + 1
+    td = m.topdown((lo, hi), (lo, hi))
+    for (i, j), (u, label) in ref.items():
+        assert td.label[i - lo, j - lo] == label
+        assert td.height_m[i - lo, j - lo] == pytest.approx((u + 1) * voxel_m)
+    assert int(np.count_nonzero(~np.isnan(td.height_m))) == len(ref)
