@@ -1,0 +1,1 @@
+"""The safety layer: action vocabulary, geofence, gate, failsafe monitor, pre-flight checks."""

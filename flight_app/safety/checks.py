@@ -1,0 +1,324 @@
+"""The pre-take-off safety check: one PASS / WARN / FAIL item per thing that must be right.
+
+``run_checks`` reads the vehicle (through the Vehicle protocol) and the configuration and evaluates
+each item; only FAIL blocks a flight. ``profile_changes`` / ``apply_profile`` write the approved PX4
+parameter profile and the PX4 fence the app expects (``--apply-profile``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Literal
+from urllib.parse import urlsplit
+
+from flight_app.config import AppConfig
+from flight_app.geo import latlon_to_ne, point_in_polygon, point_segment_distance
+from flight_app.safety.geofence import AppFence, FenceError
+from flight_app.vehicle.base import FenceCircle, Px4Fence, Vehicle, VehicleError
+from flight_app.vehicle.state import VehicleState
+
+Status = Literal["PASS", "WARN", "FAIL"]
+
+
+@dataclass(frozen=True)
+class CheckItem:
+    name: str
+    status: Status
+    detail: str
+
+
+@dataclass
+class CheckReport:
+    items: list[CheckItem]
+
+    @property
+    def passed(self) -> bool:
+        return all(i.status != "FAIL" for i in self.items)
+
+    def as_dict(self) -> dict[str, object]:
+        return {"passed": self.passed, "items": [asdict(i) for i in self.items]}
+
+    def lines(self) -> list[str]:
+        width = max((len(i.name) for i in self.items), default=10)
+        out = [f"{i.status:<4}  {i.name:<{width}}  {i.detail}" for i in self.items]
+        fails = sum(i.status == "FAIL" for i in self.items)
+        warns = sum(i.status == "WARN" for i in self.items)
+        out.append(f"{'PASS' if not fails else 'FAIL'}: {fails} failed, {warns} warnings, {len(self.items)} items")
+        return out
+
+
+def app_fence(config: AppConfig, state: VehicleState) -> AppFence:
+    home = state.home_ned_m or (0.0, 0.0, 0.0)
+    latlon = state.home_latlon_alt[:2] if state.home_latlon_alt else None
+    return AppFence.from_config(config.safety.geofence, home, latlon)
+
+
+def expected_px4_fence(config: AppConfig, fence: AppFence, home_latlon: tuple[float, float]) -> Px4Fence:
+    """The inclusion fence the app uploads to PX4: a circle around home reaching ``px4_fence_margin_m``
+    beyond the farthest point of the app fence."""
+    radius = round(fence.max_extent_m() + config.safety.geofence.px4_fence_margin_m, 1)
+    return Px4Fence(circles=(FenceCircle(home_latlon[0], home_latlon[1], radius),))
+
+
+def _clearance_in_px4_fence(p_ne: tuple[float, float], px4: Px4Fence, home: tuple[float, float]) -> float:
+    """Distance from a local point to the edge of PX4's inclusion fence (negative outside); inf when
+    PX4 has no inclusion fence."""
+    best = -math.inf if (px4.polygons or px4.circles) else math.inf
+    for c in px4.circles:
+        cn, ce = latlon_to_ne(c.lat_deg, c.lon_deg, *home)
+        best = max(best, c.radius_m - math.hypot(p_ne[0] - cn, p_ne[1] - ce))
+    for poly in px4.polygons:
+        pts = [latlon_to_ne(lat, lon, *home) for lat, lon in poly]
+        d = min(point_segment_distance(p_ne, pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts)))
+        best = max(best, d if point_in_polygon(p_ne, pts) else -d)
+    return best
+
+
+async def _param_items(config: AppConfig, vehicle: Vehicle) -> tuple[list[CheckItem], dict[str, int | float]]:
+    items: list[CheckItem] = []
+    values: dict[str, int | float] = {}
+    tol = config.px4_profile.float_tolerance
+    for name, want in config.px4_profile.params.items():
+        kind: type[int] | type[float] = int if isinstance(want, int) else float
+        try:
+            have = await vehicle.get_param(name, kind)
+        except VehicleError as exc:
+            items.append(CheckItem(f"param {name}", "FAIL", f"cannot read ({exc})"))
+            continue
+        values[name] = have
+        same = have == want if kind is int else abs(float(have) - float(want)) <= tol * max(1.0, abs(float(want)))
+        items.append(
+            CheckItem(
+                f"param {name}",
+                "PASS" if same else "FAIL",
+                f"{have} (approved {want})" if same else f"{have}, approved profile says {want}",
+            )
+        )
+    return items, values
+
+
+async def _endpoint_item(name: str, url: str, timeout_s: float = 2.0) -> CheckItem:
+    parts = urlsplit(url)
+    host = parts.hostname or ""
+    port = parts.port or (443 if parts.scheme == "https" else 80)
+    try:
+        _, writer = await asyncio.wait_for(asyncio.open_connection(host, port), timeout_s)
+    except (OSError, asyncio.TimeoutError) as exc:
+        return CheckItem(name, "FAIL", f"{host}:{port} not reachable ({exc.__class__.__name__})")
+    writer.close()
+    return CheckItem(name, "PASS", f"{host}:{port} accepts connections")
+
+
+def _disk_item(config: AppConfig) -> CheckItem:
+    if not config.recorder.enabled:
+        return CheckItem("disk space", "WARN", "recorder disabled: this flight will not be recorded")
+    path = Path(config.recorder.directory).resolve()
+    probe = path
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    free_mb = shutil.disk_usage(probe).free / 1e6
+    need = config.recorder.min_free_disk_mb
+    status: Status = "PASS" if free_mb >= need else "FAIL"
+    return CheckItem("disk space", status, f"{free_mb:,.0f} MB free at {probe} (need {need:,} MB)")
+
+
+async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: str | None = None) -> CheckReport:
+    """Evaluate every item. ``vehicle`` is None when the link could not be made (``connect_error``)."""
+    items = [CheckItem("config", "PASS", "valid")]
+    if vehicle is None:
+        items.append(CheckItem("vehicle link", "FAIL", connect_error or "not connected"))
+        items.append(_disk_item(config))
+        return CheckReport(items)
+    state = await settled_state(vehicle)
+    items.append(CheckItem("vehicle link", "PASS", f"PX4 on {config.vehicle.url}"))
+    health = [
+        ("local position", state.local_position_ok),
+        ("global position", state.global_position_ok),
+        ("home position", state.home_position_ok),
+        ("armable", state.armable),
+    ]
+    bad = [name for name, ok in health if not ok]
+    items.append(CheckItem("health", "FAIL" if bad else "PASS", "not ok: " + ", ".join(bad) if bad else "all ok"))
+    fs = config.failsafe
+    gps_ok = state.gps_fix_type >= 3 and state.gps_satellites >= fs.gps_min_satellites
+    items.append(
+        CheckItem(
+            "gps",
+            "PASS" if gps_ok else "FAIL",
+            f"fix type {state.gps_fix_type}, {state.gps_satellites} satellites (need 3-D, >= {fs.gps_min_satellites})",
+        )
+    )
+    if state.battery_pct is None:
+        items.append(CheckItem("battery", "FAIL", "no battery telemetry"))
+    else:
+        status: Status = "PASS"
+        if state.battery_pct <= fs.battery_return_pct:
+            status = "FAIL"
+        elif state.battery_pct < fs.battery_return_pct + 30:
+            status = "WARN"
+        items.append(CheckItem("battery", status, f"{state.battery_pct:.0f} % (return at {fs.battery_return_pct:g} %)"))
+    landed = state.on_ground and not state.armed
+    items.append(
+        CheckItem(
+            "landed and disarmed",
+            "PASS" if landed else "FAIL",
+            f"landed state {state.landed_state}, {'armed' if state.armed else 'disarmed'}",
+        )
+    )
+    param_items, params = await _param_items(config, vehicle)
+    items += param_items
+    items += await _fence_items(config, vehicle, state, params)
+    items.append(_disk_item(config))
+    items += await _payload_items(config)
+    return CheckReport(items)
+
+
+async def settled_state(vehicle: Vehicle, timeout_s: float = 5.0) -> VehicleState:
+    """Wait (briefly) until the slow streams (health, GPS, battery, home) have arrived."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while loop.time() < deadline:
+        s = vehicle.state()
+        if all(math.isfinite(t) for t in (s.health_t_s, s.gps_t_s, s.battery_t_s)) and s.home_ned_m is not None:
+            return s
+        await asyncio.sleep(0.1)
+    return vehicle.state()
+
+
+async def _fence_items(
+    config: AppConfig, vehicle: Vehicle, state: VehicleState, params: dict[str, int | float]
+) -> list[CheckItem]:
+    items: list[CheckItem] = []
+    gf = config.safety.geofence
+    if state.home_latlon_alt is None or state.home_ned_m is None:
+        return [CheckItem("geofence", "FAIL", "home position unknown: cannot check the fences")]
+    try:
+        fence = app_fence(config, state)
+    except FenceError as exc:
+        return [CheckItem("app geofence", "FAIL", str(exc))]
+    items.append(CheckItem("app geofence", "PASS", f"home inside; reaches {fence.max_extent_m():.0f} m from home"))
+    home_ll = state.home_latlon_alt[:2]
+    expected = expected_px4_fence(config, fence, home_ll)
+    try:
+        on_vehicle = await vehicle.download_geofence()
+    except VehicleError as exc:
+        return [*items, CheckItem("px4 geofence", "FAIL", str(exc))]
+    same = on_vehicle.same_as(expected)
+    items.append(
+        CheckItem(
+            "px4 geofence",
+            "PASS" if same else "FAIL",
+            "uploaded and read back identical"
+            if same
+            else f"vehicle has {len(on_vehicle.polygons)} polygons / {len(on_vehicle.circles)} circles, not the "
+            "app's fence: run `flight-app safety-check --apply-profile`",
+        )
+    )
+    home_ne = (state.home_ned_m[0], state.home_ned_m[1])
+    # Everything below is checked on what the vehicle really holds.
+    worst = min(
+        _clearance_in_px4_fence((p[0] - home_ne[0], p[1] - home_ne[1]), on_vehicle, home_ll)
+        for p in fence.boundary_samples()
+    )
+    home_clear = _clearance_in_px4_fence((0.0, 0.0), on_vehicle, home_ll)
+    cylinder = float(params.get("GF_MAX_HOR_DIST", 0.0))
+    if cylinder > 0:
+        worst = min(worst, cylinder - fence.max_extent_m())
+    margin = gf.px4_fence_margin_m
+    if math.isinf(worst):
+        items.append(CheckItem("app fence inside PX4 fence", "FAIL", "PX4 has no horizontal fence at all"))
+    else:
+        ok = worst >= margin - 0.05 and home_clear > 0
+        detail = (
+            f"closest approach {worst:.1f} m (need >= {margin:g} m); home {'inside' if home_clear > 0 else 'OUTSIDE'}"
+        )
+        items.append(CheckItem("app fence inside PX4 fence", "PASS" if ok else "FAIL", detail))
+    vertical = float(params.get("GF_MAX_VER_DIST", 0.0))
+    v_ok = vertical <= 0 or vertical >= gf.ceiling_m + min(margin, 10.0)
+    items.append(
+        CheckItem(
+            "ceiling inside PX4 fence",
+            "PASS" if v_ok and vertical > 0 else ("WARN" if v_ok else "FAIL"),
+            f"app ceiling {gf.ceiling_m:g} m, GF_MAX_VER_DIST {vertical:g} m"
+            + (" (PX4 vertical fence off)" if vertical <= 0 else ""),
+        )
+    )
+    rtl = params.get("RTL_RETURN_ALT")
+    if rtl is not None:
+        items.append(
+            CheckItem(
+                "return altitude",
+                "PASS" if float(rtl) <= gf.ceiling_m else "WARN",
+                f"RTL_RETURN_ALT {rtl} m vs app ceiling {gf.ceiling_m:g} m",
+            )
+        )
+    return items
+
+
+def _file_items(config: AppConfig) -> list[CheckItem]:
+    """Camera and model files (local file checks)."""
+    items: list[CheckItem] = []
+    cam = config.camera.source
+    if cam == "sim":
+        items.append(CheckItem("camera", "PASS", "simulated camera"))
+    elif cam == "playback":
+        path = config.camera.playback_file
+        exists = path is not None and Path(path).is_file()
+        items.append(CheckItem("camera", "PASS" if exists else "FAIL", f"recording {path}"))
+    else:
+        items.append(CheckItem("camera", "WARN", "RealSense live check not available in this build yet"))
+    if config.perception.backend == "onnx":
+        manifest = Path(config.perception.manifest)
+        items.append(CheckItem("models", "PASS" if manifest.is_file() else "FAIL", f"manifest {manifest}"))
+    elif config.perception.backend == "ground_truth":
+        items.append(CheckItem("models", "PASS", "ground-truth perception (simulator)"))
+    return items
+
+
+async def _payload_items(config: AppConfig) -> list[CheckItem]:
+    """Camera, models, ground station and LLM endpoint, when the config uses them."""
+    items = _file_items(config)
+    if config.perception.backend == "remote" and config.perception.remote_url:
+        items.append(await _endpoint_item("ground station", config.perception.remote_url))
+    if config.planner.kind == "llm":
+        items.append(await _endpoint_item("llm endpoint", config.planner.llm.base_url))
+    else:
+        items.append(CheckItem("llm endpoint", "WARN", f"planner '{config.planner.kind}' uses no LLM"))
+    return items
+
+
+async def profile_changes(config: AppConfig, vehicle: Vehicle) -> list[tuple[str, int | float | None, int | float]]:
+    """(name, current value or None if unreadable, approved value) for every parameter that differs."""
+    out: list[tuple[str, int | float | None, int | float]] = []
+    tol = config.px4_profile.float_tolerance
+    for name, want in config.px4_profile.params.items():
+        kind: type[int] | type[float] = int if isinstance(want, int) else float
+        try:
+            have: int | float | None = await vehicle.get_param(name, kind)
+        except VehicleError:
+            have = None
+        if have is None or (
+            have != want if kind is int else abs(float(have) - float(want)) > tol * max(1.0, abs(float(want)))
+        ):
+            out.append((name, have, want))
+    return out
+
+
+async def apply_profile(config: AppConfig, vehicle: Vehicle) -> list[str]:
+    """Write the approved parameters and upload the app's PX4 fence; returns what was done."""
+    done: list[str] = []
+    for name, _, want in await profile_changes(config, vehicle):
+        result = await vehicle.set_param(name, want)
+        done.append(str(result))
+    state = await settled_state(vehicle)
+    if state.home_latlon_alt is None:
+        done.append("geofence: home position unknown, not uploaded")
+        return done
+    fence = app_fence(config, state)
+    result = await vehicle.upload_geofence(expected_px4_fence(config, fence, state.home_latlon_alt[:2]))
+    done.append(str(result))
+    return done

@@ -1,0 +1,242 @@
+"""The safety gate (pure): a body-relative action + a fresh vehicle state -> an approved plan or a
+rejection with its reason. Nothing is clamped: an action that does not fit is refused whole.
+
+Only this module can create :class:`ApprovedSetpoint`, the one setpoint type the vehicle adapter
+accepts, so no code path reaches the autopilot around the gate. An approved move becomes a
+:class:`SetpointRamp` that walks the straight segment at no more than the configured horizontal,
+vertical and yaw rates; every point of it was checked with the segment.
+
+Checks, in order: telemetry fresh (position and attitude), vehicle flying in offboard (for motion),
+value within the configured limit, target inside the altitude band (or closer to it when outside),
+the whole segment inside the fence shrunk by ``margin + v^2 / 2a + position uncertainty`` (a segment
+that starts closer to the boundary than that may only move inwards), step length.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from flight_app.config import AppConfig
+from flight_app.safety.actions import MOVES, TURNS, VERTICAL, Action
+from flight_app.safety.geofence import AppFence
+from flight_app.vehicle.state import VehicleState
+
+_TOKEN = object()
+
+
+class ApprovedSetpoint:
+    """A local NED position + yaw setpoint that passed the gate. Construct only through the gate."""
+
+    __slots__ = ("down_m", "east_m", "north_m", "yaw_deg")
+
+    def __init__(self, token: object, north_m: float, east_m: float, down_m: float, yaw_deg: float) -> None:
+        if token is not _TOKEN:
+            raise TypeError("ApprovedSetpoint is created only by the safety gate")
+        values = (north_m, east_m, down_m, yaw_deg)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"non-finite setpoint {values}")
+        self.north_m, self.east_m, self.down_m = float(north_m), float(east_m), float(down_m)
+        self.yaw_deg = float(yaw_deg) % 360.0
+
+    def __setattr__(self, name: str, value: object) -> None:
+        if hasattr(self, "yaw_deg"):
+            raise AttributeError("ApprovedSetpoint is immutable")
+        object.__setattr__(self, name, value)
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        return (self.north_m, self.east_m, self.down_m)
+
+    def __repr__(self) -> str:
+        return (
+            f"ApprovedSetpoint(n={self.north_m:.2f}, e={self.east_m:.2f}, d={self.down_m:.2f}, yaw={self.yaw_deg:.1f})"
+        )
+
+
+@dataclass(frozen=True)
+class GateLimits:
+    """Everything the gate enforces, in SI units."""
+
+    max_step_m: float
+    max_vertical_step_m: float
+    max_turn_deg: float
+    max_horizontal_speed_mps: float
+    max_vertical_speed_mps: float
+    max_yaw_rate_deg_s: float
+    fence_margin_m: float
+    telemetry_max_age_s: float
+    tracking_tolerance_m: float
+
+    @classmethod
+    def from_config(cls, config: AppConfig) -> GateLimits:
+        lim = config.safety.limits
+        stopping = lim.max_horizontal_speed_mps**2 / (2.0 * lim.braking_accel_mps2)
+        return cls(
+            max_step_m=lim.max_step_m,
+            max_vertical_step_m=lim.max_vertical_step_m,
+            max_turn_deg=lim.max_turn_deg,
+            max_horizontal_speed_mps=lim.max_horizontal_speed_mps,
+            max_vertical_speed_mps=lim.max_vertical_speed_mps,
+            max_yaw_rate_deg_s=lim.max_yaw_rate_deg_s,
+            fence_margin_m=config.safety.geofence.margin_m + stopping + lim.position_uncertainty_m,
+            telemetry_max_age_s=config.vehicle.telemetry_max_age_s,
+            tracking_tolerance_m=config.failsafe.tracking_error_m,
+        )
+
+
+@dataclass(frozen=True)
+class SetpointRamp:
+    """Straight-line interpolation from ``start`` to ``target`` over ``duration_s`` (chosen so that no
+    speed or yaw-rate limit is exceeded), starting at ``t0_s``."""
+
+    start: tuple[float, float, float, float]  # n, e, d, yaw_deg
+    target: tuple[float, float, float, float]  # yaw unwrapped: start yaw + the signed turn
+    t0_s: float
+    duration_s: float
+    token: object = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.token is not _TOKEN:
+            raise TypeError("SetpointRamp is created only by the safety gate")
+
+    def at(self, now_s: float) -> ApprovedSetpoint:
+        s = 1.0 if self.duration_s <= 0 else min(1.0, max(0.0, (now_s - self.t0_s) / self.duration_s))
+        return ApprovedSetpoint(_TOKEN, *(a + s * (b - a) for a, b in zip(self.start, self.target, strict=True)))
+
+    def done(self, now_s: float) -> bool:
+        return now_s >= self.t0_s + self.duration_s
+
+    @property
+    def final(self) -> ApprovedSetpoint:
+        return ApprovedSetpoint(_TOKEN, *self.target)
+
+
+@dataclass(frozen=True)
+class GateDecision:
+    """The gate's answer. ``kind``: "setpoints" (follow ``ramp``), "land", "return", or "rejected"."""
+
+    action: Action
+    kind: Literal["setpoints", "land", "return", "rejected"]
+    reason: str
+    ramp: SetpointRamp | None = None
+
+    @property
+    def approved(self) -> bool:
+        return self.kind != "rejected"
+
+
+class SafetyGate:
+    def __init__(self, limits: GateLimits, fence: AppFence) -> None:
+        self.limits = limits
+        self.fence = fence
+
+    # ---------------------------------------------------------------- helpers
+    def _fresh(self, state: VehicleState, now_s: float) -> str | None:
+        if not state.connected:
+            return "vehicle link lost"
+        for stream in ("position", "attitude"):
+            age = state.age_s(now_s, stream)
+            if age > self.limits.telemetry_max_age_s:
+                shown = "never received" if math.isinf(age) else f"{age:.2f} s old"
+                return f"telemetry stale: {stream} {shown} (limit {self.limits.telemetry_max_age_s:g} s)"
+        if state.position_ned_m is None or state.yaw_deg is None:
+            return "telemetry incomplete: no position or attitude"
+        return None
+
+    def _base(
+        self, state: VehicleState, base: tuple[float, float, float, float] | None
+    ) -> tuple[float, float, float, float]:
+        """Where a relative action starts: the current hold target when the vehicle is on it, else
+        the measured pose (so errors do not accumulate, and a lost target is not chained from)."""
+        assert state.position_ned_m is not None and state.yaw_deg is not None
+        n, e, d = state.position_ned_m
+        if base is not None and math.dist(base[:3], (n, e, d)) <= self.limits.tracking_tolerance_m:
+            return base
+        return (n, e, d, state.yaw_deg)
+
+    def hold(self, state: VehicleState, base: tuple[float, float, float, float] | None = None) -> ApprovedSetpoint:
+        """A hold setpoint at ``base`` (when the vehicle is on it) or the measured pose. Holding is
+        always allowed: it is what every failsafe falls back to. Needs a position."""
+        if state.position_ned_m is None or state.yaw_deg is None:
+            raise ValueError("cannot hold without a position and attitude")
+        return ApprovedSetpoint(_TOKEN, *self._base(state, base))
+
+    # ---------------------------------------------------------------- the gate
+    def evaluate(
+        self,
+        action: Action,
+        state: VehicleState,
+        now_s: float,
+        base: tuple[float, float, float, float] | None = None,
+    ) -> GateDecision:
+        if action.kind == "land":
+            return GateDecision(action, "land", "land is always allowed")
+        if action.kind == "return":
+            return GateDecision(action, "return", "return to launch is always allowed")
+        stale = self._fresh(state, now_s)
+        if stale is not None:
+            return GateDecision(action, "rejected", stale)
+        start = self._base(state, base)
+        if action.kind == "hover":
+            return GateDecision(action, "setpoints", "hover", SetpointRamp(start, start, now_s, 0.0, _TOKEN))
+        if not state.armed or not state.in_air:
+            return GateDecision(action, "rejected", "vehicle is not flying")
+        if state.flight_mode != "OFFBOARD":
+            return GateDecision(action, "rejected", f"vehicle is in {state.flight_mode}, not OFFBOARD")
+        value = float(action.value or 0.0)
+        lim = self.limits
+        n, e, d, yaw = start
+        if action.kind in TURNS:
+            if value > lim.max_turn_deg:
+                return GateDecision(action, "rejected", f"{action} deg exceeds max_turn_deg {lim.max_turn_deg:g}")
+            target = (n, e, d, yaw + (value if action.kind == "turn_right" else -value))
+            return GateDecision(
+                action, "setpoints", "turn", SetpointRamp(start, target, now_s, value / lim.max_yaw_rate_deg_s, _TOKEN)
+            )
+        if action.kind in VERTICAL:
+            if value > lim.max_vertical_step_m:
+                return GateDecision(
+                    action, "rejected", f"{action} m exceeds max_vertical_step_m {lim.max_vertical_step_m:g}"
+                )
+            new_d = d - value if action.kind == "up" else d + value
+            before, after = self.fence.altitude_violation_m(d), self.fence.altitude_violation_m(new_d)
+            if after > 0 and after >= before:
+                alt = self.fence.altitude_m(new_d)
+                return GateDecision(
+                    action,
+                    "rejected",
+                    f"{action} m would reach {alt:.1f} m, outside the altitude band "
+                    f"{self.fence.floor_m:g}..{self.fence.ceiling_m:g} m above home",
+                )
+            target = (n, e, new_d, yaw)
+            return GateDecision(
+                action,
+                "setpoints",
+                "vertical move",
+                SetpointRamp(start, target, now_s, value / lim.max_vertical_speed_mps, _TOKEN),
+            )
+        assert action.kind in MOVES
+        if value > lim.max_step_m:
+            return GateDecision(action, "rejected", f"{action} m exceeds max_step_m {lim.max_step_m:g}")
+        if self.fence.altitude_violation_m(d) > 0:
+            return GateDecision(action, "rejected", "outside the altitude band: only up / down moves are allowed")
+        heading = {"forward": 0.0, "right": 90.0, "back": 180.0, "left": 270.0}[action.kind]
+        rad = math.radians(yaw + heading)
+        target = (n + value * math.cos(rad), e + value * math.sin(rad), d, yaw)
+        start_clear = self.fence.point_clearance((n, e))
+        if start_clear < 0:
+            return GateDecision(action, "rejected", f"vehicle is {-start_clear:.1f} m outside the geofence")
+        target_clear = self.fence.point_clearance(target[:2])
+        seg_clear = self.fence.segment_clearance((n, e), target[:2])
+        required = min(lim.fence_margin_m, start_clear)
+        if target_clear < lim.fence_margin_m or seg_clear < required:
+            return GateDecision(
+                action,
+                "rejected",
+                f"{action} m would come within {max(0.0, min(target_clear, seg_clear)):.1f} m of the geofence "
+                f"(margin {lim.fence_margin_m:.1f} m = stopping distance + uncertainty + margin)",
+            )
+        duration = value / lim.max_horizontal_speed_mps
+        return GateDecision(action, "setpoints", "move", SetpointRamp(start, target, now_s, duration, _TOKEN))

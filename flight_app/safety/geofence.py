@@ -1,0 +1,119 @@
+"""The app's own geofence (pure): a polygon and / or a circle around home, plus an altitude band.
+
+The app fence is what keeps the vehicle inside: PX4's fence acts only after a breach and overshoots
+(FACTS 2), so the app's fence must lie inside PX4's with a margin, and every approved straight
+segment must stay inside the app fence shrunk by the stopping distance plus position uncertainty.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from flight_app.config import GeofenceConfig
+from flight_app.geo import (
+    Point,
+    latlon_to_ne,
+    point_in_polygon,
+    point_segment_distance,
+    polygon_is_simple,
+    segment_clearance_in_polygon,
+)
+
+
+class FenceError(ValueError):
+    """A fence that cannot be used (e.g. a self-intersecting polygon, home outside)."""
+
+
+@dataclass(frozen=True)
+class AppFence:
+    """Horizontal region = polygon (if any) intersected with the circle of ``max_distance_m`` around
+    home; vertical band = ``floor_m`` .. ``ceiling_m`` above home. Local NED metres."""
+
+    home_ned_m: tuple[float, float, float]
+    max_distance_m: float
+    floor_m: float
+    ceiling_m: float
+    polygon_ne: tuple[Point, ...] | None = None
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: GeofenceConfig,
+        home_ned_m: tuple[float, float, float],
+        home_latlon: tuple[float, float] | None = None,
+    ) -> AppFence:
+        poly: tuple[Point, ...] | None = None
+        if cfg.polygon_ned_m is not None:
+            poly = tuple((float(n), float(e)) for n, e in cfg.polygon_ned_m)
+        elif cfg.polygon_latlon_deg is not None:
+            if home_latlon is None:
+                raise FenceError("polygon_latlon_deg needs the home position, which is not known yet")
+            hn, he = home_ned_m[0], home_ned_m[1]
+            poly = tuple(
+                (hn + dn, he + de)
+                for dn, de in (
+                    latlon_to_ne(lat, lon, home_latlon[0], home_latlon[1]) for lat, lon in cfg.polygon_latlon_deg
+                )
+            )
+        fence = cls(home_ned_m, cfg.max_distance_from_home_m, cfg.floor_m, cfg.ceiling_m, poly)
+        if poly is not None and not polygon_is_simple(poly):
+            raise FenceError("the geofence polygon crosses itself")
+        if fence.point_clearance((home_ned_m[0], home_ned_m[1])) <= 0:
+            raise FenceError("home is not inside the app geofence")
+        return fence
+
+    def _circle_clearance(self, p: Point) -> float:
+        return self.max_distance_m - math.hypot(p[0] - self.home_ned_m[0], p[1] - self.home_ned_m[1])
+
+    def point_clearance(self, p: Point) -> float:
+        """Distance from ``p`` to the fence boundary, negative when outside."""
+        c = self._circle_clearance(p)
+        if self.polygon_ne is not None:
+            pc = segment_clearance_in_polygon(p, p, self.polygon_ne)
+            if pc < 0:
+                # Outside the polygon: report how far (negative) for the breach message.
+                k = len(self.polygon_ne)
+                pc = -min(point_segment_distance(p, self.polygon_ne[i], self.polygon_ne[(i + 1) % k]) for i in range(k))
+            c = min(c, pc)
+        return c
+
+    def segment_clearance(self, a: Point, b: Point) -> float:
+        """Least distance from the segment to the boundary when it lies wholly inside, else negative."""
+        # The circle is convex: a segment's farthest point from the centre is an end point.
+        c = min(self._circle_clearance(a), self._circle_clearance(b))
+        if self.polygon_ne is not None:
+            c = min(c, segment_clearance_in_polygon(a, b, self.polygon_ne))
+        return c
+
+    def altitude_m(self, down_m: float) -> float:
+        return self.home_ned_m[2] - down_m
+
+    def altitude_violation_m(self, down_m: float) -> float:
+        """How far outside the altitude band (0 inside)."""
+        alt = self.altitude_m(down_m)
+        return max(0.0, self.floor_m - alt, alt - self.ceiling_m)
+
+    def boundary_samples(self, step_deg: float = 2.0) -> list[Point]:
+        """Points on the boundary of the horizontal region (for comparing with PX4's fence)."""
+        hn, he = self.home_ned_m[0], self.home_ned_m[1]
+        circle = [
+            (hn + self.max_distance_m * math.cos(math.radians(a)), he + self.max_distance_m * math.sin(math.radians(a)))
+            for a in _frange(0.0, 360.0, step_deg)
+        ]
+        if self.polygon_ne is None:
+            return circle
+        inside_circle = [p for p in self.polygon_ne if self._circle_clearance(p) >= 0]
+        on_circle_in_poly = [p for p in circle if point_in_polygon(p, self.polygon_ne)]
+        return inside_circle + on_circle_in_poly
+
+    def max_extent_m(self) -> float:
+        """The farthest the region reaches from home."""
+        hn, he = self.home_ned_m[0], self.home_ned_m[1]
+        return max(math.hypot(p[0] - hn, p[1] - he) for p in self.boundary_samples())
+
+
+def _frange(start: float, stop: float, step: float) -> Sequence[float]:
+    n = math.ceil((stop - start) / step)
+    return [start + k * step for k in range(n)]

@@ -1,0 +1,196 @@
+"""The failsafe policy (pure): from the vehicle state and the app's own health, what must happen now.
+
+Each rule is a configured action with a deadline. The monitor only decides; the flight runner acts.
+Severity, highest first: ``observe`` (send nothing: the link is gone or someone else flies the
+vehicle, so PX4 and the pilot are in charge; latched until an operator re-authorizes) > ``land`` >
+``return`` > ``hover``. ``hover`` decisions clear when their cause clears; the others end the mission.
+
+| cause | action |
+|---|---|
+| vehicle link lost | observe (PX4's own data-link failsafe acts; never resume automatically) |
+| mode changed away from OFFBOARD by someone else (pilot RC switch, PX4 failsafe) | observe, latched |
+| telemetry stale > telemetry_max_age_s | hover; land after telemetry_stale_land_after_s |
+| battery <= battery_land_pct / battery_return_pct | land / return |
+| GPS fix < 3-D or satellites < gps_min_satellites | gps_degraded_action |
+| camera stale > camera_stale_s (when a camera is used) | hover; land after camera_stale_land_after_s |
+| planner failure / timeout / invalid answer | planner_failure_action; escalate after N or T |
+| position outside the app geofence | geofence_breach_action (the runner hovers first) |
+| a move makes no progress or loses its track | hover |
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from flight_app.config import FailsafeConfig
+from flight_app.safety.geofence import AppFence
+from flight_app.vehicle.state import VehicleState
+
+FailsafeAction = Literal["hover", "return", "land", "observe"]
+_SEVERITY = {"hover": 1, "return": 2, "land": 3, "observe": 4}
+
+
+@dataclass(frozen=True)
+class Failsafe:
+    action: FailsafeAction
+    cause: str  # a stable key: link_lost, pilot_override, telemetry_stale, battery, gps, camera, planner, ...
+    reason: str  # for people
+
+    @property
+    def ends_mission(self) -> bool:
+        return self.action != "hover"
+
+
+@dataclass(frozen=True)
+class MoveProgress:
+    """What the runner is flying right now: when it started, how long it should take, and the
+    straight track from ``start_ned_m`` to ``target_ned_m``. Lagging behind along the track is normal
+    (the autopilot accelerates); leaving the track sideways is a tracking error."""
+
+    started_s: float
+    expected_duration_s: float
+    start_ned_m: tuple[float, float, float]
+    target_ned_m: tuple[float, float, float]
+
+    def off_track_m(self, p: tuple[float, float, float]) -> float:
+        a, b = self.start_ned_m, self.target_ned_m
+        ab = [b[k] - a[k] for k in range(3)]
+        length2 = sum(c * c for c in ab)
+        t = 0.0 if length2 == 0 else max(0.0, min(1.0, sum((p[k] - a[k]) * ab[k] for k in range(3)) / length2))
+        return math.dist(p, [a[k] + t * ab[k] for k in range(3)])
+
+
+class Monitor:
+    def __init__(
+        self, cfg: FailsafeConfig, fence: AppFence, telemetry_max_age_s: float, *, camera_required: bool = False
+    ) -> None:
+        self.cfg = cfg
+        self.fence = fence
+        self.telemetry_max_age_s = telemetry_max_age_s
+        self.camera_required = camera_required
+        self._planner_failures = 0
+        self._planner_failing_since: float | None = None
+        self._last_frame_s: float | None = None
+        self._stale_since: dict[str, float] = {}
+        self._latched: Failsafe | None = None
+
+    # ------------------------------------------------------------------ inputs
+    def planner_failed(self, now_s: float) -> None:
+        self._planner_failures += 1
+        if self._planner_failing_since is None:
+            self._planner_failing_since = now_s
+
+    def planner_ok(self) -> None:
+        self._planner_failures = 0
+        self._planner_failing_since = None
+
+    def camera_frame(self, now_s: float) -> None:
+        self._last_frame_s = now_s
+
+    def start(self, now_s: float) -> None:
+        """Start the clocks (camera, planner) at the start of autonomous flight."""
+        self._last_frame_s = self._last_frame_s or now_s
+
+    def reauthorize(self) -> None:
+        """An operator takes responsibility again after a latched ``observe``."""
+        self._latched = None
+
+    @property
+    def latched(self) -> Failsafe | None:
+        return self._latched
+
+    # ------------------------------------------------------------------ the policy
+    def evaluate(
+        self,
+        now_s: float,
+        state: VehicleState,
+        *,
+        expecting_offboard: bool,
+        move: MoveProgress | None = None,
+    ) -> Failsafe | None:
+        """The most severe failsafe that applies now, or None."""
+        if self._latched is not None:
+            return self._latched
+        found = [f for f in self._rules(now_s, state, expecting_offboard, move) if f is not None]
+        if not found:
+            return None
+        worst = max(found, key=lambda f: _SEVERITY[f.action])
+        if worst.action == "observe":
+            self._latched = worst
+        return worst
+
+    def _rules(
+        self, now: float, s: VehicleState, expecting_offboard: bool, move: MoveProgress | None
+    ) -> list[Failsafe | None]:
+        cfg = self.cfg
+        out: list[Failsafe | None] = []
+        if not s.connected:
+            out.append(Failsafe("observe", "link_lost", "vehicle link lost: PX4's own failsafe is in charge"))
+        if expecting_offboard and s.flight_mode != "OFFBOARD" and s.age_s(now, "mode") < 2.0:
+            out.append(
+                Failsafe(
+                    "observe",
+                    "pilot_override",
+                    f"vehicle left OFFBOARD (now {s.flight_mode}): pilot or PX4 failsafe in control; "
+                    "sending nothing until re-authorized",
+                )
+            )
+        out.append(
+            self._stale(
+                "telemetry", now, s.age_s(now, "position"), self.telemetry_max_age_s, cfg.telemetry_stale_land_after_s
+            )
+        )
+        if s.battery_pct is not None and s.age_s(now, "battery") < 10.0:
+            if s.battery_pct <= cfg.battery_land_pct:
+                out.append(Failsafe("land", "battery", f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %"))
+            elif s.battery_pct <= cfg.battery_return_pct:
+                out.append(
+                    Failsafe("return", "battery", f"battery {s.battery_pct:.0f} % <= {cfg.battery_return_pct:g} %")
+                )
+        gps_age = s.age_s(now, "gps")
+        if gps_age > 5.0 or s.gps_fix_type < 3 or s.gps_satellites < cfg.gps_min_satellites:
+            shown = "no GPS data" if math.isinf(gps_age) else f"fix {s.gps_fix_type}, {s.gps_satellites} satellites"
+            out.append(Failsafe(cfg.gps_degraded_action, "gps", f"GPS degraded ({shown})"))
+        if self.camera_required and self._last_frame_s is not None:
+            out.append(
+                self._stale("camera", now, now - self._last_frame_s, cfg.camera_stale_s, cfg.camera_stale_land_after_s)
+            )
+        if self._planner_failing_since is not None:
+            failing_for = now - self._planner_failing_since
+            if self._planner_failures >= cfg.planner_escalate_after_n or failing_for >= cfg.planner_escalate_after_s:
+                out.append(
+                    Failsafe(
+                        cfg.planner_escalate_action,
+                        "planner",
+                        f"planner failed {self._planner_failures} times over {failing_for:.0f} s",
+                    )
+                )
+            else:
+                out.append(Failsafe(cfg.planner_failure_action, "planner", "planner gave no valid action"))
+        if s.position_ned_m is not None and s.age_s(now, "position") <= self.telemetry_max_age_s:
+            n, e, d = s.position_ned_m
+            clearance = self.fence.point_clearance((n, e))
+            if clearance < 0:
+                out.append(
+                    Failsafe(cfg.geofence_breach_action, "geofence", f"{-clearance:.1f} m outside the app geofence")
+                )
+            if move is not None:
+                late = now - move.started_s - move.expected_duration_s
+                if late > cfg.progress_timeout_s:
+                    out.append(Failsafe("hover", "progress", f"move not finished {late:.0f} s after it should have"))
+                err = move.off_track_m((n, e, d))
+                if err > cfg.tracking_error_m:
+                    out.append(Failsafe("hover", "tracking", f"{err:.1f} m off the commanded track"))
+        return out
+
+    def _stale(self, name: str, now: float, age: float, hover_after: float, land_after: float) -> Failsafe | None:
+        if age <= hover_after:
+            self._stale_since.pop(name, None)
+            return None
+        since = self._stale_since.setdefault(name, now)
+        shown = "never received" if math.isinf(age) else f"{age:.1f} s old"
+        if now - since >= land_after:
+            return Failsafe("land", name, f"{name} stale for {now - since:.0f} s ({shown})")
+        return Failsafe("hover", name, f"{name} stale ({shown})")

@@ -1,0 +1,1 @@
+"""The vehicle boundary: state snapshot, protocol, and the MAVSDK adapter."""

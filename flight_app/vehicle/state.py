@@ -1,0 +1,72 @@
+"""What the app knows about the vehicle: one immutable snapshot with a monotonic timestamp per stream.
+
+Every consumer checks ages before deciding anything (``age_s``); a stream that never arrived has an
+age of infinity. Frames: positions and velocities are local NED metres (m/s), yaw is degrees from
+north, clockwise, in [0, 360).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+FLIGHT_MODES = (
+    "UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN", "LAND", "OFFBOARD",
+    "FOLLOW_ME", "MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED", "RATTITUDE",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """A snapshot. ``*_t_s`` fields are the host monotonic time the value arrived (-inf = never)."""
+
+    connected: bool = False
+    connected_t_s: float = -math.inf
+    position_ned_m: tuple[float, float, float] | None = None
+    velocity_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_t_s: float = -math.inf
+    yaw_deg: float | None = None
+    attitude_q_wxyz: tuple[float, float, float, float] | None = None
+    attitude_t_s: float = -math.inf
+    flight_mode: str = "UNKNOWN"
+    mode_t_s: float = -math.inf
+    armed: bool = False
+    armed_t_s: float = -math.inf
+    in_air: bool = False
+    landed_state: str = "UNKNOWN"  # ON_GROUND | IN_AIR | TAKING_OFF | LANDING | UNKNOWN
+    landed_t_s: float = -math.inf
+    battery_pct: float | None = None
+    battery_t_s: float = -math.inf
+    gps_fix_type: int = 0  # 0-1 no fix, 2 2-D, 3 3-D, 4 DGPS, 5 RTK float, 6 RTK fixed
+    gps_satellites: int = 0
+    gps_t_s: float = -math.inf
+    local_position_ok: bool = False
+    global_position_ok: bool = False
+    home_position_ok: bool = False
+    armable: bool = False
+    health_t_s: float = -math.inf
+    rc_available: bool = False
+    rc_t_s: float = -math.inf
+    home_latlon_alt: tuple[float, float, float] | None = None  # degrees, degrees, metres AMSL
+    home_ned_m: tuple[float, float, float] | None = None
+    global_latlon_alt: tuple[float, float, float] | None = None
+    extra: dict[str, str] = field(default_factory=dict)
+
+    def age_s(self, now_s: float, stream: str) -> float:
+        """Seconds since ``stream`` (position, attitude, mode, battery, gps, health, rc, connected,
+        armed, landed) last arrived; infinity when it never did."""
+        return now_s - float(getattr(self, f"{stream}_t_s"))
+
+    def with_(self, **changes: object) -> VehicleState:
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+    @property
+    def altitude_above_home_m(self) -> float | None:
+        if self.position_ned_m is None:
+            return None
+        home_down = self.home_ned_m[2] if self.home_ned_m is not None else 0.0
+        return home_down - self.position_ned_m[2]
+
+    @property
+    def on_ground(self) -> bool:
+        return self.landed_state == "ON_GROUND" or (not self.in_air and self.landed_state == "UNKNOWN")
