@@ -65,6 +65,103 @@ def cmd_bench_mapping(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_sim_px4(args: argparse.Namespace) -> int:
+    import time
+
+    from flight_app.sim.px4 import SimPx4
+
+    params: dict[str, float] = {}
+    for item in args.param or []:
+        name, sep, value = item.partition("=")
+        try:
+            params[name.strip().upper()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep:
+            _err(f"flight-app: --param wants NAME=VALUE, got {item!r}")
+            return EXIT_USAGE
+    log = get_logger("sim-px4")
+    try:
+        sim = SimPx4(args.target, params=params)
+    except (ValueError, OSError) as exc:
+        _err(f"flight-app: cannot start the simulated PX4: {exc}")
+        return EXIT_USAGE
+    with sim:
+        log.info("sim_px4.running", target=args.target, hint="connect with udpin://0.0.0.0:14540; Ctrl-C stops")
+        seen = 0
+        try:
+            while True:
+                time.sleep(0.5)
+                for line in sim.status_log[seen:]:
+                    log.info("sim_px4.status", text=line)
+                seen = len(sim.status_log)
+        except KeyboardInterrupt:
+            log.info("sim_px4.stopped")
+    return EXIT_OK
+
+
+def cmd_fly(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flight_app.flight import bringup
+    from flight_app.safety.actions import ActionParseError, parse_actions
+    from flight_app.safety.geofence import FenceError
+    from flight_app.vehicle.base import VehicleError
+
+    config = _load(args.config)
+    try:
+        actions = parse_actions(args.actions)
+    except ActionParseError as exc:
+        _err(f"flight-app: {exc}")
+        return EXIT_USAGE
+    try:
+        summary = asyncio.run(bringup.fly(config, actions))
+    except (VehicleError, FenceError) as exc:
+        _err(f"flight-app: {exc}")
+        return EXIT_CHECK_FAILED
+    if args.json:
+        _out(json.dumps(summary.as_dict(), default=str))
+    else:
+        for a in summary.actions:
+            err = f", final error {a.final_error_m} m" if a.final_error_m is not None else ""
+            _out(f"{a.verdict:<9} {a.action:<16} {a.reason}{err}")
+        for f in summary.failsafes:
+            _out(f"failsafe  {f['action']:<16} {f['reason']}")
+        pos = summary.final_position_ned_m
+        where = f"at NED ({pos[0]:.1f}, {pos[1]:.1f}, {pos[2]:.1f})" if pos else ""
+        _out(f"outcome: {summary.outcome} {summary.detail} {where}; landed={summary.landed} armed={summary.armed}")
+    return EXIT_OK if summary.ok else EXIT_CHECK_FAILED
+
+
+def cmd_safety_check(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flight_app.flight import bringup
+
+    config = _load(args.config)
+
+    def confirm(changes: list[str]) -> bool:
+        _err("the approved profile will write:")
+        for line in changes:
+            _err(f"  {line}")
+        if args.yes:
+            return True
+        if not sys.stdin.isatty():
+            _err("flight-app: not a terminal: pass --yes to write without asking")
+            return False
+        return input("write these to the vehicle? [y/N] ").strip().lower() in ("y", "yes")
+
+    report, done = asyncio.run(bringup.safety_check(config, apply=args.apply_profile, confirm=confirm))
+    if args.json:
+        _out(json.dumps({**report.as_dict(), "applied": done}))
+    else:
+        for line in done:
+            _out(f"applied: {line}")
+        for line in report.lines():
+            _out(line)
+    return EXIT_OK if report.passed else EXIT_CHECK_FAILED
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flight-app",
@@ -82,6 +179,24 @@ def build_parser() -> argparse.ArgumentParser:
     validate = config_sub.add_parser("validate", help="exit 0 if FILE is a valid configuration, else 2")
     validate.add_argument("file", metavar="FILE")
     validate.set_defaults(handler=cmd_config_validate)
+
+    sim = sub.add_parser("sim-px4", help="run the simulated PX4 (MAVLink over UDP) until Ctrl-C")
+    sim.add_argument("--target", default="udpout://127.0.0.1:14540", help="udpout://HOST:PORT or udpin://HOST:PORT")
+    sim.add_argument("--param", action="append", metavar="NAME=VALUE", help="override a PX4 parameter default")
+    sim.set_defaults(handler=cmd_sim_px4)
+
+    fly = sub.add_parser("fly", help="arm, take off, fly scripted actions through the safety gate, land")
+    fly.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults (udpin://0.0.0.0:14540)")
+    fly.add_argument("--actions", required=True, help='e.g. "up 5; forward 20; turn_right 90; forward 10; land"')
+    fly.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    fly.set_defaults(handler=cmd_fly)
+
+    check = sub.add_parser("safety-check", help="pre-take-off checks: PASS / WARN / FAIL per item")
+    check.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
+    check.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    check.add_argument("--apply-profile", action="store_true", help="write the approved PX4 profile and fence first")
+    check.add_argument("--yes", action="store_true", help="with --apply-profile: do not ask")
+    check.set_defaults(handler=cmd_safety_check)
 
     bench = sub.add_parser("bench", help="performance benchmarks (print figures)")
     bench_sub = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK")

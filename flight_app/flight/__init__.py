@@ -1,0 +1,1 @@
+"""Flight execution: the runner that flies actions through the safety gate."""

@@ -1,0 +1,107 @@
+"""Composition for the flight commands (`fly`, `safety-check`): build the parts from the config.
+
+The only place that chooses implementations: MAVSDK vehicle, gate, fence, monitor, runner.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import asynccontextmanager
+from typing import Any
+
+from flight_app.config import AppConfig
+from flight_app.flight.runner import FlightRunner, FlightSummary
+from flight_app.logs import get_logger
+from flight_app.safety.actions import Action
+from flight_app.safety.checks import CheckReport, app_fence, apply_profile, profile_changes, run_checks, settled_state
+from flight_app.safety.gate import GateLimits, SafetyGate
+from flight_app.safety.monitor import Monitor
+from flight_app.vehicle.base import Vehicle, VehicleError
+from flight_app.vehicle.mavsdk_vehicle import MavsdkVehicle
+
+log = get_logger("bringup")
+
+
+def _use_big_executor() -> None:
+    # Every MAVSDK call occupies an executor thread while it waits (FACTS 1); the default pool has
+    # only cores + 4 threads, which a few timed-out commands would exhaust.
+    asyncio.get_running_loop().set_default_executor(ThreadPoolExecutor(max_workers=32, thread_name_prefix="mavsdk"))
+
+
+@asynccontextmanager
+async def connected(config: AppConfig) -> AsyncIterator[MavsdkVehicle]:
+    _use_big_executor()
+    vehicle = MavsdkVehicle(
+        config.vehicle.url,
+        connect_timeout_s=config.vehicle.connect_timeout_s,
+        command_timeout_s=config.vehicle.command_timeout_s,
+    )
+    await vehicle.connect()
+    try:
+        yield vehicle
+    finally:
+        await vehicle.close()
+
+
+def _on_signals(callback: Callable[[str], None]) -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        with contextlib.suppress(NotImplementedError, RuntimeError):  # not the main thread (tests)
+            loop.add_signal_handler(sig, callback, f"{signal.Signals(sig).name} received")
+
+
+async def build_runner(config: AppConfig, vehicle: Vehicle, **options: Any) -> FlightRunner:
+    """Gate, fence and monitor from the config and the vehicle's home; ``options`` go to the runner."""
+    state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
+    fence = app_fence(config, state)
+    gate = SafetyGate(GateLimits.from_config(config), fence)
+    monitor = Monitor(config.failsafe, fence, config.vehicle.telemetry_max_age_s)
+    return FlightRunner(
+        vehicle,
+        gate,
+        monitor,
+        takeoff_altitude_m=config.vehicle.takeoff_altitude_m,
+        setpoint_rate_hz=config.safety.limits.setpoint_rate_hz,
+        end_action=config.failsafe.mission_end,
+        **options,
+    )
+
+
+async def fly(config: AppConfig, actions: list[Action]) -> FlightSummary:
+    """Connect, build gate / monitor / runner, fly the actions (SIGTERM / SIGINT end it safely)."""
+    async with connected(config) as vehicle:
+        runner = await build_runner(config, vehicle)
+        _on_signals(runner.request_stop)
+        return await runner.fly(actions)
+
+
+async def safety_check(
+    config: AppConfig, *, apply: bool = False, confirm: Callable[[list[str]], bool] | None = None
+) -> tuple[CheckReport, list[str]]:
+    """Run the check; with ``apply``, first write the approved profile (after ``confirm``)."""
+    _use_big_executor()
+    vehicle = MavsdkVehicle(
+        config.vehicle.url,
+        connect_timeout_s=config.vehicle.connect_timeout_s,
+        command_timeout_s=config.vehicle.command_timeout_s,
+    )
+    try:
+        await vehicle.connect()
+    except VehicleError as exc:
+        return await run_checks(config, None, str(exc)), []
+    try:
+        done: list[str] = []
+        if apply:
+            changes = await profile_changes(config, vehicle)
+            listing = [f"{name}: {have} -> {want}" for name, have, want in changes] + ["upload the app's PX4 geofence"]
+            if confirm is None or confirm(listing):
+                done = await apply_profile(config, vehicle)
+            else:
+                done = ["nothing written (not confirmed)"]
+        return await run_checks(config, vehicle), done
+    finally:
+        await vehicle.close()

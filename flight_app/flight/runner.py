@@ -1,0 +1,380 @@
+"""The flight runner: arm, take off, enter offboard, fly actions through the safety gate, land.
+
+It owns the vehicle while it runs: one setpoint pump streams the gate's setpoints at
+``setpoint_rate_hz`` and evaluates the monitor on every tick; the action loop asks the gate about each
+action and waits for the vehicle to arrive. Failsafes are acted on here: ``hover`` holds in place
+(and clears), ``return`` / ``land`` end the mission with that command, ``observe`` stops sending
+anything (the pilot or PX4 flies). A stop request (SIGTERM) holds when an RC link is present, else
+lands; the runner never disarms in the air.
+
+Used by ``flight-app fly`` with a scripted action list, and later by the mission runtime with a
+planner as the source of actions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import AsyncIterator, Iterable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import anyio
+
+from flight_app.clock import Clock, RealClock
+from flight_app.logs import get_logger
+from flight_app.safety.actions import Action
+from flight_app.safety.gate import ApprovedSetpoint, GateDecision, SafetyGate, SetpointRamp
+from flight_app.safety.monitor import Failsafe, Monitor, MoveProgress
+from flight_app.vehicle.base import CommandResult, Vehicle
+from flight_app.vehicle.state import VehicleState
+
+log = get_logger("flight")
+
+ARRIVAL_TOLERANCE_M = 1.0
+ARRIVAL_YAW_TOLERANCE_DEG = 8.0
+
+
+@dataclass
+class ActionOutcome:
+    action: str
+    verdict: str  # accepted | rejected | failsafe
+    reason: str
+    target_ned_m: tuple[float, float, float] | None = None
+    reached_ned_m: tuple[float, float, float] | None = None
+    final_error_m: float | None = None
+    duration_s: float = 0.0
+
+
+@dataclass
+class FlightSummary:
+    outcome: str = "not started"  # completed | failsafe | aborted | observe_only | stopped
+    detail: str = ""
+    actions: list[ActionOutcome] = field(default_factory=list)
+    failsafes: list[dict[str, str]] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    final_position_ned_m: tuple[float, float, float] | None = None
+    landed: bool = False
+    armed: bool = False
+    setpoints_sent: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome == "completed"
+
+
+class MissionEnded(Exception):
+    """Raised inside the runner to stop the action loop (failsafe, stop request, abort)."""
+
+
+class FlightRunner:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        gate: SafetyGate,
+        monitor: Monitor,
+        *,
+        takeoff_altitude_m: float,
+        setpoint_rate_hz: float = 20.0,
+        end_action: str = "land",
+        wait_timeout_s: float = 60.0,
+        clock: Clock | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.gate = gate
+        self.monitor = monitor
+        self.takeoff_altitude_m = takeoff_altitude_m
+        self.period_s = 1.0 / setpoint_rate_hz
+        self.end_action = end_action
+        self.wait_timeout_s = wait_timeout_s
+        self.clock = clock or RealClock()
+        self.summary = FlightSummary()
+        self._ramp: SetpointRamp | None = None
+        self._move: MoveProgress | None = None
+        self._target: tuple[float, float, float, float] | None = None
+        self._pumping = False
+        self._failsafe: Failsafe | None = None
+        self._stop_reason: str | None = None
+
+    # ------------------------------------------------------------------ control from outside
+    def request_stop(self, reason: str = "stop requested") -> None:
+        """SIGTERM and friends: end the flight safely (hold with RC, else land)."""
+        self._stop_reason = reason
+
+    # ------------------------------------------------------------------ helpers
+    def _now(self) -> float:
+        return self.clock.monotonic()
+
+    def _state(self) -> VehicleState:
+        return self.vehicle.state()
+
+    def _event(self, text: str) -> None:
+        self.summary.events.append(text)
+        log.info("flight.event", event_text=text)
+
+    async def _say(self, text: str, severity: str = "info") -> None:
+        self._event(text)
+        await self.vehicle.status_text(f"flight-app: {text}", severity)
+
+    async def _wait_for(self, what: str, predicate: Any, timeout_s: float) -> bool:
+        deadline = self._now() + timeout_s
+        while self._now() < deadline:
+            if predicate(self._state()):
+                return True
+            self._check_interrupts()
+            await self.clock.sleep(0.05)
+        self._event(f"timed out after {timeout_s:g} s waiting for {what}")
+        return False
+
+    def _check_interrupts(self) -> None:
+        if self._failsafe is not None and self._failsafe.ends_mission:
+            raise MissionEnded(self._failsafe.reason)
+        if self._stop_reason is not None:
+            raise MissionEnded(self._stop_reason)
+
+    # ------------------------------------------------------------------ the setpoint pump
+    async def _pump(self) -> None:
+        """Stream setpoints and watch the monitor until the flight leaves offboard control."""
+        next_tick = self._now()
+        while self._pumping:
+            now = self._now()
+            state = self._state()
+            sp: ApprovedSetpoint | None = None
+            if self._ramp is not None:
+                sp = self._ramp.at(now)
+            decision = self.monitor.evaluate(now, state, expecting_offboard=True, move=self._move)
+            if decision is not None:
+                self._on_failsafe(decision, state)
+            if decision is not None and decision.action == "observe":
+                self._pumping = False
+                break
+            if sp is not None:
+                await self.vehicle.send(sp)
+                self.summary.setpoints_sent += 1
+            next_tick += self.period_s
+            await self.clock.sleep(max(0.0, next_tick - self._now()))
+
+    def _on_failsafe(self, f: Failsafe, state: VehicleState) -> None:
+        first_time = self._failsafe is None or (self._failsafe.cause, self._failsafe.action) != (f.cause, f.action)
+        if first_time:
+            self.summary.failsafes.append({"action": f.action, "cause": f.cause, "reason": f.reason})
+            log.warning("flight.failsafe", action=f.action, cause=f.cause, reason=f.reason)
+        self._failsafe = f
+        if f.action == "hover" and first_time:
+            self._hold_here(state)
+
+    def _hold_here(self, state: VehicleState) -> None:
+        """Replace the current ramp by a hold at the current commanded point (or the measured pose)."""
+        if state.position_ned_m is None or state.yaw_deg is None:
+            return
+        current = self._ramp.at(self._now()) if self._ramp is not None else None
+        base = (current.north_m, current.east_m, current.down_m, current.yaw_deg) if current else self._target
+        hold = self.gate.evaluate(Action(kind="hover"), state, self._now(), base)
+        if hold.ramp is not None:
+            self._ramp = hold.ramp
+            self._target = hold.ramp.target
+        self._move = None
+
+    # ------------------------------------------------------------------ the flight
+    async def fly(self, actions: Iterable[Action] | AsyncIterator[Action]) -> FlightSummary:
+        """Fly the actions from take-off to landing; never raises for flight problems (see summary)."""
+        try:
+            async with anyio.create_task_group() as tg:
+                try:
+                    await self._preflight_and_takeoff()
+                    self._pumping = True
+                    tg.start_soon(self._pump)
+                    ended_by_action = await self._run_actions(actions)
+                    self.summary.outcome = "completed"
+                    if not ended_by_action:
+                        await self._finish(self.end_action, "mission complete")
+                except MissionEnded as exc:
+                    await self._end_safely(str(exc))
+                finally:
+                    self._pumping = False
+        except Exception as exc:  # an unexpected bug: bring the vehicle to a safe state, then report
+            log.exception("flight.crashed")
+            self.summary.outcome = "aborted"
+            self.summary.detail = f"internal error: {exc!r}"
+            with anyio.CancelScope(shield=True):
+                await self._safe_state_after_crash()
+        state = self._state()
+        self.summary.final_position_ned_m = state.position_ned_m
+        self.summary.landed = state.on_ground
+        self.summary.armed = state.armed
+        return self.summary
+
+    async def _preflight_and_takeoff(self) -> None:
+        state = self._state()
+        if not await self._wait_for(
+            "position and health", lambda s: s.position_ned_m is not None and s.connected, 10.0
+        ):
+            self._abort("no position from the vehicle")
+        state = self._state()
+        if state.armed or state.in_air:
+            self.summary.outcome = "observe_only"
+            raise MissionEnded("vehicle already armed or in the air: observe only, nothing sent")
+        result = await self.vehicle.arm()
+        self._require(result)
+        await self._say("armed")
+        result = await self.vehicle.takeoff(self.takeoff_altitude_m)
+        self._require(result)
+        climb_time = self.takeoff_altitude_m / 0.5 + 15.0
+        alt_ok = await self._wait_for(
+            f"take-off to {self.takeoff_altitude_m:g} m",
+            lambda s: (s.altitude_above_home_m or 0.0) >= self.takeoff_altitude_m - 0.5 and s.flight_mode == "HOLD",
+            climb_time,
+        )
+        if not alt_ok:
+            self._abort("take-off did not complete")
+        state = self._state()
+        hold = self.gate.hold(state)
+        self._target = (hold.north_m, hold.east_m, hold.down_m, hold.yaw_deg)
+        self._ramp = self.gate.evaluate(Action(kind="hover"), state, self._now(), self._target).ramp
+        result = await self.vehicle.start_offboard(hold)
+        self._require(result)
+        self.monitor.start(self._now())
+        await self._say("offboard control started")
+
+    def _require(self, result: CommandResult) -> None:
+        self._event(str(result))
+        if not result.ok:
+            self._abort(str(result))
+
+    def _abort(self, why: str) -> None:
+        self.summary.outcome = "aborted"
+        raise MissionEnded(why)
+
+    async def _actions_iter(self, actions: Iterable[Action] | AsyncIterator[Action]) -> AsyncIterator[Action]:
+        if hasattr(actions, "__aiter__"):
+            async for a in actions:
+                yield a
+        else:
+            for a in actions:
+                yield a
+
+    async def _run_actions(self, actions: Iterable[Action] | AsyncIterator[Action]) -> bool:
+        """Fly each action; True when one of them (land / return) ended the flight."""
+        async for action in self._actions_iter(actions):
+            self._check_interrupts()
+            decision = self.gate.evaluate(action, self._state(), self._now(), self._target)
+            if not decision.approved:
+                self.summary.actions.append(ActionOutcome(str(action), "rejected", decision.reason))
+                await self._say(f"rejected {action}: {decision.reason}", "warning")
+                continue
+            if decision.kind in ("land", "return"):
+                self.summary.actions.append(ActionOutcome(str(action), "accepted", decision.reason))
+                await self._finish(decision.kind, f"{action} requested")
+                return True
+            await self._fly_ramp(action, decision)
+        return False
+
+    async def _fly_ramp(self, action: Action, decision: GateDecision) -> None:
+        assert decision.ramp is not None
+        ramp = decision.ramp
+        t0 = self._now()
+        self._ramp = ramp
+        self._target = ramp.target
+        self._move = MoveProgress(t0, ramp.duration_s, ramp.start[:3], ramp.target[:3])
+        outcome = ActionOutcome(str(action), "accepted", decision.reason, target_ned_m=ramp.target[:3])
+        self.summary.actions.append(outcome)
+        log.info("flight.action", action=str(action), target=ramp.target, duration_s=round(ramp.duration_s, 2))
+
+        def arrived(s: VehicleState) -> bool:
+            if s.position_ned_m is None or s.yaw_deg is None or not ramp.done(self._now()):
+                return False
+            yaw_err = abs((s.yaw_deg - ramp.target[3] + 180.0) % 360.0 - 180.0)
+            return math.dist(s.position_ned_m, ramp.target[:3]) <= ARRIVAL_TOLERANCE_M and (
+                yaw_err <= ARRIVAL_YAW_TOLERANCE_DEG
+            )
+
+        ok = await self._wait_for(str(action), arrived, ramp.duration_s + self.monitor.cfg.progress_timeout_s)
+        self._move = None
+        state = self._state()
+        outcome.duration_s = round(self._now() - t0, 2)
+        if state.position_ned_m is not None:
+            outcome.reached_ned_m = tuple(round(v, 2) for v in state.position_ned_m)  # type: ignore[assignment]
+            outcome.final_error_m = round(math.dist(state.position_ned_m, ramp.target[:3]), 2)
+        if not ok:
+            outcome.verdict = "failsafe"
+            outcome.reason = "did not arrive in time; hovering"
+            self._hold_here(state)
+        if self._failsafe is not None and self._failsafe.action == "hover" and self._ramp is not ramp:
+            outcome.reason += f"; interrupted: {self._failsafe.reason}"
+            self._failsafe = None
+
+    async def _finish(self, how: str, why: str) -> None:
+        """End of the mission: land / return / hover as asked, then wait until landed."""
+        if how == "hover":
+            await self._say(f"{why}: hovering; the pilot takes it from here")
+            return
+        self._pumping = False
+        result = await (self.vehicle.land() if how == "land" else self.vehicle.return_to_launch())
+        self._event(str(result))
+        await self._say(f"{why}: {how}")
+        timeout = self.wait_timeout_s * (3 if how == "return" else 1)
+        await self._wait_landed(timeout)
+
+    async def _wait_landed(self, timeout_s: float) -> None:
+        deadline = self._now() + timeout_s
+        while self._now() < deadline:
+            s = self._state()
+            if s.on_ground and not s.armed:
+                self._event("landed and disarmed")
+                return
+            await self.clock.sleep(0.1)
+        self._event(f"not landed after {timeout_s:g} s")
+
+    async def _end_safely(self, why: str) -> None:
+        f = self._failsafe
+        self._pumping = False
+        if self.summary.outcome == "observe_only" or (f is not None and f.action == "observe"):
+            self.summary.outcome = self.summary.outcome if self.summary.outcome == "observe_only" else "failsafe"
+            self.summary.detail = why
+            await self._say(f"observe only: {why}", "warning")
+            return
+        state = self._state()
+        if f is not None and f.ends_mission:
+            self.summary.outcome = "failsafe"
+            self.summary.detail = f.reason
+            if f.cause == "geofence":
+                # Hover first (stop the motion), then return.
+                await self._hold_for(state, 1.0)
+            await self._finish(f.action, f"failsafe: {f.reason}")
+            return
+        if self._stop_reason is not None:
+            self.summary.outcome = "stopped"
+            self.summary.detail = why
+            if state.in_air and state.rc_available:
+                await self._finish("hover", why)
+                await self.vehicle.hold()
+            elif state.in_air:
+                await self._finish("land", why)
+            return
+        # Aborted before or during take-off.
+        self.summary.detail = why
+        if state.in_air:
+            await self._finish("land", f"aborted: {why}")
+        elif state.armed:
+            await self.vehicle.disarm()
+
+    async def _hold_for(self, state: VehicleState, seconds: float) -> None:
+        if state.position_ned_m is None or state.yaw_deg is None:
+            return
+        hold = self.gate.hold(state)
+        t_end = self._now() + seconds
+        while self._now() < t_end:
+            await self.vehicle.send(hold)
+            await self.clock.sleep(self.period_s)
+
+    async def _safe_state_after_crash(self) -> None:
+        state = self._state()
+        try:
+            with anyio.fail_after(self.wait_timeout_s):
+                if state.in_air:
+                    await self.vehicle.land()
+                    await self._wait_landed(self.wait_timeout_s)
+        except TimeoutError:
+            log.error("flight.safe_state_timeout")
