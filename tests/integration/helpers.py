@@ -1,0 +1,90 @@
+"""Helpers for scenarios over real MAVLink: the simulated PX4 on a free UDP port, the real mavsdk
+library on the other end, and configs tuned so each scenario takes seconds (fast climbs and landings)."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+import time
+from collections.abc import Callable
+from typing import Any
+
+from flight_app.config import AppConfig
+from flight_app.flight import bringup
+from flight_app.flight.runner import FlightRunner, FlightSummary
+from flight_app.safety.actions import Action, parse_actions
+
+#: A quick airframe: climbs, lands and turns fast so that scenarios take seconds, not minutes.
+FAST_PX4 = {
+    "MPC_TKO_SPEED": 3.0,
+    "MPC_LAND_SPEED": 3.0,
+    "MPC_Z_VEL_MAX_DN": 3.0,
+    "MPC_XY_VEL_MAX": 12.0,
+    "MPC_XY_CRUISE": 10.0,
+    "MPC_ACC_HOR": 6.0,
+    "MPC_YAWRAUTO_MAX": 150.0,
+    "RTL_RETURN_ALT": 6.0,
+    "COM_DISARM_LAND": 0.5,
+}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def flight_config(port: int, **sections: dict[str, Any]) -> AppConfig:
+    data: dict[str, dict[str, Any]] = {
+        "vehicle": {"url": f"udpin://127.0.0.1:{port}", "takeoff_altitude_m": 4.0, "connect_timeout_s": 10.0},
+        "safety": {
+            "limits": {
+                "max_horizontal_speed_mps": 8.0,
+                "max_vertical_speed_mps": 3.0,
+                "max_yaw_rate_deg_s": 120.0,
+                "braking_accel_mps2": 4.0,
+            },
+            "geofence": {"max_distance_from_home_m": 100.0, "floor_m": 2.0, "ceiling_m": 30.0},
+        },
+        "failsafe": {"progress_timeout_s": 8.0},
+    }
+    for name, values in sections.items():
+        merged = dict(data.get(name, {}))
+        for k, v in values.items():
+            merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) and isinstance(merged.get(k), dict) else v
+        data[name] = merged
+    return AppConfig(**data)
+
+
+async def fly(
+    config: AppConfig,
+    actions: str | list[Action],
+    *,
+    during: Callable[[FlightRunner], Any] | None = None,
+    wait_timeout_s: float = 25.0,
+) -> FlightSummary:
+    """Fly ``actions`` through the real bring-up path; ``during(runner)`` runs beside the flight."""
+    acts = parse_actions(actions) if isinstance(actions, str) else actions
+    async with bringup.connected(config) as vehicle:
+        runner = await bringup.build_runner(config, vehicle, wait_timeout_s=wait_timeout_s)
+        if during is None:
+            return await runner.fly(acts)
+        helper = asyncio.ensure_future(during(runner))
+        try:
+            return await runner.fly(acts)
+        finally:
+            helper.cancel()
+            await asyncio.gather(helper, return_exceptions=True)
+
+
+async def until(predicate: Callable[[], bool], timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not reached in time")
+        await asyncio.sleep(0.05)
+
+
+def flying(runner: FlightRunner) -> Callable[[], bool]:
+    """True once the runner has offboard control (the autopilot confirmed the mode)."""
+    return lambda: "offboard control started" in runner.summary.events
