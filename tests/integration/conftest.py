@@ -5,8 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 
 import pytest
-from flight_app.sim.px4 import SimPx4
 
+from flight_app.sim.px4 import SimPx4
 from tests.integration.helpers import FAST_PX4, free_udp_port
 
 

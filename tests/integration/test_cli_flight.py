@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -28,7 +29,9 @@ def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]
     )
 
 
-def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path):
+@pytest.fixture
+def sim_port():
+    """`flight-app sim-px4` as its own process, sending to a free port; the port."""
     port = free_udp_port()
     params = [f"--param={k}={v}" for k, v in FAST_PX4.items()]
     sim = subprocess.Popen(
@@ -36,42 +39,82 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    try:
-        cfg = tmp_path / "flight.toml"
-        cfg.write_text(
-            tomli_w.dumps(
-                {
-                    "vehicle": {"url": f"udpin://127.0.0.1:{port}", "takeoff_altitude_m": 4.0},
-                    "safety": {"limits": {"max_horizontal_speed_mps": 8.0, "braking_accel_mps2": 4.0}},
-                    "recorder": {"directory": str(tmp_path), "min_free_disk_mb": 1},
-                }
-            )
+    time.sleep(0.5)
+    yield port
+    sim.terminate()
+    sim.wait(timeout=5)
+
+
+def _write_config(tmp_path, port: int):
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text(
+        tomli_w.dumps(
+            {
+                "vehicle": {"url": f"udpin://127.0.0.1:{port}", "takeoff_altitude_m": 4.0},
+                "safety": {"limits": {"max_horizontal_speed_mps": 8.0, "braking_accel_mps2": 4.0}},
+                "recorder": {"directory": str(tmp_path), "min_free_disk_mb": 1},
+            }
         )
-        time.sleep(0.5)
-        first = _run("safety-check", "--config", str(cfg), "--json")
-        assert first.returncode == 1, first.stderr[-2000:]
-        report = json.loads(first.stdout)
-        failed = {i["name"] for i in report["items"] if i["status"] == "FAIL"}
-        assert "param NAV_DLL_ACT" in failed and "px4 geofence" in failed
+    )
+    return cfg
 
-        applied = _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
-        assert applied.returncode == 0, applied.stdout + applied.stderr[-2000:]
-        assert "applied: set NAV_DLL_ACT=2: ok" in applied.stdout
-        assert applied.stdout.rstrip().splitlines()[-1].startswith("PASS: 0 failed")
 
-        flown = _run(
-            "fly", "--config", str(cfg), "--json", "--actions", "up 2; forward 10; turn_right 90; forward 50; land"
-        )
-        assert flown.returncode == 0, flown.stderr[-3000:]
-        summary = json.loads(flown.stdout)
-        assert summary["outcome"] == "completed" and summary["landed"] and not summary["armed"]
-        verdicts = [(a["action"], a["verdict"]) for a in summary["actions"]]
-        assert verdicts[:3] == [("up 2", "accepted"), ("forward 10", "accepted"), ("turn_right 90", "accepted")]
-        assert verdicts[3] == ("forward 50", "rejected")  # beyond max_step_m 20
-        assert "max_step_m" in summary["actions"][3]["reason"]
+def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
+    cfg = _write_config(tmp_path, sim_port)
+    first = _run("safety-check", "--config", str(cfg), "--json")
+    assert first.returncode == 1, first.stderr[-2000:]
+    report = json.loads(first.stdout)
+    failed = {i["name"] for i in report["items"] if i["status"] == "FAIL"}
+    assert "param NAV_DLL_ACT" in failed and "px4 geofence" in failed
 
-        bad = _run("fly", "--config", str(cfg), "--actions", "forward nan")
-        assert bad.returncode == 2 and "finite" in bad.stderr
-    finally:
-        sim.terminate()
-        sim.wait(timeout=5)
+    applied = _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
+    assert applied.returncode == 0, applied.stdout + applied.stderr[-2000:]
+    assert "applied: set NAV_DLL_ACT=2: ok" in applied.stdout
+    assert applied.stdout.rstrip().splitlines()[-1].startswith("PASS: 0 failed")
+
+    flown = _run(
+        "fly", "--config", str(cfg), "--json", "--actions", "up 2; forward 10; turn_right 90; forward 50; land"
+    )
+    assert flown.returncode == 0, flown.stderr[-3000:]
+    summary = json.loads(flown.stdout)
+    assert summary["outcome"] == "completed" and summary["landed"] and not summary["armed"]
+    verdicts = [(a["action"], a["verdict"]) for a in summary["actions"]]
+    assert verdicts[:3] == [("up 2", "accepted"), ("forward 10", "accepted"), ("turn_right 90", "accepted")]
+    assert verdicts[3] == ("forward 50", "rejected")  # beyond max_step_m 20
+    assert "max_step_m" in summary["actions"][3]["reason"]
+
+    bad = _run("fly", "--config", str(cfg), "--actions", "forward nan")
+    assert bad.returncode == 2 and "finite" in bad.stderr
+
+
+def test_sigterm_during_fly_lands_and_never_disarms_in_the_air(tmp_path, sim_port):
+    cfg = _write_config(tmp_path, sim_port)
+    fly = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "flight_app",
+            "fly",
+            "--config",
+            str(cfg),
+            "--json",
+            "--actions",
+            "forward 20; forward 20; land",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    deadline = time.monotonic() + 60
+    seen = ""
+    while "offboard control started" not in seen and time.monotonic() < deadline:
+        line = fly.stderr.readline() if fly.stderr else ""
+        seen += line
+    assert "offboard control started" in seen
+    fly.send_signal(signal.SIGTERM)
+    out, _ = fly.communicate(timeout=60)
+    summary = json.loads(out)
+    assert summary["outcome"] == "stopped" and "SIGTERM" in summary["detail"]
+    assert summary["landed"] and not summary["armed"]
+    assert fly.returncode == 1

@@ -4,9 +4,9 @@ misconfiguration fails with its reason."""
 from __future__ import annotations
 
 import pytest
+
 from flight_app.flight import bringup
 from flight_app.sim.px4 import INT32
-
 from tests.integration.helpers import flight_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.asyncio]

@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from flight_app.safety.actions import Action, ActionParseError, action_from_data, parse_action, parse_actions
 
 

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 import pytest
+
 from flight_app import __version__
 from flight_app.cli import main
 

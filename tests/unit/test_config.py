@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pydantic
 import pytest
+
 from flight_app.config import HARD_MAX_STEP_M, AppConfig, ConfigError, config_to_toml_dict, load_config
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "flight-app.example.toml"

@@ -5,13 +5,14 @@ import math
 import re
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
 from flight_app.config import AppConfig, GeofenceConfig
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import ApprovedSetpoint, GateLimits, SafetyGate, SetpointRamp
 from flight_app.safety.geofence import AppFence
 from flight_app.vehicle.state import VehicleState
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 NOW = 100.0
 LIMITS = GateLimits.from_config(AppConfig())  # margin = 3 + 3^2/(2*2) + 1 = 6.25 m

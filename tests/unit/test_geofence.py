@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from flight_app.config import GeofenceConfig
 from flight_app.geo import latlon_to_ne, ne_to_latlon, point_in_polygon, polygon_is_simple
 from flight_app.safety.geofence import AppFence, FenceError

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from flight_app.mapping.geometry import (
     CameraMount,
     Intrinsics,

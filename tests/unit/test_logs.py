@@ -3,8 +3,9 @@
 import io
 import json
 
-from flight_app.logs import configure_logging, get_logger, register_secret
 from pydantic import SecretStr
+
+from flight_app.logs import configure_logging, get_logger, register_secret
 
 
 class _Tty(io.StringIO):

@@ -5,6 +5,7 @@ from functools import cache
 
 import numpy as np
 import pytest
+
 from flight_app.eval.metrics import aggregate, dtw, ndtw, path_length_m, resample_path, score_episode
 
 

@@ -1,6 +1,7 @@
 """The failsafe policy: every cause gives its configured action, with its deadline."""
 
 import pytest
+
 from flight_app.config import FailsafeConfig, GeofenceConfig
 from flight_app.safety.geofence import AppFence
 from flight_app.safety.monitor import Monitor, MoveProgress

@@ -4,9 +4,10 @@ from collections import Counter, defaultdict
 
 import numpy as np
 import pytest
-from flight_app.mapping import SemanticMap
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from flight_app.mapping import SemanticMap
 
 
 def _pts(*rows):

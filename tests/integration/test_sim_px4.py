@@ -1,0 +1,49 @@
+"""PX4 behaviour of the simulator that the app relies on, seen through the real MAVSDK adapter."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from flight_app.vehicle.mavsdk_vehicle import MavsdkVehicle
+from tests.integration.helpers import until
+
+pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
+
+
+async def test_telemetry_arrives_with_ages_and_home(sim):
+    _px4, port = sim
+    async with MavsdkVehicle(f"udpin://127.0.0.1:{port}") as v:
+        await until(lambda: v.state().home_ned_m is not None and v.state().flight_mode != "UNKNOWN", 10)
+        await until(lambda: v.state().gps_fix_type == 3, 5)
+        s = v.state()
+        loop_now = time.monotonic()
+        assert s.connected and s.flight_mode == "HOLD" and not s.armed and s.landed_state == "ON_GROUND"
+        assert s.age_s(loop_now, "position") < 0.5 and s.battery_pct == pytest.approx(100, abs=1)
+        assert s.home_ned_m == pytest.approx((0.0, 0.0, 0.0), abs=0.05)
+        assert s.armable and s.local_position_ok and s.global_position_ok
+
+
+async def test_auto_disarm_without_takeoff_and_no_arming_without_gps(sim_factory):
+    px4, port = sim_factory(COM_DISARM_PRFLT=1.0)
+    async with MavsdkVehicle(f"udpin://127.0.0.1:{port}", command_timeout_s=3.0) as v:
+        await until(lambda: v.state().position_ned_m is not None, 10)
+        assert (await v.arm()).ok
+        await until(lambda: v.state().armed, 5)
+        await until(lambda: not v.state().armed, 5)  # COM_DISARM_PRFLT
+        assert any("auto preflight disarming" in t for t in px4.status_log)
+        px4.set_gps(False)
+        result = await v.arm()
+        assert not result.ok and "DENIED" in result.detail
+
+
+async def test_parameters_keep_their_px4_types(sim):
+    _px4, port = sim
+    async with MavsdkVehicle(f"udpin://127.0.0.1:{port}") as v:
+        assert await v.get_param("GF_ACTION", int) == 2
+        assert await v.get_param("COM_OF_LOSS_T", float) == pytest.approx(1.0)
+        assert (await v.set_param("GF_ACTION", 3)).ok
+        assert await v.get_param("GF_ACTION", int) == 3
+        with pytest.raises(Exception, match="GF_ACTION"):
+            await v.get_param("GF_ACTION", float)  # PX4 refuses the wrong type
