@@ -12,6 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import structlog
 import tomli_w
 
 from flight_app import __version__
@@ -35,19 +36,23 @@ def _err(text: str) -> None:
     sys.stderr.flush()
 
 
-def _load(path: str | None) -> AppConfig:
-    return load_config(Path(path) if path else None)
+def _load(path: str | None, args: argparse.Namespace) -> AppConfig:
+    """Load the config and apply its logging section (``--log-level`` still wins)."""
+    config = load_config(Path(path) if path else None)
+    flight_id = structlog.contextvars.get_contextvars().get("flight_id")
+    configure_logging(level=args.log_level or config.logging.level, fmt=config.logging.format, flight_id=flight_id)
+    return config
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:
-    config = _load(args.config)
+    config = _load(args.config, args)
     _out(f"# effective flight-app configuration ({args.config or 'built-in defaults'} + FLIGHT_APP_* env)")
     _out(tomli_w.dumps(config_to_toml_dict(config)))
     return EXIT_OK
 
 
 def cmd_config_validate(args: argparse.Namespace) -> int:
-    _load(args.file)
+    _load(args.file, args)
     _out(f"{args.file}: valid")
     return EXIT_OK
 
@@ -108,7 +113,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from flight_app.safety.geofence import FenceError
     from flight_app.vehicle.base import VehicleError
 
-    config = _load(args.config)
+    config = _load(args.config, args)
     try:
         actions = parse_actions(args.actions)
     except ActionParseError as exc:
@@ -138,7 +143,7 @@ def cmd_safety_check(args: argparse.Namespace) -> int:
 
     from flight_app.flight import bringup
 
-    config = _load(args.config)
+    config = _load(args.config, args)
 
     def confirm(changes: list[str]) -> bool:
         _err("the approved profile will write:")
@@ -160,6 +165,14 @@ def cmd_safety_check(args: argparse.Namespace) -> int:
         for line in report.lines():
             _out(line)
     return EXIT_OK if report.passed else EXIT_CHECK_FAILED
+
+
+def cmd_bench_prompt(args: argparse.Namespace) -> int:
+    from flight_app.bench import prompt
+
+    results = prompt.run(calls=args.calls)
+    _out(json.dumps(results, indent=2) if args.json else prompt.format_table(results))
+    return EXIT_OK
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -205,6 +218,10 @@ def build_parser() -> argparse.ArgumentParser:
     bm.add_argument("--frames", type=_positive_int, default=40)
     bm.add_argument("--prefill-voxels", type=_positive_int, default=5_000_000)
     bm.set_defaults(handler=cmd_bench_mapping)
+    bp = bench_sub.add_parser("prompt", help="prompt size per format and matrix size; LLM client overhead")
+    bp.add_argument("--json", action="store_true", help="print one JSON document")
+    bp.add_argument("--calls", type=_positive_int, default=50)
+    bp.set_defaults(handler=cmd_bench_prompt)
     return parser
 
 

@@ -49,6 +49,20 @@ def _scrub(text: str) -> str:
     return text
 
 
+class _CurrentStderr:
+    """Writes to whatever ``sys.stderr`` is at the moment of writing (it may be replaced after
+    logging was configured, e.g. by a test runner or a daemon wrapper)."""
+
+    def write(self, text: str) -> int:
+        return sys.stderr.write(text)
+
+    def flush(self) -> None:
+        sys.stderr.flush()
+
+    def isatty(self) -> bool:
+        return sys.stderr.isatty()
+
+
 def new_flight_id() -> str:
     """A sortable, unique flight id: UTC start time plus 4 random hex digits, e.g. 20261214T052600Z-3f2a."""
     return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + secrets.token_hex(2)
@@ -61,7 +75,7 @@ def configure_logging(
     stream: TextIO | None = None,
 ) -> str:
     """Configure structlog for the process and bind ``flight_id`` (a new one if None); returns it."""
-    out = stream if stream is not None else sys.stderr
+    out: Any = stream if stream is not None else _CurrentStderr()
     use_json = fmt == "json" or (fmt == "auto" and not out.isatty())
     renderer: Any = structlog.processors.JSONRenderer() if use_json else structlog.dev.ConsoleRenderer(colors=False)
     structlog.configure(
@@ -85,5 +99,6 @@ def configure_logging(
 
 
 def get_logger(name: str) -> Any:
-    """A structlog logger carrying ``logger=name``."""
-    return structlog.get_logger().bind(logger=name)
+    """A lazy structlog logger carrying ``component=name``. Lazy: modules create theirs at import
+    time, and each call still uses the configuration in force when it logs (stderr, JSON / console)."""
+    return structlog.get_logger(component=name)

@@ -25,7 +25,7 @@ def test_json_lines_with_flight_id_and_secrets_masked():
     assert len(lines) == 1
     rec = json.loads(lines[0])
     assert rec["flight_id"] == "F-1" and rec["event"] == "llm.request" and rec["level"] == "info"
-    assert rec["logger"] == "test" and "timestamp" in rec
+    assert rec["component"] == "test" and "timestamp" in rec
     assert "sk-live-123456" not in lines[0]
     assert rec["api_key"] == "***" and rec["key2"] == "***"
 
@@ -37,3 +37,11 @@ def test_console_on_a_terminal_and_new_flight_ids():
     assert "camera.stale" in buf.getvalue() and not buf.getvalue().lstrip().startswith("{")
     assert a in buf.getvalue()
     assert configure_logging(stream=io.StringIO()) != a
+
+
+def test_loggers_made_before_configuration_follow_it():
+    early = get_logger("early")  # as modules do at import time
+    buf = io.StringIO()
+    configure_logging(stream=buf, flight_id="F-2")
+    early.info("late.event")
+    assert json.loads(buf.getvalue())["flight_id"] == "F-2"
