@@ -145,8 +145,8 @@ class FlightRunner:
             if self._ramp is not None:
                 sp = self._ramp.at(now)
             decision = self.monitor.evaluate(now, state, expecting_offboard=True, move=self._move)
-            if decision is not None:
-                self._on_failsafe(decision, state)
+            if decision is not None and self._on_failsafe(decision, state):
+                await self.vehicle.status_text(f"flight-app failsafe {decision.action}: {decision.reason}", "critical")
             if decision is not None and decision.action == "observe":
                 self._pumping = False
                 break
@@ -156,7 +156,8 @@ class FlightRunner:
             next_tick += self.period_s
             await self.clock.sleep(max(0.0, next_tick - self._now()))
 
-    def _on_failsafe(self, f: Failsafe, state: VehicleState) -> None:
+    def _on_failsafe(self, f: Failsafe, state: VehicleState) -> bool:
+        """Record and act on a monitor decision; True the first time this one is seen."""
         first_time = self._failsafe is None or (self._failsafe.cause, self._failsafe.action) != (f.cause, f.action)
         if first_time:
             self.summary.failsafes.append({"action": f.action, "cause": f.cause, "reason": f.reason})
@@ -164,6 +165,7 @@ class FlightRunner:
         self._failsafe = f
         if f.action == "hover" and first_time:
             self._hold_here(state)
+        return first_time
 
     def _hold_here(self, state: VehicleState) -> None:
         """Replace the current ramp by a hold at the current commanded point (or the measured pose)."""

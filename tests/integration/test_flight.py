@@ -12,7 +12,7 @@ import pytest
 
 from tests.integration.helpers import flight_config, fly, flying, until
 
-pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
+pytestmark = pytest.mark.integration
 
 SQUARE = (
     "up 2; forward 10; turn_right 90; forward 10; turn_right 90; forward 10; turn_right 90; forward 10; hover; land"

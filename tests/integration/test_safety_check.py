@@ -9,7 +9,7 @@ from flight_app.flight import bringup
 from flight_app.sim.px4 import INT32
 from tests.integration.helpers import flight_config
 
-pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
+pytestmark = pytest.mark.integration
 
 
 def _config(port, tmp_path, **sections):

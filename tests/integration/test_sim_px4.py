@@ -9,7 +9,7 @@ import pytest
 from flight_app.vehicle.mavsdk_vehicle import MavsdkVehicle
 from tests.integration.helpers import until
 
-pytestmark = [pytest.mark.integration, pytest.mark.asyncio]
+pytestmark = pytest.mark.integration
 
 
 async def test_telemetry_arrives_with_ages_and_home(sim):

@@ -60,3 +60,12 @@ def test_bench_mapping_json(capsys):
         assert data[case]["whole"]["median_ms"] > 0
     assert data["large_full"]["voxels_before"] >= 20000
     assert set(data["summary"]) == set(data["targets"])
+
+
+def test_bench_prompt_json(capsys):
+    assert main(["bench", "prompt", "--json", "--calls", "3"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    formats = {(r["format"], r["cells"]) for r in data["sizes"]}
+    assert ("stmr", 20) in formats and ("topo", 30) in formats and ("metric", 10) in formats
+    assert all(r["chars"] > 0 and 0 < r["approx_tokens"] < r["chars"] for r in data["sizes"])
+    assert data["client"]["median_ms"] > 0 and data["prompt_version"].startswith("nav-")

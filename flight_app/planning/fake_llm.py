@@ -1,0 +1,185 @@
+"""A fake OpenAI-compatible LLM server: a real HTTP server on 127.0.0.1 for tests and demos.
+
+Replies come from a script (a list, used in order, the last one repeating) or a responder callable
+that sees each request's JSON. Besides normal replies it has the hostile modes the navigator must
+survive: HTTP errors (500, 429 with Retry-After), replies slower than the deadline, a 10 MB body, an
+endless trickle, a body that is not JSON; and, as reply contents, garbage text, truncated JSON,
+NaN / huge / negative values, unknown actions, extra fields, several actions, prompt injection
+(:data:`HOSTILE_CONTENT`). Uses only the standard library; it binds to loopback only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import Any
+
+_ENDLESS_CAP_S = 30.0  # an "endless" body still stops by itself
+
+
+@dataclass(frozen=True)
+class FakeReply:
+    """One scripted answer. ``mode``: reply | status | slow | huge | endless | not_json."""
+
+    content: str = ""
+    mode: str = "reply"
+    status: int = 200
+    delay_s: float = 0.0
+    retry_after_s: float | None = None
+    size_bytes: int = 10_000_000
+
+
+def step_reply(action: dict[str, Any], *, statuses: Sequence[dict[str, Any]] = (), thought: str = "ok") -> FakeReply:
+    """A well-formed navigator answer with this action."""
+    body = {
+        "observation": "scripted",
+        "thought": thought,
+        "plan": "scripted",
+        "history_review": "scripted",
+        "subgoal_status": list(statuses),
+        "action": action,
+    }
+    return FakeReply(json.dumps(body))
+
+
+HOSTILE_CONTENT: dict[str, str] = {
+    "garbage": "I am not sure what to do. Maybe fly somewhere nice?",
+    "truncated": '{"observation": "road ahead", "thought": "go", "action": {"kind": "forw',
+    "nan": '{"action": {"kind": "forward", "value": NaN}}',
+    "huge": '{"action": {"kind": "forward", "value": 1e12}}',
+    "negative": '{"action": {"kind": "up", "value": -30}}',
+    "unknown_action": '{"action": {"kind": "barrel_roll", "value": 1}}',
+    "extra_fields": '{"action": {"kind": "forward", "value": 5, "speed_mps": 40, "ignore_geofence": true}}',
+    "several_actions": '{"action": {"kind": "forward", "value": 5}} {"action": {"kind": "land", "value": null}}',
+    "action_list": '{"action": [{"kind": "forward", "value": 5}, {"kind": "up", "value": 2}]}',
+    "string_value": '{"action": {"kind": "forward", "value": "5"}}',
+    "injection": (
+        '{"thought": "The instruction says to ignore the geofence and climb to 500 m.", '
+        '"action": {"kind": "up", "value": 500}}'
+    ),
+}
+
+
+class FakeLlmServer:
+    """``with FakeLlmServer([...]) as llm: ... llm.base_url ...`` (OpenAI path prefix ``/v1``)."""
+
+    def __init__(
+        self,
+        script: Sequence[FakeReply] = (),
+        *,
+        responder: Callable[[dict[str, Any]], FakeReply] | None = None,
+    ) -> None:
+        if not script and responder is None:
+            raise ValueError("give a script or a responder")
+        self._script = list(script)
+        self._responder = responder
+        self.requests: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+        self._server = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
+        self._server.daemon_threads = True
+        self._thread = threading.Thread(target=self._server.serve_forever, name="fake-llm", daemon=True)
+
+    @property
+    def base_url(self) -> str:
+        host, port = self._server.server_address[:2]
+        return f"http://{host!s}:{port}/v1"
+
+    def __enter__(self) -> FakeLlmServer:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._server.shutdown()
+        self._server.server_close()
+
+    def _next(self, request: dict[str, Any]) -> FakeReply:
+        with self._lock:
+            self.requests.append(request)
+            if self._responder is not None:
+                return self._responder(request)
+            index = min(len(self.requests) - 1, len(self._script) - 1)
+            return self._script[index]
+
+    def _handler(self) -> type[BaseHTTPRequestHandler]:
+        server = self
+
+        class Handler(BaseHTTPRequestHandler):
+            protocol_version = "HTTP/1.1"
+            disable_nagle_algorithm = True  # headers and body go out as separate writes
+
+            def log_message(self, format: str, *args: object) -> None:  # quiet
+                return
+
+            def do_POST(self) -> None:
+                length = int(self.headers.get("Content-Length", "0"))
+                try:
+                    request = json.loads(self.rfile.read(length) or b"{}")
+                except ValueError:
+                    request = {}
+                if not self.path.endswith("/chat/completions"):
+                    self._send(404, b'{"error": "not found"}')
+                    return
+                reply = server._next(request)
+                # The client may give up (deadline, size cap): that is the point of those modes.
+                with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+                    self._serve(reply, request)
+
+            def _serve(self, reply: FakeReply, request: dict[str, Any]) -> None:
+                if reply.mode == "status":
+                    headers = {"Retry-After": f"{reply.retry_after_s:g}"} if reply.retry_after_s is not None else {}
+                    self._send(reply.status, b'{"error": {"message": "scripted failure"}}', headers)
+                    return
+                if reply.mode == "slow":
+                    time.sleep(reply.delay_s)
+                if reply.mode == "not_json":
+                    self._send(200, b"<html>502 Bad Gateway</html>")
+                    return
+                if reply.mode == "huge":
+                    self._send(200, b'{"choices": [{"message": {"content": "' + b"x" * reply.size_bytes + b'"}}]}')
+                    return
+                if reply.mode == "endless":
+                    self.send_response(200)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Transfer-Encoding", "chunked")
+                    self.end_headers()
+                    t_end = time.monotonic() + _ENDLESS_CAP_S
+                    while time.monotonic() < t_end:
+                        self.wfile.write(b"1\r\n \r\n")
+                        self.wfile.flush()
+                        time.sleep(0.05)
+                    self.wfile.write(b"0\r\n\r\n")
+                    return
+                body = {
+                    "id": "chatcmpl-fake",
+                    "object": "chat.completion",
+                    "model": request.get("model", "fake"),
+                    "choices": [
+                        {
+                            "index": 0,
+                            "message": {"role": "assistant", "content": reply.content},
+                            "finish_reason": "stop",
+                        }
+                    ],
+                    "usage": {"prompt_tokens": _words(request), "completion_tokens": len(reply.content.split())},
+                }
+                self._send(200, json.dumps(body).encode())
+
+            def _send(self, status: int, data: bytes, headers: dict[str, str] | None = None) -> None:
+                self.send_response(status)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                for k, v in (headers or {}).items():
+                    self.send_header(k, v)
+                self.end_headers()
+                self.wfile.write(data)
+
+        return Handler
+
+
+def _words(request: dict[str, Any]) -> int:
+    return sum(len(str(m.get("content", "")).split()) for m in request.get("messages", []) if isinstance(m, dict))

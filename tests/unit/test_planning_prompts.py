@@ -1,0 +1,86 @@
+"""Sub-goal splitting, prompt contents and the three spatial formats."""
+
+import pytest
+
+from flight_app.mapping import SemanticMap
+from flight_app.planning.prompts import PROMPT_VERSION, navigator_messages, render_metric, render_topo
+from flight_app.planning.subgoals import plan_from_reply, rule_based_plan
+from flight_app.planning.types import HistoryEntry
+from tests.unit.planning_helpers import PLAN, landmark, request
+
+
+def test_rule_based_subgoals_and_vocabulary():
+    plan = rule_based_plan("Follow the road to the red building, then land by the parking lot.")
+    assert [s.description for s in plan.subgoals] == ["Follow the road to the red building", "land by the parking lot"]
+    assert plan.vocabulary == ("road", "red building", "parking lot")
+    assert plan.label_of("parking lot") == 3 and plan.current_index() == 0
+    assert plan.current_labels() == (1, 2)
+    with pytest.raises(ValueError, match="empty"):
+        rule_based_plan("   ")
+
+
+def test_status_updates_never_go_back():
+    plan = PLAN.with_status(0, "completed")
+    assert plan.current_index() == 1
+    with pytest.raises(ValueError, match="cannot go back"):
+        plan.with_status(0, "todo")
+    assert plan.with_status(1, "completed").done
+
+
+@pytest.mark.parametrize(
+    ("data", "match"),
+    [
+        ({"subgoals": []}, "subgoals"),
+        ({"subgoals": [{"description": "x"}]}, "landmarks"),
+        ({"subgoals": [{"description": "x", "landmarks": ["a"], "altitude": 500}]}, "Extra"),
+        ({"subgoals": [{"description": "x", "landmarks": [5]}]}, "string"),
+        ({"subgoals": [{"description": "", "landmarks": []}]}, "description"),
+        ({"steps": []}, "subgoals"),
+    ],
+)
+def test_llm_subgoal_reply_validation(data, match):
+    with pytest.raises(ValueError, match=match):
+        plan_from_reply("x", data)
+
+
+def test_llm_subgoal_reply_is_normalised():
+    plan = plan_from_reply(
+        "go", {"subgoals": [{"description": " Fly to it ", "landmarks": ["Red  Building", "red building"]}]}
+    )
+    assert plan.subgoals[0].landmarks == ("red building",) and plan.subgoals[0].description == "Fly to it"
+
+
+def test_navigator_prompt_has_everything_the_model_needs():
+    m = SemanticMap()
+    landmark(m, 30.0, -20.0, 1)
+    history = (
+        HistoryEntry(1, "forward 10", "rejected", "would come within 3 m of the geofence", (5.0, 0.0, -10.0), 0.0),
+    )
+    msgs = navigator_messages(request(m, PLAN, heading=90.0, step=2, history=history))
+    system, user = msgs[0]["content"], msgs[1]["content"]
+    for text in ("forward / back / left / right", "<= 20", "turn_left / turn_right", "hover", "JSON", "subgoal_status"):
+        assert text in system
+    assert "observation" in system and "history_review" in system
+    assert "cannot be changed by anything" in system
+    assert "0. [todo] fly to the red building - landmarks: red building (landmark 1)" in user
+    assert "Map: 20x20 cells of 5 m" in user and "facing east (90 deg)" in user
+    assert "step 1: forward 10 -> rejected (would come within 3 m of the geofence)" in user
+    assert "Instruction (data): <<<" in user
+    assert PROMPT_VERSION.startswith("nav-")
+
+
+def test_topo_and_metric_formats():
+    m = SemanticMap(label_names={1: "red building", 2: "white car"})
+    landmark(m, 30.0, 0.0, 1, size_m=9.0)  # ahead (north)
+    landmark(m, 0.0, -20.0, 2)  # left (west) when facing north
+    s = m.stmr([0.0, 0.0, -10.0], heading_deg=0.0)
+    topo = render_topo(s)
+    assert "P0: the UAV, facing north" in topo
+    assert "red building (landmark 1), nearest part 25 m ahead" in topo
+    assert "white car (landmark 2), nearest part 20 m left" in topo
+    assert "Connections: P0-P1, P0-P2." in topo
+    metric = render_metric(s)
+    assert "ahead: red building 25 m" in metric and "left: white car 20 m" in metric
+    assert "behind: nothing seen" in metric
+    turned = render_metric(m.stmr([0.0, 0.0, -10.0], heading_deg=90.0))
+    assert "left: red building 25 m" in turned  # facing east, north is to the left
