@@ -184,7 +184,7 @@ def rotation_from_euler_deg(yaw_deg: float, pitch_deg: float, roll_deg: float) -
     return out
 
 
-def rotation_from_quaternion(q_wxyz: Sequence[float]) -> FloatArray:
+def rotation_from_quaternion(q_wxyz: Sequence[float] | npt.NDArray[np.float64]) -> FloatArray:
     """Unit quaternion (w, x, y, z) rotating body FRD to NED (PX4 / MAVLink ATTITUDE_QUATERNION order)
     -> ``r_ned_from_body``. The quaternion is normalised; a zero or non-finite one is a ValueError."""
     q = np.asarray(q_wxyz, dtype=np.float64)
@@ -232,13 +232,21 @@ class Pose:
 
     @classmethod
     def from_euler_deg(
-        cls, position_ned_m: Sequence[float], yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0
+        cls,
+        position_ned_m: Sequence[float] | npt.NDArray[np.float64],
+        yaw_deg: float,
+        pitch_deg: float = 0.0,
+        roll_deg: float = 0.0,
     ) -> Pose:
         n, e, d = (float(v) for v in position_ned_m)
         return cls((n, e, d), rotation_from_euler_deg(yaw_deg, pitch_deg, roll_deg))
 
     @classmethod
-    def from_quaternion(cls, position_ned_m: Sequence[float], q_wxyz: Sequence[float]) -> Pose:
+    def from_quaternion(
+        cls,
+        position_ned_m: Sequence[float] | npt.NDArray[np.float64],
+        q_wxyz: Sequence[float] | npt.NDArray[np.float64],
+    ) -> Pose:
         n, e, d = (float(v) for v in position_ned_m)
         return cls((n, e, d), rotation_from_quaternion(q_wxyz))
 

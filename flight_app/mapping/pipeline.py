@@ -1,0 +1,81 @@
+"""One frame's way into the map, shared by the live pipeline and replay so both do exactly the same:
+decimate, back-project with the frame's pose and the camera mount, keep the labelled points, and
+integrate; the UAV's position is marked as visited. Pure numpy."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, depth_to_ned
+from flight_app.mapping.semantic_map import IntegrateStats, SemanticMap
+from flight_app.mapping.stmr import Stmr
+
+
+@dataclass(frozen=True)
+class MappingParams:
+    voxel_m: float = 1.0
+    min_range_m: float = 0.3
+    max_range_m: float = 20.0
+    decimation: int = 1
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "voxel_m": self.voxel_m,
+            "min_range_m": self.min_range_m,
+            "max_range_m": self.max_range_m,
+            "decimation": self.decimation,
+        }
+
+
+class MappingPipeline:
+    def __init__(self, params: MappingParams, mount: CameraMount, label_names: dict[int, str] | None = None) -> None:
+        self.params = params
+        self.mount = mount
+        self.map = SemanticMap(voxel_m=params.voxel_m, label_names=label_names)
+
+    def add_frame(
+        self,
+        depth_m: npt.NDArray[np.floating],
+        intrinsics: Intrinsics,
+        pose: Pose,
+        labels: npt.NDArray[np.integer] | None = None,
+    ) -> IntegrateStats:
+        """Integrate one frame; ``labels`` (HxW, 0 = unlabelled) are the perception result."""
+        s = self.params.decimation
+        depth = depth_m[::s, ::s]
+        intr = intrinsics.scaled(s)
+        pts, pix = depth_to_ned(
+            depth, intr, pose, self.mount, min_range_m=self.params.min_range_m, max_range_m=self.params.max_range_m
+        )
+        lab = (
+            np.zeros(pix.size, np.int64)
+            if labels is None
+            else np.asarray(labels)[::s, ::s].reshape(-1)[pix].astype(np.int64)
+        )
+        stats = self.map.integrate(pts, lab)
+        self.map.mark_visited(pose.position_ned_m)
+        return stats
+
+    def stmr(
+        self,
+        center_ned: tuple[float, float, float],
+        heading_deg: float,
+        *,
+        cells: int = 20,
+        cell_m: float = 5.0,
+        orientation: str = "north-up",
+        priority_labels: tuple[int, ...] = (),
+        height_layer: bool = False,
+    ) -> Stmr:
+        return self.map.stmr(
+            center_ned,
+            heading_deg=heading_deg,
+            cells=cells,
+            cell_m=cell_m,
+            orientation=orientation,
+            priority_labels=priority_labels,
+            height_layer=height_layer,
+        )

@@ -1,0 +1,354 @@
+"""The simulated world: a seeded procedural outdoor scene and a numpy ray-casting renderer.
+
+Scene (local NED metres, ground at down = 0): a grid of roads with intersections, parking lots next
+to them, a pond, grass; buildings of varied footprint, height and colour, trees, cars and a radio
+tower, each with a semantic class, an instance id and a short caption ("red brick building").
+Objects are axis-aligned boxes, so a ray hit is one slab test.
+
+Renderer: from a vehicle pose, camera mount and intrinsics, per pixel: RGB (flat colours with face
+shading), depth in metres along the optical axis (0 = no return), instance id and class id. Each
+object is ray-cast only inside its projected bounding box, so the cost follows the pixels it covers.
+An optional D435i-like noise model adds depth error growing with distance squared, holes and a
+maximum range.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, camera_to_ned, pixel_rays
+
+#: Semantic classes (id -> name). 0 is "nothing" (sky).
+CLASSES: dict[int, str] = {
+    0: "sky",
+    1: "grass",
+    2: "road",
+    3: "parking lot",
+    4: "water",
+    5: "building",
+    6: "tree",
+    7: "car",
+    8: "tower",
+}
+CLASS_IDS = {v: k for k, v in CLASSES.items()}
+_GROUND_COLOURS = {1: (86, 140, 60), 2: (70, 70, 74), 3: (120, 120, 126), 4: (40, 90, 160)}
+_SKY = (150, 190, 235)
+_GROUND_PALETTE = np.zeros((256, 3), np.float32)
+for _k, _col in _GROUND_COLOURS.items():
+    _GROUND_PALETTE[_k] = _col
+_GROUND_RES_M = 1.0
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """An axis-aligned box: north / east extent, bottom and top heights above ground, metres."""
+
+    instance_id: int
+    class_id: int
+    caption: str
+    colour: tuple[int, int, int]
+    north: tuple[float, float]
+    east: tuple[float, float]
+    height: tuple[float, float]
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        return ((self.north[0] + self.north[1]) / 2, (self.east[0] + self.east[1]) / 2)
+
+
+@dataclass
+class World:
+    """A scene. ``ground_class`` / ``ground_instance`` rasters cover ``[-half, half)`` in north and east
+    at 1 m; ``captions`` maps every instance id (ground regions and objects) to its caption."""
+
+    half_size_m: float
+    ground_class: npt.NDArray[np.uint8]
+    ground_instance: npt.NDArray[np.int32]
+    objects: list[SceneObject]
+    captions: dict[int, str] = field(default_factory=dict)
+    instance_class: dict[int, int] = field(default_factory=dict)
+    seed: int = 0
+
+    def ground_at(
+        self, north: npt.NDArray[np.floating], east: npt.NDArray[np.floating]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(class, instance) of the ground under each (north, east); grass outside the raster."""
+        n = self.ground_class.shape[0]
+        i = np.floor((north + self.half_size_m) / _GROUND_RES_M).astype(np.int64)
+        j = np.floor((east + self.half_size_m) / _GROUND_RES_M).astype(np.int64)
+        inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+        cls = np.full(north.shape, CLASS_IDS["grass"], np.uint8)
+        inst = np.zeros(north.shape, np.int32)
+        cls[inside] = self.ground_class[i[inside], j[inside]]
+        inst[inside] = self.ground_instance[i[inside], j[inside]]
+        return cls, inst
+
+    def find(self, caption: str) -> list[int]:
+        """Instance ids whose caption is exactly ``caption``."""
+        return [k for k, v in self.captions.items() if v == caption]
+
+
+def generate_world(seed: int = 0, half_size_m: float = 200.0, block_m: float = 80.0) -> World:
+    """A procedural town: roads every ``block_m`` metres, buildings, parking lots, trees, cars, a pond
+    and a tower. The same seed always gives the same world."""
+    rng = np.random.default_rng(seed)
+    size = int(2 * half_size_m / _GROUND_RES_M)
+    gclass = np.full((size, size), CLASS_IDS["grass"], np.uint8)
+    ginst = np.zeros((size, size), np.int32)
+    captions: dict[int, str] = {}
+    inst_class: dict[int, int] = {}
+    next_id = [1]
+
+    def new_instance(cls: str, caption: str) -> int:
+        k = next_id[0]
+        next_id[0] += 1
+        captions[k] = caption
+        inst_class[k] = CLASS_IDS[cls]
+        return k
+
+    def cells(lo: float, hi: float) -> slice:
+        a = int(np.clip(np.floor((lo + half_size_m) / _GROUND_RES_M), 0, size))
+        b = int(np.clip(np.ceil((hi + half_size_m) / _GROUND_RES_M), 0, size))
+        return slice(a, b)
+
+    road_w = 8.0
+    lines = np.arange(-half_size_m + block_m / 2, half_size_m, block_m)
+    for x in lines:  # north-south roads, then east-west roads
+        k = new_instance("road", "asphalt road")
+        gclass[:, cells(x - road_w / 2, x + road_w / 2)] = CLASS_IDS["road"]
+        ginst[:, cells(x - road_w / 2, x + road_w / 2)] = k
+    for x in lines:
+        k = new_instance("road", "asphalt road")
+        gclass[cells(x - road_w / 2, x + road_w / 2), :] = CLASS_IDS["road"]
+        ginst[cells(x - road_w / 2, x + road_w / 2), :] = k
+    # A pond in one block.
+    pc_n, pc_e = rng.uniform(-half_size_m / 2, half_size_m / 2, 2)
+    pond_r = rng.uniform(10.0, 18.0)
+    nn, ee = np.meshgrid(np.arange(size) - size / 2 + 0.5, np.arange(size) - size / 2 + 0.5, indexing="ij")
+    pond = ((nn - pc_n) ** 2 + (ee - pc_e) ** 2 < pond_r**2) & (gclass != CLASS_IDS["road"])
+    k = new_instance("water", "small pond")
+    gclass[pond], ginst[pond] = CLASS_IDS["water"], k
+
+    objects: list[SceneObject] = []
+    colours = [
+        ("red brick building", (170, 60, 50)),
+        ("white building", (235, 235, 230)),
+        ("grey office building", (130, 130, 140)),
+        ("yellow house", (225, 200, 80)),
+        ("blue warehouse", (60, 90, 170)),
+    ]
+    car_colours = [("white car", (240, 240, 240)), ("red car", (200, 30, 30)), ("black car", (25, 25, 25))]
+    for bn in lines[:-1]:
+        for be in lines[:-1]:
+            n0, e0 = bn + road_w / 2 + 4, be + road_w / 2 + 4
+            inner = block_m - road_w - 8
+            if pond[
+                int(np.clip(n0 + inner / 2 + half_size_m, 0, size - 1)),
+                int(np.clip(e0 + inner / 2 + half_size_m, 0, size - 1)),
+            ]:
+                continue
+            layout = rng.integers(0, 3)
+            if layout == 0:  # a parking lot with cars, and one building
+                k = new_instance("parking lot", "parking lot")
+                gclass[cells(n0, n0 + inner / 2), cells(e0, e0 + inner)] = CLASS_IDS["parking lot"]
+                ginst[cells(n0, n0 + inner / 2), cells(e0, e0 + inner)] = k
+                for c in range(int(rng.integers(2, 6))):
+                    caption, col = car_colours[int(rng.integers(0, len(car_colours)))]
+                    cn = n0 + 3 + 4 * (c % 2) * 1.5
+                    ce = e0 + 3 + 3.0 * c
+                    objects.append(
+                        SceneObject(
+                            new_instance("car", caption),
+                            CLASS_IDS["car"],
+                            caption,
+                            col,
+                            (cn, cn + 4.5),
+                            (ce, ce + 1.9),
+                            (0.0, 1.5),
+                        )
+                    )
+                rows = [(n0 + inner / 2 + 4, n0 + inner)]
+            else:
+                rows = [(n0, n0 + inner / 2 - 2), (n0 + inner / 2 + 2, n0 + inner)]
+            for r0, r1 in rows:
+                caption, col = colours[int(rng.integers(0, len(colours)))]
+                tall = rng.random() < 0.25
+                height = float(rng.uniform(25, 45) if tall else rng.uniform(6, 18))
+                if tall and caption == "white building":
+                    caption = "tall white building"
+                w = float(rng.uniform(10, inner))
+                objects.append(
+                    SceneObject(
+                        new_instance("building", caption),
+                        CLASS_IDS["building"],
+                        caption,
+                        col,
+                        (r0, r1),
+                        (e0, e0 + w),
+                        (0.0, height),
+                    )
+                )
+            for _ in range(int(rng.integers(1, 4))):  # trees along the block edge
+                tn = float(rng.uniform(n0, n0 + inner))
+                te = e0 + inner - 2
+                h = float(rng.uniform(5, 10))
+                objects.append(
+                    SceneObject(
+                        new_instance("tree", "green tree"),
+                        CLASS_IDS["tree"],
+                        "green tree",
+                        (40, 110, 40),
+                        (tn - 2, tn + 2),
+                        (te - 2, te + 2),
+                        (0.0, h),
+                    )
+                )
+    tn, te = rng.uniform(-half_size_m / 2, half_size_m / 2, 2)
+    objects.append(
+        SceneObject(
+            new_instance("tower", "radio tower"),
+            CLASS_IDS["tower"],
+            "radio tower",
+            (200, 200, 60),
+            (tn, tn + 3),
+            (te, te + 3),
+            (0.0, 50.0),
+        )
+    )
+    return World(half_size_m, gclass, ginst, objects, captions, inst_class, seed)
+
+
+@dataclass(frozen=True)
+class RenderedFrame:
+    rgb: npt.NDArray[np.uint8]  # H x W x 3
+    depth_m: npt.NDArray[np.float32]  # H x W, metres along the optical axis, 0 = no return
+    instance: npt.NDArray[np.int32]  # H x W, 0 = sky
+    class_id: npt.NDArray[np.uint8]  # H x W
+
+
+@dataclass(frozen=True)
+class DepthNoise:
+    """D435i-like depth error: sigma = ``k_per_m`` * z^2 (0.4 m at 10 m), ``hole_rate`` random holes,
+    nothing beyond ``max_range_m``."""
+
+    k_per_m: float = 0.004
+    hole_rate: float = 0.02
+    max_range_m: float = 20.0
+
+
+def render(
+    world: World,
+    pose: Pose,
+    mount: CameraMount,
+    intr: Intrinsics,
+    *,
+    max_range_m: float = 150.0,
+    noise: DepthNoise | None = None,
+    rng: np.random.Generator | None = None,
+) -> RenderedFrame:
+    r, origin = camera_to_ned(pose, mount)
+    h, w = intr.height, intr.width
+    rays = pixel_rays(intr)  # (3, N), z = 1: the ray parameter t is the optical-axis depth
+    dirs = (r.astype(np.float32) @ rays).reshape(3, h, w)  # NED directions per pixel
+    with np.errstate(divide="ignore"):
+        inv = 1.0 / dirs
+    t_best = np.full((h, w), np.inf, np.float32)
+    inst = np.zeros((h, w), np.int32)
+    shade = np.ones((h, w), np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ground = np.where(dirs[2] > 1e-6, np.float32(-origin[2]) * inv[2], np.inf)
+    ground = (t_ground > 0) & (t_ground < max_range_m)
+    t_best[ground] = t_ground[ground]
+    o32 = origin.astype(np.float32)
+    for obj in _candidates(world, origin, max_range_m):
+        box = _pixel_box(obj, r, origin, intr)
+        if box is None:
+            continue
+        v0, v1, u0, u1 = box
+        lo = (obj.north[0], obj.east[0], -obj.height[1])
+        hi = (obj.north[1], obj.east[1], -obj.height[0])
+        t_near = np.full((v1 - v0, u1 - u0), -np.inf, np.float32)
+        t_far = np.full((v1 - v0, u1 - u0), np.inf, np.float32)
+        face = np.zeros((v1 - v0, u1 - u0), np.int8)
+        with np.errstate(invalid="ignore"):
+            for axis in range(3):
+                iv = inv[axis, v0:v1, u0:u1]
+                t0 = (np.float32(lo[axis]) - o32[axis]) * iv
+                t1 = (np.float32(hi[axis]) - o32[axis]) * iv
+                tmin = np.fmin(t0, t1)
+                entering = tmin > t_near
+                face[entering] = axis
+                np.fmax(t_near, tmin, out=t_near)
+                np.fmin(t_far, np.fmax(t0, t1), out=t_far)
+        best = t_best[v0:v1, u0:u1]
+        hit = (t_near <= t_far) & (t_near > 0) & (t_near < best)
+        if not hit.any():
+            continue
+        best[hit] = t_near[hit]
+        inst[v0:v1, u0:u1][hit] = obj.instance_id
+        shade[v0:v1, u0:u1][hit] = np.array([0.85, 0.7, 1.0], np.float32)[face[hit]]
+    t_flat, inst_flat, shade_flat = t_best.reshape(-1), inst.reshape(-1), shade.reshape(-1)
+    hit_any = np.isfinite(t_flat)
+    depth = np.where(hit_any, t_flat, 0.0).astype(np.float32)
+    n_pix = h * w
+    class_id = np.zeros(n_pix, np.uint8)
+    rgb = np.empty((n_pix, 3), np.float32)
+    rgb[:] = _SKY
+    # Ground pixels: class, instance and colour from the ground raster at the hit point.
+    g = hit_any & (inst_flat == 0)
+    d_flat = dirs.reshape(3, -1)
+    hit_n = origin[0] + d_flat[0, g] * t_flat[g]
+    hit_e = origin[1] + d_flat[1, g] * t_flat[g]
+    gcls, ginst = world.ground_at(hit_n, hit_e)
+    class_id[g] = gcls
+    inst_flat[g] = ginst
+    rgb[g] = _GROUND_PALETTE[gcls]
+    obj_px = hit_any & (class_id == 0)
+    if obj_px.any():
+        ids = inst_flat[obj_px]
+        lut_ids, inverse = np.unique(ids, return_inverse=True)
+        by_id = {o.instance_id: o for o in world.objects}
+        lut = np.array([by_id[int(i)].colour for i in lut_ids], np.float32)
+        rgb[obj_px] = lut[inverse] * shade_flat[obj_px, None]
+        class_id[obj_px] = np.array([by_id[int(i)].class_id for i in lut_ids], np.uint8)[inverse]
+    if noise is not None:
+        gen = rng or np.random.default_rng(0)
+        depth = depth + (gen.standard_normal(n_pix, dtype=np.float32) * np.float32(noise.k_per_m)) * depth * depth
+        depth[(gen.random(n_pix, dtype=np.float32) < noise.hole_rate) | (depth > noise.max_range_m) | (depth < 0)] = 0.0
+    return RenderedFrame(
+        rgb.astype(np.uint8).reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w)
+    )
+
+
+def _candidates(world: World, origin: npt.NDArray[np.float64], max_range_m: float) -> list[SceneObject]:
+    out = []
+    for o in world.objects:
+        dn = max(o.north[0] - origin[0], 0.0, origin[0] - o.north[1])
+        de = max(o.east[0] - origin[1], 0.0, origin[1] - o.east[1])
+        if math.hypot(dn, de) < max_range_m:
+            out.append(o)
+    return out
+
+
+def _pixel_box(
+    obj: SceneObject, r: npt.NDArray[np.float64], origin: npt.NDArray[np.float64], intr: Intrinsics
+) -> tuple[int, int, int, int] | None:
+    """(v0, v1, u0, u1) image rectangle holding the object's projection; None when not in view."""
+    corners = np.array([[n, e, -z] for n in obj.north for e in obj.east for z in obj.height], np.float64)
+    cam = (corners - origin) @ r  # rows: corners in camera optical
+    z = cam[:, 2]
+    if np.all(z <= 0.05):
+        return None
+    if np.any(z <= 0.05):
+        return (0, intr.height, 0, intr.width)  # straddles the camera plane: the whole image
+    u = intr.fx * cam[:, 0] / z + intr.cx
+    v = intr.fy * cam[:, 1] / z + intr.cy
+    u0, u1 = max(0, int(np.floor(u.min()))), min(intr.width, int(np.ceil(u.max())) + 1)
+    v0, v1 = max(0, int(np.floor(v.min()))), min(intr.height, int(np.ceil(v.max())) + 1)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return (v0, v1, u0, u1)

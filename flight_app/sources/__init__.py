@@ -1,0 +1,1 @@
+"""Frame sources: RealSense live and playback, and the simulated camera; one Frame type."""
