@@ -175,6 +175,36 @@ def cmd_bench_prompt(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_bench_render(args: argparse.Namespace) -> int:
+    from flight_app.bench import render
+
+    results = render.run(frames=args.frames)
+    _out(json.dumps(results, indent=2) if args.json else render.format_table(results))
+    return EXIT_OK
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from flight_app.replay import replay
+
+    path = Path(args.file)
+    if not path.is_file():
+        _err(f"flight-app: no recording at {path}")
+        return EXIT_USAGE
+    report = replay(path)
+    if args.json:
+        _out(json.dumps(report.as_dict()))
+    else:
+        _out(
+            f"{path}: {report.frames} frames ({report.frames_without_pose} without pose), "
+            f"{report.stmr_identical}/{report.stmr_compared} STMR windows identical"
+        )
+        for d in report.differences[:20]:
+            _out(f"  step {d['step']}: {d['cells_differing']} cells differ")
+        if report.error:
+            _out(f"  stopped early: {report.error}")
+    return EXIT_OK if report.reproduced else EXIT_CHECK_FAILED
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="flight-app",
@@ -222,6 +252,15 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--json", action="store_true", help="print one JSON document")
     bp.add_argument("--calls", type=_positive_int, default=50)
     bp.set_defaults(handler=cmd_bench_prompt)
+    br = bench_sub.add_parser("render", help="simulated camera: ms per frame at 320x240 and 640x480")
+    br.add_argument("--json", action="store_true", help="print one JSON document")
+    br.add_argument("--frames", type=_positive_int, default=20)
+    br.set_defaults(handler=cmd_bench_render)
+
+    rp = sub.add_parser("replay", help="re-run map -> STMR from a flight recording (.mcap) and compare")
+    rp.add_argument("file", metavar="FILE.mcap")
+    rp.add_argument("--json", action="store_true", help="print the report as one JSON object")
+    rp.set_defaults(handler=cmd_replay)
     return parser
 
 

@@ -11,11 +11,15 @@ import signal
 from collections.abc import AsyncIterator, Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
+from pathlib import Path
 from typing import Any
+
+import structlog
 
 from flight_app.config import AppConfig
 from flight_app.flight.runner import FlightRunner, FlightSummary
-from flight_app.logs import get_logger
+from flight_app.logs import get_logger, new_flight_id
+from flight_app.record import FlightRecorder
 from flight_app.safety.actions import Action
 from flight_app.safety.checks import CheckReport, app_fence, apply_profile, profile_changes, run_checks, settled_state
 from flight_app.safety.gate import GateLimits, SafetyGate
@@ -72,11 +76,31 @@ async def build_runner(config: AppConfig, vehicle: Vehicle, **options: Any) -> F
 
 
 async def fly(config: AppConfig, actions: list[Action]) -> FlightSummary:
-    """Connect, build gate / monitor / runner, fly the actions (SIGTERM / SIGINT end it safely)."""
-    async with connected(config) as vehicle:
-        runner = await build_runner(config, vehicle)
-        _on_signals(runner.request_stop)
-        return await runner.fly(actions)
+    """Connect, build gate / monitor / runner, fly the actions (SIGTERM / SIGINT end it safely),
+    recording the flight to ``<recorder.directory>/<flight id>.mcap`` when the recorder is on."""
+    recorder: FlightRecorder | None = None
+    if config.recorder.enabled:
+        flight_id = structlog.contextvars.get_contextvars().get("flight_id") or new_flight_id()
+        recorder = FlightRecorder(
+            Path(config.recorder.directory) / f"{flight_id}.mcap",
+            image_format=config.recorder.image_format,
+            jpeg_quality=config.recorder.jpeg_quality,
+            queue_size=config.recorder.queue_size,
+            min_free_disk_mb=config.recorder.min_free_disk_mb,
+        )
+        recorder.start()
+    try:
+        async with connected(config) as vehicle:
+            runner = await build_runner(config, vehicle, recorder=recorder)
+            _on_signals(runner.request_stop)
+            summary = await runner.fly(actions)
+    finally:
+        if recorder is not None:
+            report = await asyncio.to_thread(recorder.stop)
+            log.info("recorder.closed", path=report.path, messages=report.messages, dropped=report.dropped)
+    if recorder is not None and recorder.report is not None:
+        summary.recording = recorder.report.path
+    return summary
 
 
 async def safety_check(

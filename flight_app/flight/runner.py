@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import AsyncIterator, Iterable
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import anyio
 
@@ -56,6 +56,7 @@ class FlightSummary:
     landed: bool = False
     armed: bool = False
     setpoints_sent: int = 0
+    recording: str | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -63,6 +64,14 @@ class FlightSummary:
     @property
     def ok(self) -> bool:
         return self.outcome == "completed"
+
+
+class Recorder(Protocol):
+    """Where the runner writes its decisions (``FlightRecorder``; nothing when None)."""
+
+    def record(self, topic: str, t_s: float, payload: dict[str, Any]) -> None: ...
+
+    def record_log(self, t_s: float, level: str, message: str, name: str = ...) -> None: ...
 
 
 class MissionEnded(Exception):
@@ -81,6 +90,7 @@ class FlightRunner:
         end_action: str = "land",
         wait_timeout_s: float = 60.0,
         clock: Clock | None = None,
+        recorder: Recorder | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.gate = gate
@@ -90,6 +100,7 @@ class FlightRunner:
         self.end_action = end_action
         self.wait_timeout_s = wait_timeout_s
         self.clock = clock or RealClock()
+        self.recorder = recorder
         self.summary = FlightSummary()
         self._ramp: SetpointRamp | None = None
         self._move: MoveProgress | None = None
@@ -110,9 +121,15 @@ class FlightRunner:
     def _state(self) -> VehicleState:
         return self.vehicle.state()
 
-    def _event(self, text: str) -> None:
+    def _event(self, text: str, level: str = "info") -> None:
         self.summary.events.append(text)
         log.info("flight.event", event_text=text)
+        if self.recorder is not None:
+            self.recorder.record_log(self._now(), level, text, "flight")
+
+    def _record(self, topic: str, payload: dict[str, Any]) -> None:
+        if self.recorder is not None:
+            self.recorder.record(topic, self._now(), payload)
 
     async def _say(self, text: str, severity: str = "info") -> None:
         self._event(text)
@@ -153,6 +170,9 @@ class FlightRunner:
             if sp is not None:
                 await self.vehicle.send(sp)
                 self.summary.setpoints_sent += 1
+                self._record("/setpoints", {"n": sp.north_m, "e": sp.east_m, "d": sp.down_m, "yaw_deg": sp.yaw_deg})
+            if self.summary.setpoints_sent % 4 == 0:
+                self._record("/vehicle/telemetry", _telemetry(state))
             next_tick += self.period_s
             await self.clock.sleep(max(0.0, next_tick - self._now()))
 
@@ -162,6 +182,7 @@ class FlightRunner:
         if first_time:
             self.summary.failsafes.append({"action": f.action, "cause": f.cause, "reason": f.reason})
             log.warning("flight.failsafe", action=f.action, cause=f.cause, reason=f.reason)
+            self._record("/failsafe", {"action": f.action, "cause": f.cause, "reason": f.reason})
         self._failsafe = f
         if f.action == "hover" and first_time:
             self._hold_here(state)
@@ -203,6 +224,8 @@ class FlightRunner:
             with anyio.CancelScope(shield=True):
                 await self._safe_state_after_crash()
         state = self._state()
+        for i, a in enumerate(self.summary.actions):
+            self._record("/actions", {"step": i, **asdict(a)})
         self.summary.final_position_ned_m = state.position_ned_m
         self.summary.landed = state.on_ground
         self.summary.armed = state.armed
@@ -262,6 +285,15 @@ class FlightRunner:
         async for action in self._actions_iter(actions):
             self._check_interrupts()
             decision = self.gate.evaluate(action, self._state(), self._now(), self._target)
+            self._record(
+                "/safety/decision",
+                {
+                    "action": str(action),
+                    "kind": decision.kind,
+                    "reason": decision.reason,
+                    "target": list(decision.ramp.target) if decision.ramp else None,
+                },
+            )
             if not decision.approved:
                 self.summary.actions.append(ActionOutcome(str(action), "rejected", decision.reason))
                 await self._say(f"rejected {action}: {decision.reason}", "warning")
@@ -380,3 +412,18 @@ class FlightRunner:
                     await self._wait_landed(self.wait_timeout_s)
         except TimeoutError:
             log.error("flight.safe_state_timeout")
+
+
+def _telemetry(s: VehicleState) -> dict[str, Any]:
+    return {
+        "position_ned_m": s.position_ned_m,
+        "velocity_ned_mps": s.velocity_ned_mps,
+        "yaw_deg": s.yaw_deg,
+        "flight_mode": s.flight_mode,
+        "armed": s.armed,
+        "in_air": s.in_air,
+        "battery_pct": s.battery_pct,
+        "gps_fix_type": s.gps_fix_type,
+        "gps_satellites": s.gps_satellites,
+        "connected": s.connected,
+    }

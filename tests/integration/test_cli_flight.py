@@ -82,6 +82,11 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     assert verdicts[:3] == [("up 2", "accepted"), ("forward 10", "accepted"), ("turn_right 90", "accepted")]
     assert verdicts[3] == ("forward 50", "rejected")  # beyond max_step_m 20
     assert "max_step_m" in summary["actions"][3]["reason"]
+    # The flight was recorded: decisions, setpoints and telemetry are in the MCAP file.
+    from flight_app.record import read_messages
+
+    topics = {m.topic for m in read_messages(summary["recording"])}
+    assert {"/actions", "/safety/decision", "/setpoints", "/vehicle/telemetry", "/log"} <= topics
 
     bad = _run("fly", "--config", str(cfg), "--actions", "forward nan")
     assert bad.returncode == 2 and "finite" in bad.stderr

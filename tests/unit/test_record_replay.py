@@ -1,0 +1,145 @@
+"""Flight recorder and replay: bit-exact round trip, damaged files, back-pressure, disk guard, and a
+simulated flight that replay reproduces."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
+from flight_app.mapping.pipeline import MappingParams, MappingPipeline
+from flight_app.record import FlightRecorder, decode_image, read_messages
+from flight_app.replay import replay, stmr_payload
+from flight_app.sim.world import generate_world
+from flight_app.sources.frames import depth_to_mm
+from flight_app.sources.sim_camera import SimCamera, d435_like_intrinsics
+
+INTR = Intrinsics(32, 24, 25.0, 25.0, 16.0, 12.0)
+
+
+def _frame(k):
+    rng = np.random.default_rng(k)
+    rgb = rng.integers(0, 255, (24, 32, 3), dtype=np.uint8)
+    depth = rng.uniform(0.5, 30.0, (24, 32)).astype(np.float32)
+    return rgb, depth
+
+
+def test_depth_and_decisions_come_back_bit_exact(tmp_path):
+    path = tmp_path / "f.mcap"
+    decision = {"action": "forward 10", "verdict": "rejected", "reason": "geofence", "value": 0.1 + 0.2}
+    with FlightRecorder(path, image_format="png") as rec:
+        for k in range(3):
+            rgb, depth = _frame(k)
+            rec.record_frame(
+                k, 100.0 + k, rgb, depth, INTR, Pose.from_euler_deg((k, 0, -10), 30.0), labels=np.full((24, 32), 2)
+            )
+        rec.record("/safety/decision", 103.0, decision)
+        rec.record_log(103.5, "warning", "camera stale")
+    msgs = list(read_messages(path))
+    depths = [decode_image(m.data) for m in msgs if m.topic == "/camera/depth"]
+    colors = [decode_image(m.data) for m in msgs if m.topic == "/camera/color"]
+    for k in range(3):
+        rgb, depth = _frame(k)
+        np.testing.assert_array_equal(depths[k], depth_to_mm(depth))
+        np.testing.assert_array_equal(colors[k], rgb)  # PNG colour is lossless too
+    assert [m.data for m in msgs if m.topic == "/safety/decision"] == [decision]
+    log = next(m.data for m in msgs if m.topic == "/log")
+    assert log["level"] == 3 and log["message"] == "camera stale"
+    pose = next(m.data for m in msgs if m.topic == "/camera/pose")
+    assert pose["frame_id"] == "ned" and pose["pose"]["position"]["z"] == -10.0
+    assert rec.report.messages == len(msgs) and not rec.report.dropped
+
+
+def test_a_truncated_file_replays_up_to_the_cut(tmp_path):
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, image_format="png", chunk_size=4096) as rec:
+        for k in range(40):
+            rgb, depth = _frame(k)
+            rec.record_frame(k, float(k), rgb, depth, INTR, Pose.from_euler_deg((k, 0, -10), 0.0))
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    errors = []
+    got = [m for m in read_messages(cut, errors) if m.topic == "/camera/depth"]
+    assert 5 < len(got) < 40
+    assert len(errors) == 1 and "byte offset" in str(errors[0]) and 0 < errors[0].offset <= len(data) // 2
+    report = replay(cut)
+    assert report.frames >= len(got) - 1 and report.error is not None and report.error_offset is not None
+    with pytest.raises(Exception, match="byte offset"):
+        list(read_messages(cut))
+
+
+def test_a_full_queue_drops_and_counts_instead_of_blocking(tmp_path):
+    rec = FlightRecorder(tmp_path / "f.mcap", queue_size=8)
+    for k in range(50):  # not started: nothing drains the queue
+        rec.record("/actions", float(k), {"k": k})
+    rec.start()
+    report = rec.stop()
+    assert report.dropped == {"/actions": 42} and report.messages >= 8
+
+
+def test_low_disk_stops_images_but_keeps_decisions(tmp_path):
+    with FlightRecorder(tmp_path / "f.mcap", min_free_disk_mb=10**9) as rec:
+        rgb, depth = _frame(0)
+        rec.record_frame(0, 1.0, rgb, depth, INTR, Pose.from_euler_deg((0, 0, -10), 0.0))
+        rec.record("/actions", 2.0, {"a": 1})
+    topics = [m.topic for m in read_messages(tmp_path / "f.mcap")]
+    assert "/actions" in topics and "/camera/pose" in topics and "/camera/depth" not in topics
+    assert rec.report.disk_low_dropped == 3
+
+
+def _simulated_flight(path, steps=8):
+    """Camera frames along a path over the generated town, ground-truth labels for two landmark
+    captions, the mapping pipeline, and an STMR per step: what the mission runtime records."""
+    world = generate_world(2)
+    label_of = {"asphalt road": 1, "green tree": 2}
+    lut = np.zeros(max(world.captions) + 1, np.uint8)
+    for inst, cap in world.captions.items():
+        lut[inst] = label_of.get(cap, 0)
+    pose = {"p": Pose.from_euler_deg((-30.0, -40.0, -12.0), yaw_deg=0.0)}
+    cam = SimCamera(
+        world, lambda: pose["p"], intrinsics=d435_like_intrinsics(160, 120), mount=CameraMount(pitch_deg=-40.0)
+    )
+    params = MappingParams(voxel_m=1.0, max_range_m=25.0, decimation=2)
+    pipeline = MappingPipeline(params, cam.mount, {1: "asphalt road", 2: "green tree"})
+    with FlightRecorder(path, image_format="jpeg") as rec:
+        rec.record("/mission", 0.0, {**params.as_dict(), "label_names": {"1": "asphalt road", "2": "green tree"}})
+        rec.record_mount(0.0, cam.mount)
+        for step in range(steps):
+            pose["p"] = Pose.from_euler_deg((-30.0 + 6 * step, -40.0 + 2 * step, -12.0), yaw_deg=20.0 * step)
+            frame = cam.render_now(pose["p"])
+            labels = lut[frame.instance]
+            pipeline.add_frame(frame.depth_m, frame.intrinsics, frame.pose, labels)
+            rec.record_frame(frame.seq, frame.t_s, frame.rgb, frame.depth_m, frame.intrinsics, frame.pose, labels)
+            s = pipeline.stmr(frame.pose.position_ned_m, frame.pose.yaw_deg, priority_labels=(2,))
+            rec.record("/stmr", frame.t_s, stmr_payload(s, step=step, priority_labels=(2,)))
+    return pipeline
+
+
+def test_a_simulated_flight_is_reproduced_by_replay(tmp_path):
+    path = tmp_path / "flight.mcap"
+    pipeline = _simulated_flight(path)
+    assert pipeline.map.voxel_count > 500
+    report = replay(path)
+    assert report.frames == 8 and report.stmr_compared == 8
+    assert report.reproduced, report.differences
+    assert (np.asarray(json.loads(json.dumps(pipeline.stmr((0.0, 0.0, -12.0), 0.0).matrix.tolist()))) != 0).any()
+    out = subprocess.run(
+        [sys.executable, "-m", "flight_app", "replay", str(path), "--json"], capture_output=True, text=True, check=False
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout)["stmr_identical"] == 8
+
+
+def test_replay_of_a_missing_file_is_a_usage_error(tmp_path):
+    out = subprocess.run(
+        [sys.executable, "-m", "flight_app", "replay", str(tmp_path / "none.mcap")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert out.returncode == 2 and "no recording" in out.stderr
