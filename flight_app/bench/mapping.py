@@ -211,7 +211,9 @@ def format_table(results: dict[str, Any]) -> str:
             f"{r['integrate']['median_ms']:>11.2f}{r['stmr']['median_ms']:>8.2f}{r['whole']['median_ms']:>8.2f}"
             f"{r['whole']['p90_ms']:>11.2f}{voxels:>11,}{r['bytes_per_voxel']:>9.1f}"
         )
-    lines.append("(times are medians in ms; 'large' starts from a map of >= 5 M voxels)")
+    lines.append(
+        f"(times are medians in ms; 'large' starts from a map of {results['large_full']['voxels_before']:,} voxels)"
+    )
     s = results["summary"]
     for key, target in TARGETS.items():
         ok = s[key] <= target
