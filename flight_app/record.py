@@ -59,11 +59,12 @@ def _stamp(t_epoch_s: float) -> dict[str, int]:
     return {"sec": sec, "nsec": round((t_epoch_s - sec) * 1e9) % 1_000_000_000}
 
 
+_TIME_SCHEMA = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
 _IMAGE_SCHEMA = {
     "title": "foxglove.CompressedImage",
     "type": "object",
     "properties": {
-        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}},
+        "timestamp": _TIME_SCHEMA,
         "frame_id": {"type": "string"},
         "data": {"type": "string", "contentEncoding": "base64"},
         "format": {"type": "string"},
@@ -73,7 +74,7 @@ _CALIBRATION_SCHEMA = {
     "title": "foxglove.CameraCalibration",
     "type": "object",
     "properties": {
-        "timestamp": _IMAGE_SCHEMA["properties"]["timestamp"],  # type: ignore[index]
+        "timestamp": _TIME_SCHEMA,
         "frame_id": {"type": "string"},
         "width": {"type": "integer"},
         "height": {"type": "integer"},
@@ -89,7 +90,7 @@ _POSE_SCHEMA = {
     "title": "foxglove.PoseInFrame",
     "type": "object",
     "properties": {
-        "timestamp": _IMAGE_SCHEMA["properties"]["timestamp"],  # type: ignore[index]
+        "timestamp": _TIME_SCHEMA,
         "frame_id": {"type": "string"},
         "pose": {
             "type": "object",
@@ -104,7 +105,7 @@ _LOG_SCHEMA = {
     "title": "foxglove.Log",
     "type": "object",
     "properties": {
-        "timestamp": _IMAGE_SCHEMA["properties"]["timestamp"],  # type: ignore[index]
+        "timestamp": _TIME_SCHEMA,
         "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
         "message": {"type": "string"},
         "name": {"type": "string"},

@@ -101,9 +101,9 @@ def replay(path: Path | str) -> ReplayReport:
 
 
 def _compare(pipeline: MappingPipeline, d: dict[str, Any], report: ReplayReport) -> None:
-    s = pipeline.stmr(
+    s = pipeline.map.stmr(
         tuple(d["center_ned"]),
-        d["heading_deg"],
+        heading_deg=d["heading_deg"],
         cells=d["cells"],
         cell_m=d["cell_m"],
         orientation=d["orientation"],

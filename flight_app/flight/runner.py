@@ -232,7 +232,6 @@ class FlightRunner:
         return self.summary
 
     async def _preflight_and_takeoff(self) -> None:
-        state = self._state()
         if not await self._wait_for(
             "position and health", lambda s: s.position_ned_m is not None and s.connected, 10.0
         ):

@@ -11,7 +11,6 @@ import numpy.typing as npt
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, depth_to_ned
 from flight_app.mapping.semantic_map import IntegrateStats, SemanticMap
-from flight_app.mapping.stmr import Stmr
 
 
 @dataclass(frozen=True)
@@ -58,24 +57,3 @@ class MappingPipeline:
         stats = self.map.integrate(pts, lab)
         self.map.mark_visited(pose.position_ned_m)
         return stats
-
-    def stmr(
-        self,
-        center_ned: tuple[float, float, float],
-        heading_deg: float,
-        *,
-        cells: int = 20,
-        cell_m: float = 5.0,
-        orientation: str = "north-up",
-        priority_labels: tuple[int, ...] = (),
-        height_layer: bool = False,
-    ) -> Stmr:
-        return self.map.stmr(
-            center_ned,
-            heading_deg=heading_deg,
-            cells=cells,
-            cell_m=cell_m,
-            orientation=orientation,
-            priority_labels=priority_labels,
-            height_layer=height_layer,
-        )

@@ -78,6 +78,13 @@ def _clearance_in_px4_fence(p_ne: tuple[float, float], px4: Px4Fence, home: tupl
     return best
 
 
+def _matches(have: int | float, want: int | float, tol: float) -> bool:
+    """A vehicle value equals the approved one: exactly for INT32, within ``tol`` (relative) for FLOAT."""
+    if isinstance(want, int):
+        return have == want
+    return abs(float(have) - float(want)) <= tol * max(1.0, abs(float(want)))
+
+
 async def _param_items(config: AppConfig, vehicle: Vehicle) -> tuple[list[CheckItem], dict[str, int | float]]:
     items: list[CheckItem] = []
     values: dict[str, int | float] = {}
@@ -90,7 +97,7 @@ async def _param_items(config: AppConfig, vehicle: Vehicle) -> tuple[list[CheckI
             items.append(CheckItem(f"param {name}", "FAIL", f"cannot read ({exc})"))
             continue
         values[name] = have
-        same = have == want if kind is int else abs(float(have) - float(want)) <= tol * max(1.0, abs(float(want)))
+        same = _matches(have, want, tol)
         items.append(
             CheckItem(
                 f"param {name}",
@@ -301,9 +308,7 @@ async def profile_changes(config: AppConfig, vehicle: Vehicle) -> list[tuple[str
             have: int | float | None = await vehicle.get_param(name, kind)
         except VehicleError:
             have = None
-        if have is None or (
-            have != want if kind is int else abs(float(have) - float(want)) > tol * max(1.0, abs(float(want)))
-        ):
+        if have is None or not _matches(have, want, tol):
             out.append((name, have, want))
     return out
 

@@ -115,7 +115,7 @@ def _simulated_flight(path, steps=8):
             labels = lut[frame.instance]
             pipeline.add_frame(frame.depth_m, frame.intrinsics, frame.pose, labels)
             rec.record_frame(frame.seq, frame.t_s, frame.rgb, frame.depth_m, frame.intrinsics, frame.pose, labels)
-            s = pipeline.stmr(frame.pose.position_ned_m, frame.pose.yaw_deg, priority_labels=(2,))
+            s = pipeline.map.stmr(frame.pose.position_ned_m, heading_deg=frame.pose.yaw_deg, priority_labels=(2,))
             rec.record("/stmr", frame.t_s, stmr_payload(s, step=step, priority_labels=(2,)))
     return pipeline
 
@@ -127,7 +127,9 @@ def test_a_simulated_flight_is_reproduced_by_replay(tmp_path):
     report = replay(path)
     assert report.frames == 8 and report.stmr_compared == 8
     assert report.reproduced, report.differences
-    assert (np.asarray(json.loads(json.dumps(pipeline.stmr((0.0, 0.0, -12.0), 0.0).matrix.tolist()))) != 0).any()
+    assert (
+        np.asarray(json.loads(json.dumps(pipeline.map.stmr((0.0, 0.0, -12.0), heading_deg=0.0).matrix.tolist()))) != 0
+    ).any()
     out = subprocess.run(
         [sys.executable, "-m", "flight_app", "replay", str(path), "--json"], capture_output=True, text=True, check=False
     )
