@@ -183,6 +183,14 @@ def cmd_bench_render(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_bench_matching(args: argparse.Namespace) -> int:
+    from flight_app.bench import matching
+
+    results = matching.run()
+    _out(json.dumps(results, indent=2) if args.json else matching.format_table(results))
+    return EXIT_OK
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from flight_app.replay import replay
 
@@ -256,6 +264,9 @@ def build_parser() -> argparse.ArgumentParser:
     br.add_argument("--json", action="store_true", help="print one JSON document")
     br.add_argument("--frames", type=_positive_int, default=20)
     br.set_defaults(handler=cmd_bench_render)
+    bmt = bench_sub.add_parser("matching", help="landmark matchers: precision / recall on a labelled phrase set")
+    bmt.add_argument("--json", action="store_true", help="print one JSON document")
+    bmt.set_defaults(handler=cmd_bench_matching)
 
     rp = sub.add_parser("replay", help="re-run map -> STMR from a flight recording (.mcap) and compare")
     rp.add_argument("file", metavar="FILE.mcap")
