@@ -138,6 +138,100 @@ def cmd_fly(args: argparse.Namespace) -> int:
     return EXIT_OK if summary.ok else EXIT_CHECK_FAILED
 
 
+def _progress(quiet_stdout: bool) -> Callable[[str], None]:
+    import time
+
+    t0 = time.monotonic()
+
+    def say(text: str) -> None:
+        line = f"[{time.monotonic() - t0:6.1f} s] {text}"
+        (_err if quiet_stdout else _out)(line)
+
+    return say
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flight_app.mission.sim import fly_sim
+    from flight_app.vehicle.base import VehicleError
+
+    config = _load(args.config, args)
+    say = _progress(args.json)
+    say(f"simulated mission, world seed {args.seed}, planner {args.planner or config.planner.kind}")
+    try:
+        outcome = asyncio.run(
+            fly_sim(
+                config,
+                seed=args.seed,
+                planner=args.planner,
+                llm_url=args.llm_url,
+                vehicle_url=args.vehicle,
+                out_dir=Path(args.out),
+                on_state=say,
+            )
+        )
+    except (VehicleError, ValueError) as exc:
+        _err(f"flight-app: {exc}")
+        return EXIT_CHECK_FAILED
+    r = outcome.as_dict()
+    if args.json:
+        _out(json.dumps(r, default=str))
+    else:
+        for step in outcome.mission.steps:
+            _out(f"  step {step.step:>3} {step.action or '-':<18} {step.verdict:<9} {step.reason}")
+        for f in outcome.mission.flight.failsafes:
+            _out(f"  failsafe {f['action']}: {f['reason']}")
+        _out(f"instruction: {r['instruction']}")
+        _out(f"outcome: {r['outcome']} {r['detail']}".rstrip())
+        _out(
+            f"NE {r['ne_m']:.1f} m  SR {r['sr']}  OSR {r['osr']}  nDTW {r['ndtw']:.3f}  SDTW {r['sdtw']:.3f}  "
+            f"steps {r['steps']}  fence violations {r['fence_violations']}  failsafes {len(r['failsafes'])}"
+        )
+        _out(f"report: {r['report']}  recording: {r['recording']}")
+    return EXIT_OK if outcome.ok else EXIT_CHECK_FAILED
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from flight_app.flight import bringup
+    from flight_app.mission.app import fly_mission
+    from flight_app.perception.types import PerceptionError
+    from flight_app.safety.checks import CheckReport
+    from flight_app.vehicle.base import VehicleError
+
+    config = _load(args.config, args)
+    say = _progress(args.json)
+
+    def authorize(report: CheckReport) -> bool:
+        for line in report.lines():
+            _err(line)
+        if args.yes:
+            return True
+        _err(f"fly '{args.instruction}'? type 'fly' to authorize: ")
+        return sys.stdin.readline().strip() == "fly"
+
+    async def go() -> int:
+        recorder = bringup.new_recorder(config)
+        try:
+            async with bringup.connected(config) as vehicle:
+                result, _, _ = await fly_mission(config, vehicle, args.instruction, authorize=authorize, on_state=say)
+        finally:
+            path = await bringup.close_recorder(recorder)
+        if args.json:
+            _out(json.dumps({**result.as_dict(), "recording": path}, default=str))
+        else:
+            _out(f"outcome: {result.outcome} {result.detail}; steps {len(result.steps)}; recording {path}")
+        return EXIT_OK if result.outcome == "completed" else EXIT_CHECK_FAILED
+
+    try:
+        return asyncio.run(go())
+    except (VehicleError, PerceptionError) as exc:
+        _err(f"flight-app: {exc}")
+        return EXIT_CHECK_FAILED
+
+
 def cmd_safety_check(args: argparse.Namespace) -> int:
     import asyncio
 
@@ -241,6 +335,25 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--actions", required=True, help='e.g. "up 5; forward 20; turn_right 90; forward 10; land"')
     fly.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     fly.set_defaults(handler=cmd_fly)
+
+    sim = sub.add_parser("sim", help="fly a mission in the built-in simulated world (needs nothing else)")
+    sim.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
+    sim.add_argument("--seed", type=int, default=0, help="world and scenario seed (default 0)")
+    sim.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], help="default: the config's")
+    sim.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
+    sim.add_argument(
+        "--vehicle", metavar="URL", help="an external autopilot (e.g. PX4 SITL) instead of the simulated PX4"
+    )
+    sim.add_argument("--out", metavar="DIR", default="sim-out", help="report and recording folder (default sim-out)")
+    sim.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    sim.set_defaults(handler=cmd_sim)
+
+    run = sub.add_parser("run", help="the real flight: camera, perception, planner, MAVSDK, from the config")
+    run.add_argument("--config", metavar="FILE", required=True, help="TOML file")
+    run.add_argument("--instruction", required=True, help="what to do, in plain language")
+    run.add_argument("--yes", action="store_true", help="authorize without asking (the service does)")
+    run.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    run.set_defaults(handler=cmd_run)
 
     check = sub.add_parser("safety-check", help="pre-take-off checks: PASS / WARN / FAIL per item")
     check.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")

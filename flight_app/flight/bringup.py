@@ -51,19 +51,22 @@ async def connected(config: AppConfig) -> AsyncIterator[MavsdkVehicle]:
         await vehicle.close()
 
 
-def _on_signals(callback: Callable[[str], None]) -> None:
+def on_signals(callback: Callable[[str], None]) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         with contextlib.suppress(NotImplementedError, RuntimeError):  # not the main thread (tests)
             loop.add_signal_handler(sig, callback, f"{signal.Signals(sig).name} received")
 
 
-async def build_runner(config: AppConfig, vehicle: Vehicle, **options: Any) -> FlightRunner:
-    """Gate, fence and monitor from the config and the vehicle's home; ``options`` go to the runner."""
+async def build_runner(
+    config: AppConfig, vehicle: Vehicle, *, camera_required: bool = False, **options: Any
+) -> FlightRunner:
+    """Gate, fence and monitor from the config and the vehicle's home; ``options`` go to the runner.
+    ``camera_required``: missions that map need frames (the monitor's camera-stale failsafe)."""
     state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
     fence = app_fence(config, state)
     gate = SafetyGate(GateLimits.from_config(config), fence)
-    monitor = Monitor(config.failsafe, fence, config.vehicle.telemetry_max_age_s)
+    monitor = Monitor(config.failsafe, fence, config.vehicle.telemetry_max_age_s, camera_required=camera_required)
     return FlightRunner(
         vehicle,
         gate,
@@ -75,31 +78,44 @@ async def build_runner(config: AppConfig, vehicle: Vehicle, **options: Any) -> F
     )
 
 
+def new_recorder(config: AppConfig, directory: Path | None = None) -> FlightRecorder | None:
+    """A started recorder writing ``<directory or recorder.directory>/<flight id>.mcap``, or None when
+    the recorder is off."""
+    if not config.recorder.enabled:
+        return None
+    flight_id = structlog.contextvars.get_contextvars().get("flight_id") or new_flight_id()
+    recorder = FlightRecorder(
+        Path(directory or config.recorder.directory) / f"{flight_id}.mcap",
+        image_format=config.recorder.image_format,
+        jpeg_quality=config.recorder.jpeg_quality,
+        queue_size=config.recorder.queue_size,
+        min_free_disk_mb=config.recorder.min_free_disk_mb,
+    )
+    recorder.start()
+    return recorder
+
+
+async def close_recorder(recorder: FlightRecorder | None) -> str | None:
+    """Flush and close (in a thread); the file's path, or None without a recorder."""
+    if recorder is None:
+        return None
+    report = await asyncio.to_thread(recorder.stop)
+    log.info("recorder.closed", path=report.path, messages=report.messages, dropped=report.dropped)
+    return report.path
+
+
 async def fly(config: AppConfig, actions: list[Action]) -> FlightSummary:
     """Connect, build gate / monitor / runner, fly the actions (SIGTERM / SIGINT end it safely),
     recording the flight to ``<recorder.directory>/<flight id>.mcap`` when the recorder is on."""
-    recorder: FlightRecorder | None = None
-    if config.recorder.enabled:
-        flight_id = structlog.contextvars.get_contextvars().get("flight_id") or new_flight_id()
-        recorder = FlightRecorder(
-            Path(config.recorder.directory) / f"{flight_id}.mcap",
-            image_format=config.recorder.image_format,
-            jpeg_quality=config.recorder.jpeg_quality,
-            queue_size=config.recorder.queue_size,
-            min_free_disk_mb=config.recorder.min_free_disk_mb,
-        )
-        recorder.start()
+    recorder = new_recorder(config)
     try:
         async with connected(config) as vehicle:
             runner = await build_runner(config, vehicle, recorder=recorder)
-            _on_signals(runner.request_stop)
+            on_signals(runner.request_stop)
             summary = await runner.fly(actions)
     finally:
-        if recorder is not None:
-            report = await asyncio.to_thread(recorder.stop)
-            log.info("recorder.closed", path=report.path, messages=report.messages, dropped=report.dropped)
-    if recorder is not None and recorder.report is not None:
-        summary.recording = recorder.report.path
+        summary_path = await close_recorder(recorder)
+    summary.recording = summary_path
     return summary
 
 

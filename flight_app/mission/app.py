@@ -1,0 +1,189 @@
+"""The composition root for missions: builds every part from the config and runs the mission.
+
+The only place that chooses implementations for ``flight-app run`` and ``flight-app sim``: frame
+source (RealSense, recording, simulated camera), perceptor, planner, mapping, gate / monitor /
+runner (through :mod:`flight_app.flight.bringup`), recorder. The mission's states before the
+pipeline: pre-flight checks (a FAIL refuses the flight), operator authorization, then
+:class:`~flight_app.mission.runtime.Mission` (arm -> take-off -> offboard -> sub-goal loop -> end).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from contextlib import AsyncExitStack
+from typing import Any
+
+from flight_app.config import AppConfig
+from flight_app.flight import bringup
+from flight_app.logs import get_logger
+from flight_app.mapping.geometry import CameraMount, Pose
+from flight_app.mapping.pipeline import MappingParams, MappingPipeline
+from flight_app.mission.notify import sd_notify
+from flight_app.mission.runtime import Mission, MissionOptions, MissionResult
+from flight_app.perception.matching import make_matcher
+from flight_app.perception.types import PerceptionError, Perceptor
+from flight_app.planning.types import ActionBounds, Planner
+from flight_app.record import FlightRecorder
+from flight_app.safety.checks import CheckReport, run_checks
+from flight_app.sim.world import CLASSES, DepthNoise, World
+from flight_app.sources.frames import FrameSource
+from flight_app.vehicle.base import Vehicle
+
+log = get_logger("app")
+
+
+def camera_mount(config: AppConfig) -> CameraMount:
+    m = config.camera.mount
+    return CameraMount((m.offset_forward_m, m.offset_right_m, m.offset_down_m), m.yaw_deg, m.pitch_deg, m.roll_deg)
+
+
+def mission_options(config: AppConfig) -> MissionOptions:
+    lim = config.safety.limits
+    return MissionOptions(
+        stmr_cells=config.mapping.stmr_cells,
+        stmr_cell_m=config.mapping.stmr_cell_m,
+        orientation=config.mapping.orientation,
+        height_layer=config.mapping.height_layer,
+        history_len=config.planner.history_len,
+        max_steps=config.planner.max_steps,
+        plan_timeout_s=config.planner.step_timeout_s,
+        bounds=ActionBounds(lim.max_step_m, lim.max_vertical_step_m, 180.0),
+        pose_max_age_s=config.camera.pose_max_age_s,
+    )
+
+
+def mapping_pipeline(config: AppConfig) -> MappingPipeline:
+    params = MappingParams(
+        voxel_m=config.mapping.voxel_m,
+        min_range_m=config.camera.depth_min_m,
+        max_range_m=config.camera.depth_max_m,
+        decimation=config.camera.decimation,
+    )
+    return MappingPipeline(params, camera_mount(config))
+
+
+def build_perceptor(config: AppConfig, world: World | None = None) -> Perceptor:
+    p = config.perception
+    matcher = make_matcher(p.matcher, p.match_threshold)
+    if p.backend == "ground_truth":
+        if world is None:
+            raise PerceptionError("perception backend 'ground_truth' works only with the simulated camera")
+        from flight_app.perception.ground_truth import GroundTruthPerceptor
+
+        classes = {i: CLASSES[c] for i, c in world.instance_class.items()}
+        return GroundTruthPerceptor(classes, matcher=matcher)
+    raise PerceptionError(f"perception backend {p.backend!r} is not available in this build yet")
+
+
+def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callable[[], Any] | None]:
+    """The planner and, for the LLM, the coroutine function that closes its client."""
+    kind = config.planner.kind
+    if kind == "heuristic":
+        from flight_app.planning.heuristic import HeuristicPlanner
+
+        return HeuristicPlanner(), None
+    if kind == "random":
+        from flight_app.planning.baselines import RandomPlanner
+
+        return RandomPlanner(seed=seed), None
+    if kind == "sampling":
+        from flight_app.planning.baselines import SamplingPlanner
+
+        return SamplingPlanner(seed=seed), None
+    if kind == "llm":
+        from flight_app.planning.llm_client import ChatClient
+        from flight_app.planning.llm_planner import LlmPlanner
+
+        client = ChatClient(config.planner.llm)
+        return LlmPlanner(client, spatial_format=config.planner.spatial_format), client.aclose
+    raise ValueError(f"planner {kind!r} cannot fly a mission (scripted plans are for `flight-app fly`)")
+
+
+def build_source(config: AppConfig, vehicle: Vehicle, world: World | None = None, *, seed: int = 0) -> FrameSource:
+    cam = config.camera
+    if cam.source == "sim":
+        if world is None:
+            raise ValueError("camera source 'sim' needs the simulated world")
+        from flight_app.sources.sim_camera import SimCamera, d435_like_intrinsics
+
+        def pose_now() -> Pose | None:
+            s = vehicle.state()
+            if s.position_ned_m is None or s.attitude_q_wxyz is None:
+                return None
+            return Pose.from_quaternion(s.position_ned_m, s.attitude_q_wxyz)
+
+        return SimCamera(
+            world,
+            pose_now,
+            intrinsics=d435_like_intrinsics(cam.width_px, cam.height_px),
+            mount=camera_mount(config),
+            fps=min(float(cam.fps), 5.0),
+            # D435-like error (sigma = k z^2) scaled so that it reaches the D435's error at its 20 m
+            # limit only at this camera's range: the simulated camera sees farther, not worse.
+            noise=DepthNoise(k_per_m=0.004 * (20.0 / max(cam.depth_max_m, 20.0)) ** 2, max_range_m=cam.depth_max_m),
+            timeout_s=cam.frame_timeout_s,
+            seed=seed,
+        )
+    from flight_app.sources.realsense import RealSenseCamera, RealSensePlayback
+
+    if cam.source == "playback":
+        assert cam.playback_file is not None
+        return RealSensePlayback(cam.playback_file, real_time=cam.playback_real_time, timeout_s=cam.frame_timeout_s)
+    return RealSenseCamera(cam)
+
+
+async def fly_mission(
+    config: AppConfig,
+    vehicle: Vehicle,
+    instruction: str,
+    *,
+    world: World | None = None,
+    planner: Planner | None = None,
+    perceptor: Perceptor | None = None,
+    recorder: FlightRecorder | None = None,
+    authorize: Callable[[CheckReport], bool] | None = None,
+    on_state: Callable[[str], None] | None = None,
+    seed: int = 0,
+    runner_options: dict[str, Any] | None = None,
+) -> tuple[MissionResult, Mission | None, CheckReport]:
+    """Pre-flight checks, authorization, then the mission on a connected ``vehicle``.
+
+    Returns the result, the mission (None when it never started: its map is in ``mission.mapping``)
+    and the check report. A FAIL in the check or a refused authorization flies nothing."""
+    result = MissionResult(instruction)
+    report = await run_checks(config, vehicle)
+    if not report.passed:
+        result.outcome = "refused"
+        result.detail = "pre-flight check failed: " + "; ".join(i.name for i in report.items if i.status == "FAIL")
+        return result, None, report
+    if authorize is not None and not authorize(report):
+        result.outcome, result.detail = "refused", "the operator did not authorize the flight"
+        return result, None, report
+    async with AsyncExitStack() as stack:
+        if planner is None:
+            planner, close = build_planner(config, seed=seed)
+            if close is not None:
+                stack.push_async_callback(close)
+        runner = await bringup.build_runner(
+            config, vehicle, camera_required=True, recorder=recorder, **(runner_options or {})
+        )
+        mission = Mission(
+            vehicle=vehicle,
+            runner=runner,
+            source=build_source(config, vehicle, world, seed=seed),
+            perceptor=perceptor or build_perceptor(config, world),
+            planner=planner,
+            mapping=mapping_pipeline(config),
+            mount=camera_mount(config),
+            instruction=instruction,
+            options=mission_options(config),
+            recorder=recorder,
+            on_state=on_state,
+        )
+        bringup.on_signals(runner.request_stop)
+        sd_notify("READY=1", f"STATUS=flying: {instruction[:80]}")
+        try:
+            result = await mission.run()
+        finally:
+            sd_notify("STOPPING=1")
+    return result, mission, report

@@ -1,0 +1,422 @@
+"""The mission: one supervised pipeline from camera frames to setpoints.
+
+Stages (each a task in one anyio task group; latest-value cells between them, nothing queues stale
+frames):
+
+    camera -> [frames] -> perception (worker thread) -> [percepts] -> mapping (worker thread)
+    telemetry -> pose history, flown path, fence watch
+    planner loop -> actions -> FlightRunner (gate, 20 Hz setpoint pump, monitor, failsafes)
+    watchdog -> systemd WATCHDOG=1 while the event loop is healthy
+
+The planner is asked after each action completes (or after ``plan_timeout_s`` without a fresh map),
+with the STMR window around the UAV, the sub-goals with their status and the recent history. An
+answer without a valid action is a value: the runner hovers and the monitor counts the failure and
+escalates. A stage that crashes does not kill the flight silently: the crash is logged and recorded
+and the runner is asked to stop, which takes the same safe path as SIGTERM (hold with RC, else land).
+The runner owns the vehicle from arm to disarm; when it returns, the other stages are cancelled.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import AsyncGenerator, Awaitable, Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import anyio
+import anyio.to_thread
+
+from flight_app.cells import LatestCell
+from flight_app.flight.runner import FlightRunner, FlightSummary
+from flight_app.logs import get_logger
+from flight_app.mapping.geometry import CameraMount
+from flight_app.mapping.pipeline import MappingPipeline
+from flight_app.mapping.stmr import Stmr
+from flight_app.mission.notify import sd_notify, watchdog_interval_s
+from flight_app.perception.types import Perception, Perceptor
+from flight_app.perception.worker import PerceptionWorker
+from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, PlanResult
+from flight_app.replay import stmr_payload
+from flight_app.safety.actions import Action
+from flight_app.sources.frames import EndOfStream, Frame, FrameSource, PoseHistory, SourceTimeout
+from flight_app.vehicle.base import Vehicle
+
+log = get_logger("mission")
+
+
+@dataclass(frozen=True)
+class MissionOptions:
+    stmr_cells: int = 20
+    stmr_cell_m: float = 5.0
+    orientation: str = "north-up"
+    height_layer: bool = False
+    history_len: int = 10
+    max_steps: int = 100
+    plan_timeout_s: float = 30.0  # the planner's deadline per step
+    map_wait_s: float = 2.0  # how long to wait for a map update after an action before planning anyway
+    retry_after_failure_s: float = 1.0  # pause before asking a planner again after a failed answer
+    bounds: ActionBounds = field(default_factory=ActionBounds)
+    pose_max_age_s: float = 0.1
+    stall_warn_s: float = 0.25  # event-loop lag that the watchdog reports (and stops pinging for)
+
+
+@dataclass
+class StepRecord:
+    step: int
+    planner: str
+    action: str | None
+    verdict: str  # accepted | rejected | failsafe | no action | stop
+    reason: str
+    thought: str = ""
+    position_ned_m: tuple[float, float, float] | None = None
+    heading_deg: float | None = None
+    subgoals: list[str] = field(default_factory=list)
+    latency_s: float = 0.0
+    tokens: int = 0
+    stmr_text: str = ""
+
+
+@dataclass
+class MissionResult:
+    instruction: str
+    outcome: str = "not started"
+    detail: str = ""
+    flight: FlightSummary = field(default_factory=FlightSummary)
+    plan: list[dict[str, Any]] = field(default_factory=list)
+    steps: list[StepRecord] = field(default_factory=list)
+    path_ned_m: list[tuple[float, float, float]] = field(default_factory=list)
+    fence_violations: int = 0
+    stage_errors: list[str] = field(default_factory=list)
+    camera: dict[str, int] = field(default_factory=dict)
+    perception: dict[str, int | str] = field(default_factory=dict)
+    max_loop_stall_ms: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class Mission:
+    def __init__(
+        self,
+        *,
+        vehicle: Vehicle,
+        runner: FlightRunner,
+        source: FrameSource,
+        perceptor: Perceptor,
+        planner: Planner,
+        mapping: MappingPipeline,
+        mount: CameraMount,
+        instruction: str,
+        options: MissionOptions | None = None,
+        recorder: Any = None,
+        on_state: Callable[[str], None] | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.runner = runner
+        self.source = source
+        self.perceptor = perceptor
+        self.planner = planner
+        self.mapping = mapping
+        self.mount = mount
+        self.instruction = instruction
+        self.opts = options or MissionOptions()
+        self.recorder = recorder
+        self.on_state = on_state
+        self.result = MissionResult(instruction)
+        self.poses = PoseHistory(max_age_s=self.opts.pose_max_age_s)
+        self.worker = PerceptionWorker(perceptor)
+        self.frames: LatestCell[Frame] = LatestCell("frames")
+        self.percepts: LatestCell[tuple[Frame, Perception]] = LatestCell("percepts")
+        self.mapped: LatestCell[int] = LatestCell("mapped")  # frame seq of each integrated frame
+        self._map_lock = threading.Lock()  # the map is written by the mapping thread, read for STMR
+        self._camera = {"frames": 0, "timeouts": 0, "without_pose": 0}
+        self._history: list[HistoryEntry] = []
+        self.plan: MissionPlan | None = None
+        self._outside = False
+
+    # ------------------------------------------------------------------ helpers
+    def _now(self) -> float:
+        return self.runner.clock.monotonic()
+
+    def _record(self, topic: str, payload: dict[str, Any]) -> None:
+        if self.recorder is not None:
+            self.recorder.record(topic, self._now(), payload)
+
+    async def _state_change(self, name: str, text: str = "", **info: Any) -> None:
+        """A state change goes to the log, the recorder, the ground station and ``on_state``."""
+        log.info("mission.state", state=name, **info)
+        self._record("/mission/state", {"state": name, **info})
+        await self.vehicle.status_text(f"flight-app: {text or name}")
+        if self.on_state is not None:
+            self.on_state(text or name)
+
+    # ------------------------------------------------------------------ the mission
+    async def run(self) -> MissionResult:
+        await self._state_change("planning", instruction=self.instruction)
+        try:
+            with anyio.fail_after(self.opts.plan_timeout_s):
+                self.plan = await self.planner.subgoals(self.instruction)
+        except TimeoutError:
+            self.result.outcome, self.result.detail = "aborted", "sub-goal planning timed out; nothing flown"
+            return self.result
+        plan = self.plan
+        await anyio.to_thread.run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
+        self.mapping.map.set_label_names(plan.label_names)
+        self._record(
+            "/mission",
+            {
+                "instruction": self.instruction,
+                "subgoals": [{"description": s.description, "landmarks": list(s.landmarks)} for s in plan.subgoals],
+                "label_names": {str(k): v for k, v in plan.label_names.items()},
+                "planner": self.planner.name,
+                **self.mapping.params.as_dict(),
+            },
+        )
+        if self.recorder is not None:
+            self.recorder.record_mount(self._now(), self.mount)
+        log.info("mission.plan", subgoals=[s.description for s in plan.subgoals], vocabulary=plan.vocabulary)
+        await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, vocabulary {list(plan.vocabulary)}")
+        async with anyio.create_task_group() as tg:
+            for name, stage in (
+                ("camera", self._camera_stage),
+                ("perception", lambda: self.worker.run(self.frames, self.percepts)),
+                ("mapping", self._mapping_stage),
+                ("telemetry", self._telemetry_stage),
+                ("watchdog", self._watchdog_stage),
+            ):
+                tg.start_soon(self._supervised, name, stage)
+            actions = self._actions()
+            try:
+                self.result.flight = await self.runner.fly(actions)
+            finally:
+                await actions.aclose()
+                tg.cancel_scope.cancel()
+        self._finish()
+        await self._state_change("done", f"done: {self.result.outcome}", outcome=self.result.outcome)
+        return self.result
+
+    def _finish(self) -> None:
+        r = self.result
+        f = r.flight
+        r.outcome = "aborted" if r.stage_errors and f.outcome in ("stopped", "completed") else f.outcome
+        r.detail = "; ".join(r.stage_errors) or f.detail
+        if f.final_position_ned_m is not None:
+            r.path_ned_m.append(tuple(round(v, 2) for v in f.final_position_ned_m))  # type: ignore[arg-type]
+        r.plan = [{"description": s.description, "status": s.status} for s in (self.plan.subgoals if self.plan else ())]
+        r.camera = dict(self._camera, dropped_by_perception=self.worker.frames_skipped)
+        r.perception = self.worker.stats()
+
+    async def _supervised(self, name: str, stage: Callable[[], Awaitable[None]]) -> None:
+        """Run a stage; a crash stops the flight safely instead of tearing the task group down."""
+        try:
+            await stage()
+        except Exception as exc:
+            msg = f"{name} stage crashed: {type(exc).__name__}: {exc}"
+            log.exception("mission.stage_crashed", stage=name)
+            self.result.stage_errors.append(msg)
+            self._record("/mission/error", {"stage": name, "error": msg})
+            self.runner.request_stop(msg)
+
+    # ------------------------------------------------------------------ stages
+    async def _camera_stage(self) -> None:
+        async with self.source:
+            while True:
+                try:
+                    frame = await self.source.read()
+                except SourceTimeout as exc:
+                    self._camera["timeouts"] += 1
+                    log.warning("camera.timeout", error=str(exc), timeouts=self._camera["timeouts"])
+                    continue
+                except EndOfStream:
+                    log.warning("camera.end_of_stream")
+                    return  # the monitor sees the camera go stale: hover, then land
+                if frame.pose is None:
+                    pose = self.poses.pose_at(frame.t_s)
+                    if pose is None:
+                        self._camera["without_pose"] += 1
+                        continue
+                    frame = replace(frame, pose=pose)
+                self._camera["frames"] += 1
+                self.runner.monitor.camera_frame(self._now())
+                self.frames.publish(frame, frame.t_s)
+
+    def _integrate(self, frame: Frame, labels: Any) -> None:
+        assert frame.pose is not None
+        with self._map_lock:
+            self.mapping.add_frame(frame.depth_m, frame.intrinsics, frame.pose, labels)
+
+    async def _mapping_stage(self) -> None:
+        seen = 0
+        while True:
+            seen, (frame, perception) = await self.percepts.next_after(seen)
+            h, w = frame.intrinsics.height, frame.intrinsics.width
+            try:
+                labels = perception.label_image(h, w)
+            except ValueError as exc:  # a model gave masks of the wrong size: map the depth, unlabelled
+                log.warning("perception.bad_masks", error=str(exc), seq=frame.seq)
+                labels = None
+            await anyio.to_thread.run_sync(self._integrate, frame, labels)
+            if self.recorder is not None:
+                self.recorder.record_frame(
+                    frame.seq, frame.t_s, frame.rgb, frame.depth_m, frame.intrinsics, frame.pose, labels
+                )
+                self._record(
+                    "/perception", {"seq": frame.seq, "instances": perception.footprint(), "note": perception.note}
+                )
+            self.mapped.publish(frame.seq, self._now())
+
+    async def _telemetry_stage(self) -> None:
+        """Poses for frames without one (RealSense), the flown path (1 Hz) and the fence watch."""
+        fence = self.runner.gate.fence
+        last_path_t = -math.inf
+        while True:
+            s = self.vehicle.state()
+            if s.position_ned_m is not None and s.attitude_q_wxyz is not None:
+                self.poses.add(s.position_t_s, s.position_ned_m, s.attitude_q_wxyz)
+                now = self._now()
+                if s.in_air and now - last_path_t >= 1.0:
+                    last_path_t = now
+                    self.result.path_ned_m.append(tuple(round(v, 2) for v in s.position_ned_m))  # type: ignore[arg-type]
+                # Horizontal fence and ceiling (below the floor is normal while taking off and landing).
+                outside = s.in_air and (
+                    fence.point_clearance(s.position_ned_m[:2]) < 0.0
+                    or fence.altitude_m(s.position_ned_m[2]) > fence.ceiling_m
+                )
+                if outside and not self._outside:
+                    self.result.fence_violations += 1
+                    log.error("mission.fence_violation", position_ned_m=s.position_ned_m)
+                self._outside = outside
+            await anyio.sleep(0.05)
+
+    async def _watchdog_stage(self) -> None:
+        """Measure event-loop lag; ping systemd's watchdog only while the loop keeps time."""
+        interval = watchdog_interval_s()
+        period = min(interval or 0.5, 0.5)
+        while True:
+            t0 = time.monotonic()
+            await anyio.sleep(period)
+            stall = time.monotonic() - t0 - period
+            self.result.max_loop_stall_ms = max(self.result.max_loop_stall_ms, round(stall * 1000.0, 1))
+            if stall > self.opts.stall_warn_s:
+                log.warning("mission.loop_stall", stall_ms=round(stall * 1000.0))
+            elif interval is not None:
+                sd_notify("WATCHDOG=1")
+
+    # ------------------------------------------------------------------ the planner loop
+    def _stmr(self, center: tuple[float, float, float], heading_deg: float, priority: tuple[int, ...]) -> Stmr:
+        with self._map_lock:
+            return self.mapping.map.stmr(
+                center,
+                heading_deg=heading_deg,
+                cells=self.opts.stmr_cells,
+                cell_m=self.opts.stmr_cell_m,
+                orientation=self.opts.orientation,
+                priority_labels=priority,
+                height_layer=self.opts.height_layer,
+            )
+
+    async def _wait_for_map(self, after_seq: int) -> None:
+        try:
+            await self.mapped.next_after(after_seq, timeout_s=self.opts.map_wait_s)
+        except TimeoutError:
+            log.warning("mission.map_not_updated", waited_s=self.opts.map_wait_s)
+
+    async def _ask(self, request: PlanRequest) -> PlanResult:
+        try:
+            with anyio.fail_after(self.opts.plan_timeout_s):
+                return await self.planner.next_action(request)
+        except TimeoutError:
+            return PlanResult(None, f"planner timed out after {self.opts.plan_timeout_s:g} s")
+
+    async def _actions(self) -> AsyncGenerator[Action, None]:
+        assert self.plan is not None
+        plan = self.plan
+        monitor = self.runner.monitor
+        for step in range(self.opts.max_steps):
+            await self._wait_for_map(self.mapped.seq)
+            s = self.vehicle.state()
+            if s.position_ned_m is None or s.yaw_deg is None:
+                yield Action(kind="hover")  # the monitor handles stale telemetry
+                continue
+            stmr = await anyio.to_thread.run_sync(self._stmr, s.position_ned_m, s.yaw_deg, plan.current_labels())
+            request = PlanRequest(
+                plan,
+                stmr,
+                s.position_ned_m,
+                s.yaw_deg,
+                s.altitude_above_home_m or 0.0,
+                step,
+                tuple(self._history[-self.opts.history_len :]) if self.opts.history_len else (),
+                self.opts.bounds,
+            )
+            result = await self._ask(request)
+            if result.plan is not None and result.plan != plan:
+                await self._subgoal_changes(plan, result.plan)
+                plan = self.plan = result.plan
+            rec = StepRecord(
+                step,
+                self.planner.name,
+                str(result.action) if result.action else None,
+                "stop" if result.stop else ("no action" if result.action is None else "pending"),
+                result.reason,
+                result.thought,
+                tuple(round(v, 2) for v in s.position_ned_m),  # type: ignore[arg-type]
+                round(s.yaw_deg, 1),
+                [sg.status for sg in plan.subgoals],
+                round(result.latency_s, 3),
+                result.tokens_in + result.tokens_out,
+                stmr.text if step % 5 == 0 or result.stop else "",
+            )
+            self.result.steps.append(rec)
+            self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=plan.current_labels()))
+            self._record(
+                "/planner/reply",
+                {
+                    "step": step,
+                    "planner": self.planner.name,
+                    "prompt_version": result.prompt_version,
+                    "prompt": result.prompt,
+                    "raw_reply": result.raw_reply,
+                    "action": rec.action,
+                    "reason": result.reason,
+                    "thought": result.thought,
+                    "latency_s": result.latency_s,
+                },
+            )
+            log.info("mission.step", step=step, action=rec.action, reason=result.reason, statuses=rec.subgoals)
+            if result.stop:
+                await self._state_change("goal reached", step=step)
+                return
+            if result.action is None:
+                monitor.planner_failed(self._now())
+                self._history.append(HistoryEntry(step, "none", "no action", result.reason, s.position_ned_m))
+                yield Action(kind="hover")  # lets the runner check failsafes; the escalation may end here
+                await anyio.sleep(self.opts.retry_after_failure_s)
+                continue
+            monitor.planner_ok()
+            yield result.action
+            outcome = self.runner.summary.actions[-1] if self.runner.summary.actions else None
+            rec.verdict = outcome.verdict if outcome else "accepted"
+            if outcome is not None and outcome.verdict != "accepted":
+                rec.reason = f"{rec.reason}; {outcome.reason}"
+            after = self.vehicle.state()
+            self._history.append(
+                HistoryEntry(
+                    step,
+                    str(result.action),
+                    rec.verdict,
+                    outcome.reason if outcome else "",
+                    after.position_ned_m,
+                    after.yaw_deg,
+                )
+            )
+        await self._state_change("step limit", max_steps=self.opts.max_steps)
+
+    async def _subgoal_changes(self, old: MissionPlan, new: MissionPlan) -> None:
+        for i, (a, b) in enumerate(zip(old.subgoals, new.subgoals, strict=False)):
+            if a.status != b.status:
+                await self._state_change(
+                    "subgoal", f"sub-goal {i + 1} {b.status}: {b.description}", index=i, status=b.status
+                )

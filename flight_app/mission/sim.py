@@ -1,0 +1,194 @@
+"""`flight-app sim`: a whole mission in the built-in world, needing nothing outside the repository.
+
+The simulated PX4 (real MAVLink on a loopback UDP port; or an external autopilot such as PX4 SITL
+with ``vehicle_url``) flies; the simulated camera renders the world from the pose the vehicle
+reports; the ground-truth perceptor, the heuristic planner (or any other) and the whole safety layer
+run as in a real flight. Afterwards the flight is scored against the scenario's reference path (NE,
+SR, OSR, nDTW, SDTW) and a report (PNG + Markdown) and the MCAP recording land in ``out_dir``.
+"""
+
+from __future__ import annotations
+
+import functools
+import socket
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import anyio
+import anyio.to_thread
+
+from flight_app.config import AppConfig
+from flight_app.eval.metrics import resample_path, score_episode
+from flight_app.flight import bringup
+from flight_app.logs import get_logger
+from flight_app.mission.app import fly_mission
+from flight_app.mission.report import write_report
+from flight_app.mission.runtime import MissionResult
+from flight_app.planning.types import Planner
+from flight_app.safety.checks import apply_profile
+from flight_app.sim.px4 import SimPx4
+from flight_app.sim.scenario import Scenario, builtin_scenario
+from flight_app.sim.world import generate_world
+
+log = get_logger("sim")
+
+
+@dataclass
+class SimOutcome:
+    scenario: Scenario
+    mission: MissionResult
+    metrics: dict[str, Any] = field(default_factory=dict)
+    recording: str | None = None
+    report_md: str | None = None
+    report_png: str | None = None
+    checks: list[dict[str, str]] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.mission.outcome == "completed" and self.mission.fence_violations == 0
+
+    def as_dict(self) -> dict[str, Any]:
+        m = self.mission
+        return {
+            "scenario": self.scenario.name,
+            "instruction": self.scenario.instruction,
+            "planner": m.steps[0].planner if m.steps else None,
+            "outcome": m.outcome,
+            "detail": m.detail,
+            **self.metrics,
+            "steps": len(m.steps),
+            "fence_violations": m.fence_violations,
+            "failsafes": m.flight.failsafes,
+            "subgoals": m.plan,
+            "landed": m.flight.landed,
+            "camera": m.camera,
+            "perception": m.perception,
+            "max_loop_stall_ms": m.max_loop_stall_ms,
+            "recording": self.recording,
+            "report": self.report_md,
+            "report_png": self.report_png,
+        }
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sim_config(
+    base: AppConfig,
+    scenario: Scenario,
+    *,
+    vehicle_url: str,
+    planner: str | None = None,
+    llm_url: str | None = None,
+    out_dir: Path,
+) -> AppConfig:
+    """``base`` with what the simulated mission needs: simulated camera and ground truth, the
+    scenario's altitude, a fence that holds the scenario, recordings in ``out_dir``."""
+    data = base.model_dump()
+    data["vehicle"].update(url=vehicle_url, takeoff_altitude_m=scenario.altitude_m)
+    # The simulated camera renders at 320 x 240 (14 ms a frame) and sees depth to 60 m.
+    data["camera"].update(source="sim", width_px=320, height_px=240, depth_max_m=60.0)
+    data["perception"].update(backend="ground_truth")
+    reach = max(abs(v) for p in scenario.reference_path_ned_m for v in p[:2])
+    gf = data["safety"]["geofence"]
+    gf.update(max_distance_from_home_m=max(gf["max_distance_from_home_m"], reach + 60.0))
+    gf.update(ceiling_m=max(gf["ceiling_m"], scenario.altitude_m + 10.0))
+    # PX4's own cylinder stays outside the app fence by the configured margin (the profile says so).
+    params = data["px4_profile"]["params"]
+    params["GF_MAX_HOR_DIST"] = max(
+        float(params.get("GF_MAX_HOR_DIST", 0.0)), gf["max_distance_from_home_m"] + gf["px4_fence_margin_m"] + 10.0
+    )
+    params["GF_MAX_VER_DIST"] = max(float(params.get("GF_MAX_VER_DIST", 0.0)), gf["ceiling_m"] + 10.0)
+    data["recorder"].update(directory=out_dir)
+    if planner is not None:
+        data["planner"]["kind"] = planner
+    if llm_url is not None:
+        data["planner"]["llm"]["base_url"] = llm_url
+    return AppConfig.model_validate(data)
+
+
+async def fly_sim(
+    base: AppConfig,
+    *,
+    seed: int = 0,
+    planner: str | None = None,
+    planner_obj: Planner | None = None,
+    llm_url: str | None = None,
+    vehicle_url: str | None = None,
+    out_dir: Path = Path("sim-out"),
+    px4_params: Mapping[str, float] | None = None,
+    on_state: Callable[[str], None] | None = None,
+    sim_px4_hook: Callable[[SimPx4], None] | None = None,
+    runner_options: dict[str, Any] | None = None,
+) -> SimOutcome:
+    """Fly the built-in scenario ``seed``. ``px4_params`` go to the simulated PX4 (tests use a fast
+    airframe); ``sim_px4_hook`` gets the simulated PX4 once it runs (fault injection in tests)."""
+    scenario = await anyio.to_thread.run_sync(builtin_scenario, seed)
+    world = await anyio.to_thread.run_sync(generate_world, seed)
+    px4: SimPx4 | None = None
+    if vehicle_url is None:
+        port = _free_udp_port()
+        vehicle_url = f"udpin://127.0.0.1:{port}"
+        px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params).start()
+        if sim_px4_hook is not None:
+            sim_px4_hook(px4)
+    config = sim_config(base, scenario, vehicle_url=vehicle_url, planner=planner, llm_url=llm_url, out_dir=out_dir)
+    recorder = bringup.new_recorder(config, out_dir)
+    mission = None
+    try:
+        async with bringup.connected(config) as vehicle:
+            if px4 is not None:  # our own simulated vehicle: give it the approved profile and fence
+                for line in await apply_profile(config, vehicle):
+                    log.info("sim.profile", applied=line)
+            result, mission, report = await fly_mission(
+                config,
+                vehicle,
+                scenario.instruction,
+                world=world,
+                planner=planner_obj,
+                recorder=recorder,
+                on_state=on_state,
+                seed=seed,
+                runner_options=runner_options,
+            )
+    finally:
+        recording = await bringup.close_recorder(recorder)
+        if px4 is not None:
+            px4.stop()
+    outcome = SimOutcome(scenario, result, recording=recording)
+    outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in report.items]
+    # DTW depends on sampling density: both paths are resampled every 2 m (flown: 1 Hz telemetry).
+    path = resample_path([scenario.start_ned_m, *result.path_ned_m], 2.0)
+    score = score_episode(
+        path,
+        resample_path(scenario.reference_path_ned_m, 2.0),
+        scenario.goal_ned_m,
+        steps=len(result.steps),
+        step_cap=config.planner.max_steps,
+    )
+    outcome.metrics = {
+        "ne_m": round(score.ne_m, 2),
+        "sr": int(score.success),
+        "osr": int(score.oracle_success),
+        "ndtw": round(score.ndtw, 3),
+        "sdtw": round(score.sdtw, 3),
+    }
+    fence = mission.runner.gate.fence if mission is not None else None
+    md, png = await anyio.to_thread.run_sync(
+        functools.partial(
+            write_report,
+            out_dir,
+            scenario=scenario,
+            result=result,
+            metrics=outcome.metrics,
+            semantic_map=mission.mapping.map if mission is not None else None,
+            fence=fence,
+        )
+    )
+    outcome.report_md, outcome.report_png = str(md), str(png)
+    return outcome
