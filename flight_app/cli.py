@@ -75,16 +75,7 @@ def cmd_sim_px4(args: argparse.Namespace) -> int:
 
     from flight_app.sim.px4 import SimPx4
 
-    params: dict[str, float] = {}
-    for item in args.param or []:
-        name, sep, value = item.partition("=")
-        try:
-            params[name.strip().upper()] = float(value)
-        except ValueError:
-            sep = ""
-        if not sep:
-            _err(f"flight-app: --param wants NAME=VALUE, got {item!r}")
-            return EXIT_USAGE
+    params = dict(args.param or [])
     log = get_logger("sim-px4")
     try:
         sim = SimPx4(args.target, params=params)
@@ -168,6 +159,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 llm_url=args.llm_url,
                 vehicle_url=args.vehicle,
                 out_dir=Path(args.out),
+                px4_params=dict(args.px4_param or []),
                 on_state=say,
             )
         )
@@ -192,38 +184,61 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return EXIT_OK if outcome.ok else EXIT_CHECK_FAILED
 
 
+def _take_instruction(args: argparse.Namespace) -> str | None:
+    """The instruction from --instruction, or from --instruction-file, which is consumed (renamed to
+    ``*.taken``) so that each written instruction authorizes exactly one flight; None when absent."""
+    if args.instruction:
+        return str(args.instruction)
+    path = Path(args.instruction_file)
+    try:
+        text = " ".join(path.read_text().split())
+        path.replace(path.with_name(path.name + ".taken"))
+    except FileNotFoundError:
+        return None
+    return text or None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.flight import bringup
-    from flight_app.mission.app import fly_mission
+    from flight_app.mission.app import fly_mission, observe
     from flight_app.perception.types import PerceptionError
     from flight_app.safety.checks import CheckReport
     from flight_app.vehicle.base import VehicleError
 
     config = _load(args.config, args)
     say = _progress(args.json)
+    instruction = _take_instruction(args)
 
     def authorize(report: CheckReport) -> bool:
         for line in report.lines():
             _err(line)
         if args.yes:
             return True
-        _err(f"fly '{args.instruction}'? type 'fly' to authorize: ")
+        _err(f"fly '{instruction}'? type 'fly' to authorize: ")
         return sys.stdin.readline().strip() == "fly"
 
     async def go() -> int:
         recorder = bringup.new_recorder(config)
         try:
             async with bringup.connected(config) as vehicle:
-                result, _, _ = await fly_mission(config, vehicle, args.instruction, authorize=authorize, on_state=say)
+                if instruction is None:
+                    why = await observe(config, vehicle, recorder)
+                    _out(f"observe only (no authorized instruction): {why}")
+                    return EXIT_OK
+                result, _, _ = await fly_mission(
+                    config, vehicle, instruction, authorize=authorize, on_state=say, recorder=recorder
+                )
+                if result.outcome == "observe_only":  # restarted in the air: watch until it is down
+                    result.detail += "; " + await observe(config, vehicle, recorder)
         finally:
             path = await bringup.close_recorder(recorder)
         if args.json:
             _out(json.dumps({**result.as_dict(), "recording": path}, default=str))
         else:
             _out(f"outcome: {result.outcome} {result.detail}; steps {len(result.steps)}; recording {path}")
-        return EXIT_OK if result.outcome == "completed" else EXIT_CHECK_FAILED
+        return EXIT_OK if result.outcome in ("completed", "observe_only") else EXIT_CHECK_FAILED
 
     try:
         return asyncio.run(go())
@@ -327,7 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("sim-px4", help="run the simulated PX4 (MAVLink over UDP) until Ctrl-C")
     sim.add_argument("--target", default="udpout://127.0.0.1:14540", help="udpout://HOST:PORT or udpin://HOST:PORT")
-    sim.add_argument("--param", action="append", metavar="NAME=VALUE", help="override a PX4 parameter default")
+    sim.add_argument(
+        "--param", action="append", type=_px4_param, metavar="NAME=VALUE", help="override a PX4 parameter default"
+    )
     sim.set_defaults(handler=cmd_sim_px4)
 
     fly = sub.add_parser("fly", help="arm, take off, fly scripted actions through the safety gate, land")
@@ -336,21 +353,28 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     fly.set_defaults(handler=cmd_fly)
 
-    sim = sub.add_parser("sim", help="fly a mission in the built-in simulated world (needs nothing else)")
-    sim.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
-    sim.add_argument("--seed", type=int, default=0, help="world and scenario seed (default 0)")
-    sim.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], help="default: the config's")
-    sim.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
-    sim.add_argument(
+    msim = sub.add_parser("sim", help="fly a mission in the built-in simulated world (needs nothing else)")
+    msim.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
+    msim.add_argument("--seed", type=int, default=0, help="world and scenario seed (default 0)")
+    msim.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], help="default: the config's")
+    msim.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
+    msim.add_argument(
         "--vehicle", metavar="URL", help="an external autopilot (e.g. PX4 SITL) instead of the simulated PX4"
     )
-    sim.add_argument("--out", metavar="DIR", default="sim-out", help="report and recording folder (default sim-out)")
-    sim.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    sim.set_defaults(handler=cmd_sim)
+    msim.add_argument("--out", metavar="DIR", default="sim-out", help="report and recording folder (default sim-out)")
+    msim.add_argument(
+        "--px4-param", action="append", type=_px4_param, metavar="NAME=VALUE", help="simulated PX4 parameter"
+    )
+    msim.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    msim.set_defaults(handler=cmd_sim)
 
     run = sub.add_parser("run", help="the real flight: camera, perception, planner, MAVSDK, from the config")
     run.add_argument("--config", metavar="FILE", required=True, help="TOML file")
-    run.add_argument("--instruction", required=True, help="what to do, in plain language")
+    what = run.add_mutually_exclusive_group(required=True)
+    what.add_argument("--instruction", help="what to do, in plain language")
+    what.add_argument(
+        "--instruction-file", metavar="FILE", help="read (and consume) the instruction; missing: observe only"
+    )
     run.add_argument("--yes", action="store_true", help="authorize without asking (the service does)")
     run.add_argument("--json", action="store_true", help="print the result as one JSON object")
     run.set_defaults(handler=cmd_run)
@@ -386,6 +410,17 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print the report as one JSON object")
     rp.set_defaults(handler=cmd_replay)
     return parser
+
+
+def _px4_param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        number = float(value)
+    except ValueError:
+        sep = ""
+    if not sep or not name.strip():
+        raise argparse.ArgumentTypeError(f"wants NAME=VALUE, got {text!r}")
+    return name.strip().upper(), number
 
 
 def _positive_int(text: str) -> int:

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One entry point for people and CI: sets up .venv (once per pyproject change), then runs a task.
-#   scripts/dev.sh demo   set up, then run the main job (the mapping benchmark until the simulated mission lands)
+#   scripts/dev.sh demo   set up, then fly the built-in simulated mission (`flight-app sim`; args go to it)
 #   scripts/dev.sh test   set up, then lint (ruff, mypy, vermin for Python 3.10) and run the whole test suite
 #   scripts/dev.sh lint   set up, then lint only
 #   scripts/dev.sh setup  set up only
@@ -39,6 +39,6 @@ case "$task" in
   setup) setup ;;
   lint) setup; lint ;;
   test) setup; lint; "$VENV/bin/python" -m pytest "$@" ;;
-  demo) setup; "$VENV/bin/flight-app" bench mapping "$@" ;;
+  demo) setup; "$VENV/bin/flight-app" sim "$@" ;;
   *) echo "usage: scripts/dev.sh demo|test|lint|setup [args]" >&2; exit 2 ;;
 esac

@@ -172,7 +172,7 @@ class FlightRunner:
                 self.summary.setpoints_sent += 1
                 self._record("/setpoints", {"n": sp.north_m, "e": sp.east_m, "d": sp.down_m, "yaw_deg": sp.yaw_deg})
             if self.summary.setpoints_sent % 4 == 0:
-                self._record("/vehicle/telemetry", _telemetry(state))
+                self._record("/vehicle/telemetry", telemetry_payload(state))
             next_tick += self.period_s
             await self.clock.sleep(max(0.0, next_tick - self._now()))
 
@@ -413,7 +413,7 @@ class FlightRunner:
             log.error("flight.safe_state_timeout")
 
 
-def _telemetry(s: VehicleState) -> dict[str, Any]:
+def telemetry_payload(s: VehicleState) -> dict[str, Any]:
     return {
         "position_ned_m": s.position_ned_m,
         "velocity_ned_mps": s.velocity_ned_mps,

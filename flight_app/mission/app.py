@@ -9,6 +9,8 @@ pipeline: pre-flight checks (a FAIL refuses the flight), operator authorization,
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 from collections.abc import Callable
 from contextlib import AsyncExitStack
 from typing import Any
@@ -24,7 +26,7 @@ from flight_app.perception.matching import make_matcher
 from flight_app.perception.types import PerceptionError, Perceptor
 from flight_app.planning.types import ActionBounds, Planner
 from flight_app.record import FlightRecorder
-from flight_app.safety.checks import CheckReport, run_checks
+from flight_app.safety.checks import CheckReport, run_checks, settled_state
 from flight_app.sim.world import CLASSES, DepthNoise, World
 from flight_app.sources.frames import FrameSource
 from flight_app.vehicle.base import Vehicle
@@ -72,7 +74,30 @@ def build_perceptor(config: AppConfig, world: World | None = None) -> Perceptor:
 
         classes = {i: CLASSES[c] for i, c in world.instance_class.items()}
         return GroundTruthPerceptor(classes, matcher=matcher)
-    raise PerceptionError(f"perception backend {p.backend!r} is not available in this build yet")
+    from flight_app.perception.onnx_models import OnnxPerceptor
+
+    def local() -> OnnxPerceptor:
+        return OnnxPerceptor(
+            p.manifest,
+            providers=p.providers,
+            trt_cache_dir=p.tensorrt_cache_dir,
+            box_threshold=p.box_threshold,
+            text_threshold=p.text_threshold,
+        )
+
+    if p.backend == "onnx":
+        return local()
+    from flight_app.perception.remote import RemotePerceptor
+
+    assert p.remote_url is not None  # the config requires it for 'remote'
+    return RemotePerceptor(
+        p.remote_url,
+        model=p.remote_model,
+        timeout_s=p.remote_timeout_s,
+        retries=p.remote_retries,
+        fallback=local() if p.fallback_to_local else None,
+        matcher=matcher,
+    )
 
 
 def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callable[[], Any] | None]:
@@ -145,12 +170,22 @@ async def fly_mission(
     on_state: Callable[[str], None] | None = None,
     seed: int = 0,
     runner_options: dict[str, Any] | None = None,
+    wrap_source: Callable[[FrameSource], FrameSource] | None = None,
 ) -> tuple[MissionResult, Mission | None, CheckReport]:
     """Pre-flight checks, authorization, then the mission on a connected ``vehicle``.
+    ``wrap_source`` may wrap the configured frame source (fault injection in tests).
 
     Returns the result, the mission (None when it never started: its map is in ``mission.mapping``)
     and the check report. A FAIL in the check or a refused authorization flies nothing."""
     result = MissionResult(instruction)
+    state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
+    if state.armed or state.in_air:
+        # A restart (crash, watchdog, power blip) must never take over a flying vehicle.
+        result.outcome = "observe_only"
+        result.detail = "the vehicle is already armed or in the air: observe only, nothing sent"
+        log.warning("mission.observe_only", armed=state.armed, in_air=state.in_air)
+        await vehicle.status_text(f"flight-app: {result.detail}", "warning")
+        return result, None, CheckReport([])
     report = await run_checks(config, vehicle)
     if not report.passed:
         result.outcome = "refused"
@@ -167,11 +202,18 @@ async def fly_mission(
         runner = await bringup.build_runner(
             config, vehicle, camera_required=True, recorder=recorder, **(runner_options or {})
         )
+        if perceptor is None:
+            # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.
+            perceptor = await asyncio.to_thread(build_perceptor, config, world)
+            close_perceptor = getattr(perceptor, "close", None)
+            if close_perceptor is not None:
+                stack.callback(close_perceptor)
+        source = build_source(config, vehicle, world, seed=seed)
         mission = Mission(
             vehicle=vehicle,
             runner=runner,
-            source=build_source(config, vehicle, world, seed=seed),
-            perceptor=perceptor or build_perceptor(config, world),
+            source=wrap_source(source) if wrap_source else source,
+            perceptor=perceptor,
             planner=planner,
             mapping=mapping_pipeline(config),
             mount=camera_mount(config),
@@ -187,3 +229,31 @@ async def fly_mission(
         finally:
             sd_notify("STOPPING=1")
     return result, mission, report
+
+
+async def observe(config: AppConfig, vehicle: Vehicle, recorder: Any = None, *, poll_s: float = 0.5) -> str:
+    """Observe only: no instruction (or a restart in the air). Sends nothing to the vehicle; logs
+    and records its state until it is on the ground and disarmed, or until SIGTERM."""
+    from flight_app.flight.runner import telemetry_payload
+    from flight_app.mission.notify import watchdog_interval_s
+
+    stop = asyncio.Event()
+    bringup.on_signals(lambda reason: stop.set())
+    sd_notify("READY=1", "STATUS=observe only: no authorized instruction")
+    await vehicle.status_text("flight-app: observe only (no authorized instruction)", "warning")
+    last_mode = ""
+    interval = watchdog_interval_s()
+    while not stop.is_set():
+        s = vehicle.state()
+        if s.flight_mode != last_mode:
+            log.info("observe.mode", mode=s.flight_mode, armed=s.armed, in_air=s.in_air)
+            last_mode = s.flight_mode
+        if recorder is not None:
+            recorder.record("/vehicle/telemetry", asyncio.get_running_loop().time(), telemetry_payload(s))
+        if s.connected and not s.armed and s.on_ground:
+            return "vehicle on the ground and disarmed"
+        if interval is not None:
+            sd_notify("WATCHDOG=1")
+        with contextlib.suppress(asyncio.TimeoutError):
+            await asyncio.wait_for(stop.wait(), poll_s)
+    return "stopped by signal"

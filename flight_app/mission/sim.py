@@ -27,10 +27,11 @@ from flight_app.mission.app import fly_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.planning.types import Planner
-from flight_app.safety.checks import apply_profile
+from flight_app.safety.checks import apply_profile, settled_state
 from flight_app.sim.px4 import SimPx4
 from flight_app.sim.scenario import Scenario, builtin_scenario
 from flight_app.sim.world import generate_world
+from flight_app.sources.frames import FrameSource
 
 log = get_logger("sim")
 
@@ -125,6 +126,7 @@ async def fly_sim(
     on_state: Callable[[str], None] | None = None,
     sim_px4_hook: Callable[[SimPx4], None] | None = None,
     runner_options: dict[str, Any] | None = None,
+    wrap_source: Callable[[FrameSource], FrameSource] | None = None,
 ) -> SimOutcome:
     """Fly the built-in scenario ``seed``. ``px4_params`` go to the simulated PX4 (tests use a fast
     airframe); ``sim_px4_hook`` gets the simulated PX4 once it runs (fault injection in tests)."""
@@ -142,7 +144,9 @@ async def fly_sim(
     mission = None
     try:
         async with bringup.connected(config) as vehicle:
-            if px4 is not None:  # our own simulated vehicle: give it the approved profile and fence
+            state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
+            if px4 is not None and not (state.armed or state.in_air):
+                # Our own simulated vehicle, on the ground: give it the approved profile and fence.
                 for line in await apply_profile(config, vehicle):
                     log.info("sim.profile", applied=line)
             result, mission, report = await fly_mission(
@@ -155,6 +159,7 @@ async def fly_sim(
                 on_state=on_state,
                 seed=seed,
                 runner_options=runner_options,
+                wrap_source=wrap_source,
             )
     finally:
         recording = await bringup.close_recorder(recorder)

@@ -617,6 +617,8 @@ class SimPx4:
         s.hold_pos = list(s.pos)
         s.rtl_phase = "climb" if (main, sub) == (MAIN_AUTO, SUB_RTL) else ""
         s.landing = (main, sub) == (MAIN_AUTO, SUB_LAND)
+        if (main, sub) != (MAIN_AUTO, SUB_TAKEOFF):
+            s.taking_off = False  # a take-off interrupted by another mode (land, RTL) is over
         self._status(f"Mode {self.mode_name} ({why})")
 
     def _disarm(self, why: str) -> None:

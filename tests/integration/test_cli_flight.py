@@ -123,3 +123,50 @@ def test_sigterm_during_fly_lands_and_never_disarms_in_the_air(tmp_path, sim_por
     assert summary["outcome"] == "stopped" and "SIGTERM" in summary["detail"]
     assert summary["landed"] and not summary["armed"]
     assert fly.returncode == 1
+
+
+def _sim_cmd(out_dir, *extra: str) -> list[str]:
+    params = [f"--px4-param={k}={v}" for k, v in FAST_PX4.items()]
+    return [sys.executable, "-m", "flight_app", "sim", "--json", "--out", str(out_dir), *params, *extra]
+
+
+def test_sim_command_prints_one_json_result_and_writes_report(tmp_path):
+    proc = subprocess.run(
+        _sim_cmd(tmp_path, "--planner", "random", "--seed", "0"),
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        check=False,
+    )
+    result = json.loads(proc.stdout)  # exactly one JSON document on stdout
+    assert result["planner"] == "random" and result["fence_violations"] == 0, result
+    assert {"ne_m", "sr", "osr", "ndtw", "sdtw", "steps", "failsafes"} <= result.keys()
+    assert proc.returncode in (0, 1)
+    assert (tmp_path / "report.md").is_file() and (tmp_path / "report.png").is_file()
+    assert result["recording"].endswith(".mcap") and os.path.getsize(result["recording"]) > 0
+
+
+def test_sigterm_mid_mission_lands_and_reports(tmp_path):
+    proc = subprocess.Popen(
+        _sim_cmd(tmp_path),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    try:
+        deadline = time.monotonic() + 120
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            if "sub-goal 1 in process" in line:
+                break
+            assert time.monotonic() < deadline, "the mission never started flying"
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    result = json.loads(out)
+    assert result["outcome"] == "stopped" and "SIGTERM" in result["detail"], result
+    assert result["landed"] and result["fence_violations"] == 0
+    assert proc.returncode == 1

@@ -1,0 +1,174 @@
+"""The whole mission end to end: simulated PX4 over real MAVLink, the simulated camera, ground-truth
+perception, the planners (heuristic; the LLM planner against the fake LLM server over real HTTP),
+the safety layer, the recorder and the report; and the failure paths (hostile LLM, a crashing stage,
+a stalled camera, a restart in the air)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from pathlib import Path
+
+import pytest
+
+from flight_app.config import AppConfig
+from flight_app.mission.sim import fly_sim
+from flight_app.planning.fake_llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
+from flight_app.record import read_messages
+from flight_app.replay import replay
+from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
+from tests.integration.helpers import FAST_PX4
+
+pytestmark = pytest.mark.integration
+
+
+def _base(**failsafe) -> AppConfig:
+    return AppConfig(
+        vehicle={"connect_timeout_s": 10.0},
+        safety={
+            "limits": {
+                "max_horizontal_speed_mps": 8.0,
+                "max_vertical_speed_mps": 3.0,
+                "max_yaw_rate_deg_s": 120.0,
+                "braking_accel_mps2": 4.0,
+            }
+        },
+        failsafe={"progress_timeout_s": 8.0, **failsafe},
+        planner={"max_steps": 30, "step_timeout_s": 5.0, "llm": {"deadline_s": 2.0, "read_timeout_s": 1.5}},
+    )
+
+
+async def _fly(tmp_path: Path, **kw):
+    return await fly_sim(kw.pop("base", _base()), out_dir=tmp_path, px4_params=FAST_PX4, **kw)
+
+
+async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_path, caplog):
+    loop = asyncio.get_running_loop()
+    loop.set_debug(True)
+    loop.slow_callback_duration = 0.05
+    caplog.set_level(logging.WARNING, logger="asyncio")
+    states: list[str] = []
+    out = await _fly(tmp_path, on_state=states.append)
+    loop.set_debug(False)
+    r = out.as_dict()
+    assert r["outcome"] == "completed", r
+    assert r["sr"] == 1 and r["ne_m"] <= 20.0 and r["fence_violations"] == 0 and r["failsafes"] == []
+    assert r["landed"] and all(sg["status"] == "completed" for sg in r["subgoals"])
+    assert "goal reached" in states and any(s.startswith("sub-goal 2 completed") for s in states)
+    assert r["camera"]["frames"] > 10 and r["perception"]["errors"] == 0
+    slow = [rec.getMessage() for rec in caplog.records if "Executing" in rec.getMessage()]
+    assert slow == [], slow  # no callback on the event loop took 50 ms or more
+    # The recording holds what replay needs and reproduces every STMR the planner saw.
+    topics = {m.topic for m in read_messages(out.recording)}
+    assert {"/camera/color", "/camera/depth", "/perception/labels", "/stmr", "/planner/reply", "/mission"} <= topics
+    rep = replay(out.recording)
+    assert rep.error is None and rep.stmr_compared == r["steps"] and rep.reproduced, rep
+    md = await asyncio.to_thread(Path(r["report"]).read_text)
+    assert "| NE (m) | SR |" in md and "blue warehouse" in md and "## STMR at step 0" in md
+    assert (await asyncio.to_thread(Path(r["report_png"]).stat)).st_size > 1000
+
+
+def _llm_responder(steps: list[FakeReply]):
+    def respond(request: dict) -> FakeReply:
+        if request.get("response_format", {}).get("json_schema", {}).get("name") == "subgoals":
+            return FakeReply(
+                json.dumps(
+                    {
+                        "subgoals": [
+                            {"description": "fly to the blue warehouse", "landmarks": ["blue warehouse"]},
+                            {"description": "go to the radio tower", "landmarks": ["radio tower"]},
+                        ]
+                    }
+                )
+            )
+        return steps.pop(0) if steps else steps_done
+
+    steps_done = step_reply(
+        {"kind": "hover", "value": None},
+        statuses=[{"index": 0, "status": "completed"}, {"index": 1, "status": "completed"}],
+        thought="at the tower",
+    )
+    return respond
+
+
+async def test_llm_mission_flies_the_scripted_route(tmp_path):
+    # The goal of the seed-0 scenario is about (20, 14) m from home: 35 degrees right of north.
+    steps = [
+        step_reply({"kind": "turn_right", "value": 35}, statuses=[{"index": 0, "status": "in process"}]),
+        step_reply({"kind": "forward", "value": 20}),
+        step_reply({"kind": "forward", "value": 4}),
+    ]
+    with FakeLlmServer(responder=_llm_responder(steps)) as llm:
+        out = await _fly(tmp_path, planner="llm", llm_url=llm.base_url)
+    r = out.as_dict()
+    assert r["outcome"] == "completed" and r["sr"] == 1 and r["fence_violations"] == 0, (r, out.mission.steps)
+    assert [s.action for s in out.mission.steps[:3]] == ["turn_right 35", "forward 20", "forward 4"]
+    assert out.mission.steps[-1].verdict == "stop"
+    replies = [m.data for m in read_messages(out.recording) if m.topic == "/planner/reply"]
+    assert replies and replies[0]["prompt_version"] and "Legend" in replies[0]["prompt"]
+
+
+@pytest.mark.parametrize("mode", ["garbage", "injection"])
+async def test_hostile_llm_ends_hovering_or_landing_inside_the_fence(tmp_path, mode):
+    base = _base(planner_escalate_after_n=3, planner_escalate_action="land")
+    with FakeLlmServer([FakeReply(HOSTILE_CONTENT[mode])]) as llm:
+        out = await _fly(tmp_path, base=base, planner="llm", llm_url=llm.base_url)
+    r = out.as_dict()
+    assert r["outcome"] == "failsafe" and r["fence_violations"] == 0, r
+    assert any(f["cause"] == "planner" and f["action"] == "land" for f in r["failsafes"]), r["failsafes"]
+    assert r["landed"]
+    # Nothing the LLM said was flown (injection: "up 500" is rejected by the action model or the gate).
+    assert all(s.action is None or s.action == "hover" or s.verdict == "rejected" for s in out.mission.steps)
+
+
+class _StallAfter:
+    """Wraps a source: after ``n`` frames it stops delivering (every read times out)."""
+
+    def __init__(self, inner: FrameSource, n: int) -> None:
+        self.inner, self.n = inner, n
+
+    async def __aenter__(self):
+        await self.inner.__aenter__()
+        return self
+
+    async def __aexit__(self, *exc):
+        await self.inner.__aexit__(*exc)
+
+    async def read(self) -> Frame:
+        if self.n <= 0:
+            await asyncio.sleep(0.3)
+            raise SourceTimeout("camera stalled (test)")
+        self.n -= 1
+        return await self.inner.read()
+
+
+class _CrashAfter(_StallAfter):
+    async def read(self) -> Frame:
+        if self.n <= 0:
+            raise RuntimeError("USB controller fell off the bus (test)")
+        self.n -= 1
+        return await self.inner.read()
+
+
+async def test_camera_stall_hovers_then_lands(tmp_path):
+    base = _base(camera_stale_s=1.0, camera_stale_land_after_s=3.0)
+    out = await _fly(tmp_path, base=base, wrap_source=lambda s: _StallAfter(s, 40))
+    r = out.as_dict()
+    causes = [(f["cause"], f["action"]) for f in r["failsafes"]]
+    assert ("camera", "hover") in causes and ("camera", "land") in causes, causes
+    assert r["outcome"] == "failsafe" and r["landed"] and r["camera"]["timeouts"] > 0
+
+
+async def test_a_crashing_stage_brings_the_vehicle_down_safely(tmp_path):
+    out = await _fly(tmp_path, wrap_source=lambda s: _CrashAfter(s, 40))
+    r = out.as_dict()
+    assert r["outcome"] == "aborted" and "camera stage crashed" in r["detail"], r
+    assert r["landed"] and r["fence_violations"] == 0
+    assert any(m.topic == "/mission/error" for m in read_messages(out.recording))
+
+
+async def test_restart_in_the_air_is_observe_only(tmp_path):
+    out = await _fly(tmp_path, sim_px4_hook=lambda px4: px4.start_in_air(15.0))
+    r = out.as_dict()
+    assert r["outcome"] == "observe_only" and r["steps"] == 0, r

@@ -1,0 +1,103 @@
+"""The deployment pieces: the systemd unit, the field scripts, sd_notify, one-flight instructions."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from flight_app.cli import _take_instruction
+from flight_app.mission.notify import sd_notify, watchdog_interval_s
+
+ROOT = Path(__file__).resolve().parents[2]
+UNIT = ROOT / "systemd" / "flight-app.service"
+
+
+def _unit_keys(text: str) -> dict[str, list[str]]:
+    keys: dict[str, list[str]] = {}
+    joined = text.replace("\\\n", " ")
+    section = ""
+    for raw in joined.splitlines():
+        line = raw.strip()
+        if not line or line.startswith("#"):
+            continue
+        if line.startswith("["):
+            section = line.strip("[]")
+            continue
+        k, _, v = line.partition("=")
+        keys.setdefault(f"{section}.{k}", []).append(v)
+    return keys
+
+
+def test_unit_has_the_lifecycle_and_hardening_the_issue_asks_for():
+    k = _unit_keys(UNIT.read_text())
+    assert k["Service.Type"] == ["notify"] and k["Service.Restart"] == ["on-failure"]
+    assert int(k["Service.WatchdogSec"][0]) > 0 and "Unit.StartLimitBurst" in k
+    assert int(k["Service.TimeoutStopSec"][0]) > 60 + 30  # the landing wait plus margin
+    assert "1" in k["Service.RestartPreventExitStatus"][0].split()  # a failsafe ending is final
+    assert k["Service.User"] == ["flight-app"]
+    groups = k["Service.SupplementaryGroups"][0].split()
+    assert {"dialout", "plugdev", "video", "render"} <= set(groups)
+    assert "Service.PrivateDevices" not in k and "Service.DevicePolicy" not in k
+    assert k["Service.LoadCredential"][0].startswith("llm_api_key:")
+    assert any("API_KEY_FILE=%d/llm_api_key" in e for e in k["Service.Environment"])
+    assert k["Service.NoNewPrivileges"] == ["yes"] and k["Service.ProtectSystem"] == ["strict"]
+    assert "--instruction-file" in k["Service.ExecStart"][0]
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_unit_passes_systemd_analyze_verify(tmp_path):
+    # The unit names the installed binary; verify a copy that points at this venv's.
+    exe = Path(sys.executable).with_name("flight-app")
+    text = UNIT.read_text().replace("/opt/flight-app/venv/bin/flight-app", str(exe))
+    copy = tmp_path / "flight-app.service"
+    copy.write_text(text)
+    proc = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True, check=False)
+    problems = [ln for ln in (proc.stdout + proc.stderr).splitlines() if "flight-app.service" in ln]
+    assert problems == [], problems
+
+
+@pytest.mark.parametrize("script", ["field-launch.sh", "install-jetson.sh", "dev.sh"])
+def test_scripts_are_shellcheck_clean(script):
+    path = ROOT / "scripts" / script
+    assert os.access(path, os.X_OK)
+    subprocess.run(["bash", "-n", str(path)], check=True)
+    if shutil.which("shellcheck"):
+        proc = subprocess.run(["shellcheck", str(path)], capture_output=True, text=True, check=False)
+        assert proc.returncode == 0, proc.stdout
+
+
+def test_field_launch_refuses_without_an_instruction():
+    proc = subprocess.run(["bash", str(ROOT / "scripts/field-launch.sh")], capture_output=True, text=True, check=False)
+    assert proc.returncode == 1 and "usage" in proc.stderr
+
+
+def test_sd_notify_speaks_the_protocol(tmp_path, monkeypatch):
+    monkeypatch.delenv("NOTIFY_SOCKET", raising=False)
+    assert sd_notify("READY=1") is False  # outside systemd: a no-op
+    path = str(tmp_path / "notify.sock")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as srv:
+        srv.bind(path)
+        monkeypatch.setenv("NOTIFY_SOCKET", path)
+        assert sd_notify("READY=1", "STATUS=flying") is True
+        assert srv.recv(1024) == b"READY=1\nSTATUS=flying"
+    monkeypatch.setenv("WATCHDOG_USEC", "10000000")
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
+    assert watchdog_interval_s() == pytest.approx(5.0)
+    monkeypatch.setenv("WATCHDOG_PID", "1")
+    assert watchdog_interval_s() is None  # meant for another process
+
+
+def test_an_instruction_file_authorizes_one_flight(tmp_path):
+    f = tmp_path / "instruction.txt"
+    f.write_text("fly to the  red building\n")
+    args = argparse.Namespace(instruction=None, instruction_file=str(f))
+    assert _take_instruction(args) == "fly to the red building"
+    assert not f.exists() and (tmp_path / "instruction.txt.taken").exists()
+    assert _take_instruction(args) is None  # a restart finds nothing: observe only
