@@ -102,6 +102,7 @@ class PerceptionConfig(_Section):
     remote_url: str | None = Field(None, description="KServe v2 / Triton HTTP base URL of the ground station")
     remote_timeout_s: float = Field(1.0, gt=0.0, le=30.0)
     remote_retries: int = Field(1, ge=0, le=5)
+    remote_model: str = Field("stmr_perception", min_length=1, description="model name on the ground station")
     fallback_to_local: bool = True
 
     @model_validator(mode="after")

@@ -278,17 +278,37 @@ def _file_items(config: AppConfig) -> list[CheckItem]:
         items.append(CheckItem("camera", "PASS" if exists else "FAIL", f"recording {path}"))
     else:
         items.append(CheckItem("camera", "WARN", "RealSense live check not available in this build yet"))
-    if config.perception.backend == "onnx":
-        manifest = Path(config.perception.manifest)
-        items.append(CheckItem("models", "PASS" if manifest.is_file() else "FAIL", f"manifest {manifest}"))
-    elif config.perception.backend == "ground_truth":
+    if config.perception.backend == "ground_truth":
         items.append(CheckItem("models", "PASS", "ground-truth perception (simulator)"))
     return items
+
+
+def _model_item(config: AppConfig) -> CheckItem:
+    """Load the local models as the flight will (hashes, tensors, providers, one warm-up inference)."""
+    from flight_app.perception.manifest import ManifestError
+    from flight_app.perception.onnx_models import OnnxPerceptor
+
+    p = config.perception
+    try:
+        d = OnnxPerceptor(p.manifest, providers=p.providers, trt_cache_dir=p.tensorrt_cache_dir).describe()
+    except ManifestError as exc:
+        return CheckItem("models", "FAIL", str(exc))
+    gpu = [x for x in d["providers"] if x != "CPUExecutionProvider"]
+    wanted_gpu = any(x != "cpu" for x in p.providers)
+    return CheckItem(
+        "models",
+        "WARN" if wanted_gpu and not gpu else "PASS",
+        f"providers {d['providers']}, warm-up {d['warmup_ms']:g} ms",
+    )
 
 
 async def _payload_items(config: AppConfig) -> list[CheckItem]:
     """Camera, models, ground station and LLM endpoint, when the config uses them."""
     items = _file_items(config)
+    if config.perception.backend == "onnx" or (
+        config.perception.backend == "remote" and config.perception.fallback_to_local
+    ):
+        items.append(await asyncio.to_thread(_model_item, config))
     if config.perception.backend == "remote" and config.perception.remote_url:
         items.append(await _endpoint_item("ground station", config.perception.remote_url))
     if config.planner.kind == "llm":

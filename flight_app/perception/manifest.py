@@ -1,0 +1,150 @@
+"""The model manifest (``models/manifest.toml``): which ONNX files the Jetson runs and what they
+must look like. Pure: reading TOML and hashing files, no onnxruntime.
+
+Loading validates everything that can be checked without a session (files present, sha256, the
+tokenizer's vocabulary); :mod:`flight_app.perception.onnx_models` then checks every tensor's name,
+shape and dtype against the session. Every problem is a :class:`ManifestError` naming the file,
+key or tensor. ``models/README.md`` documents the format; ``scripts/export_models.py`` writes it.
+
+Shapes: a positive number must match the model; ``-1`` accepts any size (a dynamic axis).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from flight_app.perception.types import PerceptionError
+
+DType = Literal["float32", "float16", "int64", "int32", "bool", "uint8"]
+
+
+class ManifestError(PerceptionError):
+    """The models cannot be used as the manifest describes them (the message names file / tensor)."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class TensorSpec(_Strict):
+    name: str = Field(min_length=1)
+    shape: tuple[int, ...]
+    dtype: DType
+
+
+class DetectorSpec(_Strict):
+    kind: Literal["grounding_dino"] = "grounding_dino"
+    file: str
+    sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    tokenizer: str = Field(description="WordPiece vocab.txt (bert-base-uncased)")
+    tokenizer_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    box_threshold: float = Field(0.35, ge=0.0, le=1.0)
+    text_threshold: float = Field(0.25, ge=0.0, le=1.0)
+    nms_iou: float = Field(0.5, gt=0.0, le=1.0)
+    #: logical name -> tensor: image, input_ids, attention_mask, position_ids, token_type_ids, text_token_mask
+    inputs: dict[str, TensorSpec]
+    #: logical name -> tensor: logits, boxes
+    outputs: dict[str, TensorSpec]
+
+
+class SegmenterSpec(_Strict):
+    kind: Literal["sam"] = "sam"
+    encoder_file: str
+    encoder_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    decoder_file: str
+    decoder_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    image_size: int = Field(1024, ge=64, le=4096)
+    mean: tuple[float, float, float] = (123.675, 116.28, 103.53)
+    std: tuple[float, float, float] = (58.395, 57.12, 57.375)
+    #: logical -> tensor: image
+    encoder_inputs: dict[str, TensorSpec]
+    #: logical -> tensor: embeddings
+    encoder_outputs: dict[str, TensorSpec]
+    #: logical -> tensor: embeddings, point_coords, point_labels, mask_input, has_mask_input, orig_im_size
+    decoder_inputs: dict[str, TensorSpec]
+    #: logical -> tensor: low_res_masks, iou_predictions
+    decoder_outputs: dict[str, TensorSpec]
+
+
+class Manifest(_Strict):
+    version: int = Field(1, ge=1, le=1)
+    description: str = ""
+    detector: DetectorSpec
+    segmenter: SegmenterSpec | None = None
+
+
+REQUIRED = {
+    "detector.inputs": {"image", "input_ids", "attention_mask", "position_ids", "token_type_ids", "text_token_mask"},
+    "detector.outputs": {"logits", "boxes"},
+    "segmenter.encoder_inputs": {"image"},
+    "segmenter.encoder_outputs": {"embeddings"},
+    "segmenter.decoder_inputs": {
+        "embeddings",
+        "point_coords",
+        "point_labels",
+        "mask_input",
+        "has_mask_input",
+        "orig_im_size",
+    },
+    "segmenter.decoder_outputs": {"low_res_masks", "iou_predictions"},
+}
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _check_file(base: Path, rel: str, digest: str, key: str) -> Path:
+    path = (base / rel).resolve()
+    if not path.is_file():
+        raise ManifestError(f"{key}: file {path} is missing")
+    have = sha256_of(path)
+    if have != digest:
+        raise ManifestError(f"{key}: {path} has sha256 {have[:16]}..., the manifest says {digest[:16]}...")
+    return path
+
+
+def load_manifest(path: Path | str) -> tuple[Manifest, dict[str, Path]]:
+    """Parse and validate the manifest; returns it and the resolved files by key."""
+    path = Path(path)
+    try:
+        data: dict[str, Any] = tomli.loads(path.read_text())
+    except FileNotFoundError:
+        raise ManifestError(f"model manifest {path} is missing") from None
+    except tomli.TOMLDecodeError as exc:
+        raise ManifestError(f"model manifest {path} is not valid TOML: {exc}") from None
+    try:
+        m = Manifest.model_validate(data)
+    except ValidationError as exc:
+        first = exc.errors(include_url=False)[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise ManifestError(f"model manifest {path}: {where}: {first['msg']}") from None
+    for key, need in REQUIRED.items():
+        section, field = key.split(".")
+        spec = getattr(m, section)
+        if spec is None:
+            continue
+        missing = need - set(getattr(spec, field))
+        if missing:
+            raise ManifestError(f"model manifest {path}: {key} lacks {', '.join(sorted(missing))}")
+    base = path.parent
+    files = {
+        "detector": _check_file(base, m.detector.file, m.detector.sha256, "detector.file"),
+        "tokenizer": _check_file(base, m.detector.tokenizer, m.detector.tokenizer_sha256, "detector.tokenizer"),
+    }
+    if m.segmenter is not None:
+        s = m.segmenter
+        files["encoder"] = _check_file(base, s.encoder_file, s.encoder_sha256, "segmenter.encoder_file")
+        files["decoder"] = _check_file(base, s.decoder_file, s.decoder_sha256, "segmenter.decoder_file")
+    return m, files

@@ -1,0 +1,261 @@
+"""Local perception on the Jetson: Grounding DINO (open-vocabulary boxes) + SAM (box-prompted masks)
+as ONNX through onnxruntime. The only module that imports onnxruntime.
+
+Sessions are opened with the configured providers in order (TensorRT -> CUDA -> CPU; those not
+compiled into this onnxruntime are skipped), with TensorRT's engine cache on (a first engine build
+takes minutes on an Orin: FACTS 4). Every tensor named in the manifest is checked against the
+session (name, rank, fixed sizes, dtype) before the first frame, and one warm-up inference runs at
+start-up; the providers actually in use and the warm-up time are logged and reported to the safety
+check. Detected phrases are the vocabulary's own phrases, so matching is exact here; captions come
+from the ground station (Tokenize Anything has no ONNX export).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import onnxruntime as ort
+
+from flight_app.logs import get_logger
+from flight_app.perception.manifest import Manifest, ManifestError, TensorSpec, load_manifest
+from flight_app.perception.processing import (
+    TextInputs,
+    WordPiece,
+    grounding_detections,
+    grounding_text,
+    normalized_nchw,
+    sam_box_prompt,
+    sam_image,
+    sam_mask,
+)
+from flight_app.perception.types import Instance, Perception
+from flight_app.sources.frames import Frame
+
+log = get_logger("perception")
+
+PROVIDERS = {"tensorrt": "TensorrtExecutionProvider", "cuda": "CUDAExecutionProvider", "cpu": "CPUExecutionProvider"}
+_ORT_DTYPES = {
+    "tensor(float)": "float32",
+    "tensor(float16)": "float16",
+    "tensor(int64)": "int64",
+    "tensor(int32)": "int32",
+    "tensor(bool)": "bool",
+    "tensor(uint8)": "uint8",
+}
+
+
+def open_session(path: Path, providers: Sequence[str], trt_cache_dir: Path | None) -> Any:
+    available = set(ort.get_available_providers())
+    chosen: list[Any] = []
+    for p in providers:
+        name = PROVIDERS[p]
+        if name not in available:
+            continue
+        if name == "TensorrtExecutionProvider" and trt_cache_dir is not None:
+            opts = {
+                "trt_engine_cache_enable": True,
+                "trt_engine_cache_path": str(trt_cache_dir),
+                "trt_timing_cache_enable": True,
+                "trt_fp16_enable": True,
+            }
+            chosen.append((name, opts))
+        else:
+            chosen.append(name)
+    if not chosen:
+        raise ManifestError(f"none of the providers {list(providers)} is in this onnxruntime ({sorted(available)})")
+    so = ort.SessionOptions()
+    so.log_severity_level = 3
+    try:
+        return ort.InferenceSession(str(path), so, providers=chosen)
+    except Exception as exc:  # onnxruntime raises its own Fail / InvalidProtobuf / ... types
+        raise ManifestError(f"{path}: onnxruntime cannot load it: {str(exc).splitlines()[0][:300]}") from None
+
+
+def check_tensors(args: Sequence[Any], specs: dict[str, TensorSpec], what: str) -> None:
+    """Compare the session's inputs or outputs with the manifest's specs (ManifestError on the first
+    difference)."""
+    have = {a.name: a for a in args}
+    for logical, spec in specs.items():
+        arg = have.get(spec.name)
+        if arg is None:
+            raise ManifestError(
+                f"{what}: no tensor {spec.name!r} (for {logical}); the model has {', '.join(sorted(have))}"
+            )
+        dtype = _ORT_DTYPES.get(arg.type, arg.type)
+        if dtype != spec.dtype:
+            raise ManifestError(f"{what}: tensor {spec.name!r} is {dtype}, the manifest says {spec.dtype}")
+        shape = list(arg.shape)
+        if len(shape) != len(spec.shape) or any(
+            want != -1 and isinstance(got, int) and got != want for got, want in zip(shape, spec.shape, strict=False)
+        ):
+            raise ManifestError(f"{what}: tensor {spec.name!r} has shape {shape}, the manifest says {list(spec.shape)}")
+
+
+def _np_dtype(spec: TensorSpec) -> Any:
+    return np.dtype("bool" if spec.dtype == "bool" else spec.dtype)
+
+
+class OnnxPerceptor:
+    name = "onnx"
+
+    def __init__(
+        self,
+        manifest_path: Path | str,
+        *,
+        providers: Sequence[str] = ("tensorrt", "cuda", "cpu"),
+        trt_cache_dir: Path | None = None,
+        box_threshold: float | None = None,
+        text_threshold: float | None = None,
+    ) -> None:
+        self.manifest_path = Path(manifest_path)
+        self.m: Manifest
+        self.m, self.files = load_manifest(self.manifest_path)
+        d = self.m.detector
+        self.box_threshold = d.box_threshold if box_threshold is None else box_threshold
+        self.text_threshold = d.text_threshold if text_threshold is None else text_threshold
+        self.tokenizer = WordPiece.from_lines(self.files["tokenizer"].read_text().splitlines())
+        self.det = open_session(self.files["detector"], providers, trt_cache_dir)
+        check_tensors(self.det.get_inputs(), d.inputs, "detector input")
+        check_tensors(self.det.get_outputs(), d.outputs, "detector output")
+        self.enc = self.dec = None
+        if self.m.segmenter is not None:
+            s = self.m.segmenter
+            self.enc = open_session(self.files["encoder"], providers, trt_cache_dir)
+            self.dec = open_session(self.files["decoder"], providers, trt_cache_dir)
+            check_tensors(self.enc.get_inputs(), s.encoder_inputs, "segmenter encoder input")
+            check_tensors(self.enc.get_outputs(), s.encoder_outputs, "segmenter encoder output")
+            check_tensors(self.dec.get_inputs(), s.decoder_inputs, "segmenter decoder input")
+            check_tensors(self.dec.get_outputs(), s.decoder_outputs, "segmenter decoder output")
+        img = d.inputs["image"].shape
+        self.input_hw = (img[2], img[3])
+        self.max_text_len = d.inputs["input_ids"].shape[1]
+        if min(self.input_hw) <= 0 or self.max_text_len <= 0:
+            raise ManifestError("detector image and input_ids must have fixed sizes in the manifest")
+        self.providers_in_use: list[str] = list(self.det.get_providers())
+        self._vocabulary: tuple[str, ...] = ()
+        self._text: TextInputs | None = None
+        self.warmup_ms = self._warm_up()
+        log.info(
+            "perception.onnx_ready",
+            providers=self.providers_in_use,
+            warmup_ms=self.warmup_ms,
+            segmenter=self.m.segmenter is not None,
+        )
+
+    def _warm_up(self) -> float:
+        h, w = self.input_hw
+        frame_rgb = np.zeros((h, w, 3), np.uint8)
+        self.set_vocabulary(["object"])
+        t0 = time.perf_counter()
+        self._detect(frame_rgb)
+        if self.enc is not None:
+            self._segment(frame_rgb, [(0.0, 0.0, w / 2, h / 2)])
+        ms = round((time.perf_counter() - t0) * 1000.0, 1)
+        self.set_vocabulary([])
+        return ms
+
+    # ------------------------------------------------------------------ Perceptor
+    def set_vocabulary(self, landmarks: Sequence[str]) -> None:
+        self._vocabulary = tuple(landmarks)
+        self._text = grounding_text(self.tokenizer, landmarks, self.max_text_len) if landmarks else None
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "backend": self.name,
+            "manifest": str(self.manifest_path),
+            "files": {k: str(v) for k, v in self.files.items()},
+            "providers": self.providers_in_use,
+            "warmup_ms": self.warmup_ms,
+        }
+
+    def _detect(self, rgb: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+        assert self._text is not None
+        d = self.m.detector
+        h, w = self.input_hw
+        image = normalized_nchw(rgb, (w, h), d.mean, d.std).astype(_np_dtype(d.inputs["image"]))
+        t = self._text
+        values = {
+            "image": image,
+            "input_ids": t.input_ids,
+            "attention_mask": t.attention_mask,
+            "position_ids": t.position_ids,
+            "token_type_ids": t.token_type_ids,
+            "text_token_mask": t.text_token_mask,
+        }
+        feeds = {spec.name: values[k].astype(_np_dtype(spec)) for k, spec in d.inputs.items() if k in values}
+        logits, boxes = self.det.run([d.outputs["logits"].name, d.outputs["boxes"].name], feeds)
+        return np.asarray(logits, np.float32)[0], np.asarray(boxes, np.float32)[0]
+
+    def _segment(
+        self, rgb: npt.NDArray[np.uint8], boxes: Sequence[tuple[float, float, float, float]]
+    ) -> list[npt.NDArray[np.bool_]]:
+        assert self.enc is not None and self.dec is not None and self.m.segmenter is not None
+        s = self.m.segmenter
+        h, w = rgb.shape[:2]
+        image, scale = sam_image(rgb, s.image_size, s.mean, s.std)
+        (emb,) = self.enc.run([s.encoder_outputs["embeddings"].name], {s.encoder_inputs["image"].name: image})
+        masks = []
+        names = [s.decoder_outputs["low_res_masks"].name, s.decoder_outputs["iou_predictions"].name]
+        di = s.decoder_inputs
+        for box in boxes:
+            coords, labels = sam_box_prompt(box, scale)
+            low, quality = self.dec.run(
+                names,
+                {
+                    di["embeddings"].name: emb,
+                    di["point_coords"].name: coords,
+                    di["point_labels"].name: labels,
+                    di["mask_input"].name: np.zeros((1, 1, 256, 256), np.float32),
+                    di["has_mask_input"].name: np.zeros((1,), np.float32),
+                    di["orig_im_size"].name: np.array([h, w], np.float32),
+                },
+            )
+            best = int(np.argmax(np.asarray(quality).reshape(-1)))
+            masks.append(sam_mask(np.asarray(low)[0, best], s.image_size, scale, h, w))
+        return masks
+
+    def perceive(self, frame: Frame) -> Perception:
+        if self._text is None:
+            return Perception(frame.seq, frame.t_s, note="no vocabulary")
+        times: dict[str, float] = {}
+        t0 = time.perf_counter()
+        logits, boxes = self._detect(frame.rgb)
+        t1 = time.perf_counter()
+        h, w = frame.rgb.shape[:2]
+        dets = grounding_detections(
+            logits,
+            boxes,
+            self._text.phrase_tokens,
+            width=w,
+            height=h,
+            box_threshold=self.box_threshold,
+            text_threshold=self.text_threshold,
+            iou_threshold=self.m.detector.nms_iou,
+        )
+        t2 = time.perf_counter()
+        if self.enc is not None and dets:
+            masks = self._segment(frame.rgb, [d.box_xyxy_px for d in dets])
+        else:  # no segmenter: the box is the mask
+            masks = []
+            for d in dets:
+                m = np.zeros((h, w), np.bool_)
+                x0, y0, x1, y1 = (round(v) for v in d.box_xyxy_px)
+                m[y0:y1, x0:x1] = True
+                masks.append(m)
+        t3 = time.perf_counter()
+        times.update(
+            detector=round((t1 - t0) * 1000, 2),
+            postprocess=round((t2 - t1) * 1000, 2),
+            segmenter=round((t3 - t2) * 1000, 2),
+        )
+        instances = tuple(
+            Instance(m, d.phrase_index + 1, self._vocabulary[d.phrase_index], d.score, d.box_xyxy_px)
+            for d, m in zip(dets, masks, strict=True)
+            if m.any()
+        )
+        return Perception(frame.seq, frame.t_s, instances, times)

@@ -1,0 +1,296 @@
+"""Pre- and post-processing for the perception models. Pure numpy (+ OpenCV resizing); no I/O.
+
+* Grounding DINO text: BERT WordPiece tokenisation of "phrase one . phrase two ." with the
+  model's phrase-wise attention mask and position ids (phrases are separated by the special tokens
+  ``[CLS] [SEP] . ?``, as in the reference implementation), and the token span of each phrase.
+* Grounding DINO image: resize to the export's fixed input, normalise (ImageNet mean / std), NCHW.
+* Boxes: normalised (cx, cy, w, h) -> pixel (x0, y0, x1, y1); per-phrase non-maximum suppression.
+* SAM: longest side to ``image_size``, pad, normalise in 0-255 units; a box prompt is two points
+  labelled 2 and 3 in that frame; the decoder's 256 x 256 low-resolution logits are upsampled,
+  cropped to the unpadded image and resized to the frame (threshold at 0).
+* Masks for the wire: bit-packed, row-major.
+"""
+
+from __future__ import annotations
+
+import unicodedata
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+SPECIAL_TOKENS = ("[CLS]", "[SEP]", ".", "?")
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+# ------------------------------------------------------------------ WordPiece (BERT uncased)
+class WordPiece:
+    """The BERT uncased tokenizer: lower case, accents stripped, split on whitespace and
+    punctuation, then greedy longest-match word pieces ("##" continuation) from ``vocab``."""
+
+    def __init__(self, vocab: Mapping[str, int], *, unk: str = "[UNK]", max_chars: int = 100) -> None:
+        for tok in ("[CLS]", "[SEP]", "[PAD]", unk):
+            if tok not in vocab:
+                raise ValueError(f"tokenizer vocabulary lacks {tok}")
+        self.vocab = dict(vocab)
+        self.unk = unk
+        self.max_chars = max_chars
+
+    @classmethod
+    def from_lines(cls, lines: Sequence[str]) -> WordPiece:
+        """A ``vocab.txt`` (one token per line; the id is the line number)."""
+        return cls({line.rstrip("\n"): i for i, line in enumerate(lines) if line.rstrip("\n")})
+
+    @staticmethod
+    def basic_tokens(text: str) -> list[str]:
+        text = unicodedata.normalize("NFD", text.lower())
+        text = "".join(c for c in text if unicodedata.category(c) != "Mn")
+        out: list[str] = []
+        word = ""
+        for c in text:
+            if c.isspace() or _is_punct(c):
+                if word:
+                    out.append(word)
+                    word = ""
+                if not c.isspace():
+                    out.append(c)
+            else:
+                word += c
+        if word:
+            out.append(word)
+        return out
+
+    def wordpieces(self, word: str) -> list[str]:
+        if len(word) > self.max_chars:
+            return [self.unk]
+        pieces: list[str] = []
+        start = 0
+        while start < len(word):
+            end = len(word)
+            piece = None
+            while start < end:
+                sub = word[start:end] if start == 0 else "##" + word[start:end]
+                if sub in self.vocab:
+                    piece = sub
+                    break
+                end -= 1
+            if piece is None:
+                return [self.unk]
+            pieces.append(piece)
+            start = end
+        return pieces
+
+    def tokenize(self, text: str) -> list[str]:
+        return [p for w in self.basic_tokens(text) for p in self.wordpieces(w)]
+
+
+def _is_punct(c: str) -> bool:
+    cp = ord(c)
+    if 33 <= cp <= 47 or 58 <= cp <= 64 or 91 <= cp <= 96 or 123 <= cp <= 126:
+        return True
+    return unicodedata.category(c).startswith("P")
+
+
+@dataclass(frozen=True)
+class TextInputs:
+    """Grounding DINO's text tensors for one vocabulary (all [1, L] int64, mask [1, L, L] bool) and
+    the token positions of each phrase."""
+
+    input_ids: npt.NDArray[np.int64]
+    attention_mask: npt.NDArray[np.int64]
+    position_ids: npt.NDArray[np.int64]
+    token_type_ids: npt.NDArray[np.int64]
+    text_token_mask: npt.NDArray[np.bool_]
+    phrase_tokens: tuple[tuple[int, ...], ...]
+    caption: str
+
+
+def grounding_text(tok: WordPiece, phrases: Sequence[str], max_len: int = 256) -> TextInputs:
+    """``phrases`` -> "p1 . p2 . ... ." tokenised, padded to ``max_len``; phrases that do not fit
+    are an error (the vocabulary is too long for the model)."""
+    if not phrases:
+        raise ValueError("empty vocabulary: nothing to detect")
+    tokens = ["[CLS]"]
+    spans: list[tuple[int, ...]] = []
+    for p in phrases:
+        pieces = tok.tokenize(p)
+        if not pieces:
+            raise ValueError(f"landmark {p!r} has no tokens")
+        spans.append(tuple(range(len(tokens), len(tokens) + len(pieces))))
+        tokens += [*pieces, "."]
+    tokens.append("[SEP]")
+    if len(tokens) > max_len:
+        raise ValueError(f"vocabulary needs {len(tokens)} tokens; the model takes {max_len}")
+    ids = np.zeros((1, max_len), np.int64)
+    ids[0, : len(tokens)] = [tok.vocab.get(t, tok.vocab[tok.unk]) for t in tokens]
+    attn = np.zeros((1, max_len), np.int64)
+    attn[0, : len(tokens)] = 1
+    # Phrase-wise attention and position ids: each span between special tokens attends to itself.
+    mask = np.zeros((1, max_len, max_len), np.bool_)
+    mask[0, np.arange(max_len), np.arange(max_len)] = True
+    pos = np.zeros((1, max_len), np.int64)
+    special = [i for i, t in enumerate(tokens) if t in SPECIAL_TOKENS]
+    prev = special[0]
+    for cur in special[1:]:
+        mask[0, prev + 1 : cur + 1, prev + 1 : cur + 1] = True
+        pos[0, prev + 1 : cur + 1] = np.arange(cur - prev)
+        prev = cur
+    return TextInputs(ids, attn, pos, np.zeros((1, max_len), np.int64), mask, tuple(spans), " . ".join(phrases) + " .")
+
+
+# ------------------------------------------------------------------ images
+def normalized_nchw(
+    rgb: npt.NDArray[np.uint8],
+    size_wh: tuple[int, int],
+    mean: Sequence[float] = IMAGENET_MEAN,
+    std: Sequence[float] = IMAGENET_STD,
+) -> npt.NDArray[np.float32]:
+    """Resize (no aspect preservation: the exports take a fixed size), scale to 0-1, normalise."""
+    img: npt.NDArray[np.float32] = cv2.resize(rgb, size_wh, interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    scaled = (img / np.float32(255.0) - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
+    out: npt.NDArray[np.float32] = np.ascontiguousarray(scaled.transpose(2, 0, 1)[None], dtype=np.float32)
+    return out
+
+
+def sam_image(
+    rgb: npt.NDArray[np.uint8], image_size: int, mean: Sequence[float], std: Sequence[float]
+) -> tuple[npt.NDArray[np.float32], float]:
+    """SAM's input: longest side to ``image_size``, normalised in 0-255 units, zero-padded to a
+    square, NCHW; and the scale factor applied."""
+    h, w = rgb.shape[:2]
+    scale = image_size / max(h, w)
+    nh, nw = round(h * scale), round(w * scale)
+    img: npt.NDArray[np.float32] = cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    scaled = (img - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
+    out = np.zeros((1, 3, image_size, image_size), np.float32)
+    out[0, :, :nh, :nw] = scaled.transpose(2, 0, 1)
+    return out, scale
+
+
+def sam_box_prompt(box_xyxy: Sequence[float], scale: float) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    """A box as SAM's decoder wants it: point_coords [1, 2, 2] (corners in the resized frame) and
+    point_labels [1, 2] = (2, 3)."""
+    x0, y0, x1, y1 = (float(v) * scale for v in box_xyxy)
+    return np.array([[[x0, y0], [x1, y1]]], np.float32), np.array([[2.0, 3.0]], np.float32)
+
+
+def sam_mask(
+    low_res_logits: npt.NDArray[np.floating], image_size: int, scale: float, height: int, width: int
+) -> npt.NDArray[np.bool_]:
+    """256 x 256 low-resolution logits -> a boolean HxW mask of the original frame."""
+    logits = np.asarray(low_res_logits, np.float32)
+    if logits.ndim != 2:
+        raise ValueError(f"expected one 2-D low-resolution mask, got shape {logits.shape}")
+    up = cv2.resize(logits, (image_size, image_size), interpolation=cv2.INTER_LINEAR)
+    nh, nw = round(height * scale), round(width * scale)
+    crop = up[:nh, :nw]
+    full = cv2.resize(crop, (width, height), interpolation=cv2.INTER_LINEAR)
+    out: npt.NDArray[np.bool_] = full > 0.0
+    return out
+
+
+# ------------------------------------------------------------------ boxes
+def cxcywh_to_xyxy(boxes: npt.NDArray[np.floating], width: int, height: int) -> npt.NDArray[np.float32]:
+    b = np.asarray(boxes, np.float32)
+    cx, cy, w, h = b[:, 0] * width, b[:, 1] * height, b[:, 2] * width, b[:, 3] * height
+    out: npt.NDArray[np.float32] = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1).astype(np.float32)
+    out[:, [0, 2]] = np.clip(out[:, [0, 2]], 0, width)
+    out[:, [1, 3]] = np.clip(out[:, [1, 3]], 0, height)
+    return out
+
+
+def _area(z: npt.NDArray[np.floating]) -> npt.NDArray[np.floating]:
+    out: npt.NDArray[np.floating] = np.clip(z[..., 2] - z[..., 0], 0, None) * np.clip(z[..., 3] - z[..., 1], 0, None)
+    return out
+
+
+def iou(a: npt.NDArray[np.floating], b: npt.NDArray[np.floating]) -> npt.NDArray[np.float32]:
+    """IoU of one box ``a`` (4,) with each of ``b`` (N, 4)."""
+    x0 = np.maximum(a[0], b[:, 0])
+    y0 = np.maximum(a[1], b[:, 1])
+    x1 = np.minimum(a[2], b[:, 2])
+    y1 = np.minimum(a[3], b[:, 3])
+    inter = np.clip(x1 - x0, 0, None) * np.clip(y1 - y0, 0, None)
+    union = _area(a) + _area(b) - inter
+    out: npt.NDArray[np.float32] = np.where(union > 0, inter / np.maximum(union, 1e-9), 0.0).astype(np.float32)
+    return out
+
+
+def nms(boxes: npt.NDArray[np.floating], scores: npt.NDArray[np.floating], iou_threshold: float = 0.5) -> list[int]:
+    """Indices kept by greedy non-maximum suppression, best first."""
+    order = list(np.argsort(-np.asarray(scores), kind="stable"))
+    keep: list[int] = []
+    while order:
+        i = int(order.pop(0))
+        keep.append(i)
+        if order:
+            rest = np.asarray(order)
+            overlaps = iou(np.asarray(boxes)[i], np.asarray(boxes)[rest])
+            order = [int(j) for j, o in zip(rest, overlaps, strict=True) if o <= iou_threshold]
+    return keep
+
+
+@dataclass(frozen=True)
+class Detection:
+    box_xyxy_px: tuple[float, float, float, float]
+    phrase_index: int
+    score: float
+
+
+def grounding_detections(
+    logits: npt.NDArray[np.floating],
+    boxes_cxcywh: npt.NDArray[np.floating],
+    phrase_tokens: Sequence[Sequence[int]],
+    *,
+    width: int,
+    height: int,
+    box_threshold: float,
+    text_threshold: float,
+    iou_threshold: float = 0.5,
+) -> list[Detection]:
+    """Grounding DINO outputs ([Q, L] logits, [Q, 4] boxes) -> detections: a query is kept when its
+    best token probability passes ``box_threshold``; its phrase is the one whose tokens score highest
+    (which must pass ``text_threshold``); then non-maximum suppression per phrase."""
+    lg = np.asarray(logits, np.float32)
+    bx = np.asarray(boxes_cxcywh, np.float32)
+    if lg.ndim != 2 or bx.shape != (lg.shape[0], 4):
+        raise ValueError(f"logits {lg.shape} and boxes {bx.shape} do not fit together")
+    if not np.isfinite(lg).all() or not np.isfinite(bx).all():
+        raise ValueError("the detector produced NaN or infinite values")
+    prob = 1.0 / (1.0 + np.exp(-lg))
+    per_phrase = np.stack([prob[:, list(t)].max(axis=1) for t in phrase_tokens], axis=1)  # [Q, P]
+    best = per_phrase.argmax(axis=1)
+    best_score = per_phrase[np.arange(len(best)), best]
+    keep = (prob.max(axis=1) > box_threshold) & (best_score > text_threshold)
+    xyxy = cxcywh_to_xyxy(bx, width, height)
+    out: list[Detection] = []
+    for p in range(len(phrase_tokens)):
+        idx = np.flatnonzero(keep & (best == p))
+        if idx.size == 0:
+            continue
+        for k in nms(xyxy[idx], best_score[idx], iou_threshold):
+            q = idx[k]
+            x0, y0, x1, y1 = (float(v) for v in xyxy[q])
+            if x1 - x0 >= 1.0 and y1 - y0 >= 1.0:
+                out.append(Detection((x0, y0, x1, y1), p, float(best_score[q])))
+    return sorted(out, key=lambda d: -d.score)
+
+
+# ------------------------------------------------------------------ masks on the wire
+def pack_masks(masks: npt.NDArray[np.bool_]) -> npt.NDArray[np.uint8]:
+    """[N, H, W] bool -> [N, ceil(H W / 8)] uint8 (row-major, most significant bit first)."""
+    m = np.asarray(masks, np.bool_)
+    out: npt.NDArray[np.uint8] = np.packbits(m.reshape(m.shape[0], -1), axis=1)
+    return out
+
+
+def unpack_masks(packed: npt.NDArray[np.uint8], height: int, width: int) -> npt.NDArray[np.bool_]:
+    p = np.asarray(packed, np.uint8)
+    need = (height * width + 7) // 8
+    if p.ndim != 2 or p.shape[1] != need:
+        raise ValueError(f"packed masks of shape {p.shape} do not fit a {height}x{width} frame (need N x {need})")
+    out: npt.NDArray[np.bool_] = np.unpackbits(p, axis=1, count=height * width).reshape(-1, height, width) > 0
+    return out

@@ -1,0 +1,288 @@
+"""Tiny stand-ins for the real exports, for tests and for `flight-app bench perception` where no real
+model is installed: the same tensor names, shapes and dtypes as the Grounding DINO (NVIDIA TAO
+layout) and SAM exports, with a few operators that produce known outputs, so the whole loading,
+validation, pre- and post-processing path runs through real onnxruntime sessions.
+
+* detector: query 0 is the box ``box_cxcywh`` and its logits are high exactly on the tokens equal to
+  ``hit_token`` (so it is labelled with whichever vocabulary phrase contains that word); the other
+  queries score low. The image and every text input feed the graph (multiplied by 0).
+* SAM encoder: 16x16 average pooling and a 1x1 convolution to [1, 256, 64, 64].
+* SAM decoder: low-resolution logits that are positive inside the prompt box (the two points), so
+  the mask comes out as the box.
+
+Needs the ``onnx`` package (a development dependency); writes ``manifest.toml`` beside the files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flight_app.perception.manifest import sha256_of
+
+TEXT_LEN = 256
+QUERIES = 900
+DET_HW = (544, 960)
+SAM_SIZE = 1024
+#: A small WordPiece vocabulary that covers the test and benchmark phrases.
+VOCAB = [
+    "[PAD]",
+    "[UNK]",
+    "[CLS]",
+    "[SEP]",
+    ".",
+    "?",
+    "red",
+    "brick",
+    "building",
+    "radio",
+    "tower",
+    "parking",
+    "lot",
+    "white",
+    "blue",
+    "ware",
+    "##house",
+    "road",
+    "car",
+    "object",
+    "tall",
+    "yellow",
+    "house",
+    "pond",
+    "tree",
+]
+
+
+def _tensor(name: str, dtype: Any, shape: list[int | str]) -> Any:
+    from onnx import helper
+
+    return helper.make_tensor_value_info(name, dtype, shape)
+
+
+def _const(name: str, value: np.ndarray) -> Any:
+    from onnx import helper, numpy_helper
+
+    return helper.make_node("Constant", [], [name], value=numpy_helper.from_array(value, name))
+
+
+def _save(graph: Any, path: Path) -> None:
+    import onnx
+    from onnx import helper
+
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+
+
+def detector_model(path: Path, *, hit_token: int, box_cxcywh: tuple[float, float, float, float]) -> None:
+    from onnx import TensorProto as T
+    from onnx import helper
+
+    n = helper.make_node
+    low = np.full((1, QUERIES - 1, TEXT_LEN), -8.0, np.float32)
+    boxes = np.tile(np.array([0.5, 0.5, 0.1, 0.1], np.float32), (1, QUERIES, 1))
+    boxes[0, 0] = box_cxcywh
+    nodes = [
+        _const("hit", np.array(hit_token, np.int64)),
+        _const("ten", np.array(16.0, np.float32)),
+        _const("eight", np.array(8.0, np.float32)),
+        _const("zero", np.array(0.0, np.float32)),
+        _const("low", low),
+        _const("boxes_c", boxes),
+        n("Equal", ["input_ids", "hit"], ["is_hit"]),
+        n("Cast", ["is_hit"], ["is_hit_f"], to=T.FLOAT),
+        n("Mul", ["is_hit_f", "ten"], ["hit16"]),
+        n("Sub", ["hit16", "eight"], ["q0"]),  # +8 on the hit token, -8 elsewhere: [1, L]
+        n("Unsqueeze", ["q0", "axis1"], ["q0_3d"]),
+        n("Concat", ["q0_3d", "low"], ["logits_c"], axis=1),
+        # Every other input feeds the graph, times zero.
+        n("ReduceMean", ["inputs"], ["img_mean"], keepdims=0),
+        n("Cast", ["attention_mask"], ["am_f"], to=T.FLOAT),
+        n("Cast", ["position_ids"], ["pi_f"], to=T.FLOAT),
+        n("Cast", ["token_type_ids"], ["tt_f"], to=T.FLOAT),
+        n("Cast", ["text_token_mask"], ["tm_f"], to=T.FLOAT),
+        n("ReduceSum", ["am_f"], ["am_s"], keepdims=0),
+        n("ReduceSum", ["pi_f"], ["pi_s"], keepdims=0),
+        n("ReduceSum", ["tt_f"], ["tt_s"], keepdims=0),
+        n("ReduceSum", ["tm_f"], ["tm_s"], keepdims=0),
+        n("Sum", ["img_mean", "am_s", "pi_s", "tt_s", "tm_s"], ["all_s"]),
+        n("Mul", ["all_s", "zero"], ["nothing"]),
+        n("Add", ["logits_c", "nothing"], ["pred_logits"]),
+        n("Add", ["boxes_c", "nothing"], ["pred_boxes"]),
+    ]
+    nodes.insert(0, _const("axis1", np.array([1], np.int64)))
+    graph = helper.make_graph(
+        nodes,
+        "tiny_grounding_dino",
+        [
+            _tensor("inputs", T.FLOAT, [1, 3, *DET_HW]),
+            _tensor("input_ids", T.INT64, [1, TEXT_LEN]),
+            _tensor("attention_mask", T.INT64, [1, TEXT_LEN]),
+            _tensor("position_ids", T.INT64, [1, TEXT_LEN]),
+            _tensor("token_type_ids", T.INT64, [1, TEXT_LEN]),
+            _tensor("text_token_mask", T.BOOL, [1, TEXT_LEN, TEXT_LEN]),
+        ],
+        [_tensor("pred_logits", T.FLOAT, [1, QUERIES, TEXT_LEN]), _tensor("pred_boxes", T.FLOAT, [1, QUERIES, 4])],
+    )
+    _save(graph, path)
+
+
+def sam_encoder_model(path: Path) -> None:
+    from onnx import TensorProto as T
+    from onnx import helper
+
+    w = np.full((256, 3, 1, 1), 0.01, np.float32)
+    nodes = [
+        _const("w", w),
+        helper.make_node("AveragePool", ["image"], ["pooled"], kernel_shape=[16, 16], strides=[16, 16]),
+        helper.make_node("Conv", ["pooled", "w"], ["image_embeddings"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "tiny_sam_encoder",
+        [_tensor("image", T.FLOAT, [1, 3, SAM_SIZE, SAM_SIZE])],
+        [_tensor("image_embeddings", T.FLOAT, [1, 256, 64, 64])],
+    )
+    _save(graph, path)
+
+
+def sam_decoder_model(path: Path) -> None:
+    from onnx import TensorProto as T
+    from onnx import helper
+
+    n = helper.make_node
+    centres = ((np.arange(256, dtype=np.float32) + 0.5) * (SAM_SIZE / 256)).astype(np.float32)
+    nodes = [
+        _const("gx", centres.reshape(1, 256)),  # x along columns
+        _const("gy", centres.reshape(256, 1)),  # y along rows
+        _const("i0", np.array(0, np.int64)),
+        _const("i1", np.array(1, np.int64)),
+        _const("zero", np.array(0.0, np.float32)),
+        _const("quality", np.array([[0.9]], np.float32)),
+        _const("shape4", np.array([1, 1, 256, 256], np.int64)),
+        n("Gather", ["point_coords", "i0"], ["pc"], axis=0),  # [N, 2]
+        n("Gather", ["pc", "i0"], ["p0"], axis=0),  # [2]: first corner
+        n("Gather", ["pc", "i1"], ["p1"], axis=0),
+        n("Gather", ["p0", "i0"], ["x0"], axis=0),
+        n("Gather", ["p0", "i1"], ["y0"], axis=0),
+        n("Gather", ["p1", "i0"], ["x1"], axis=0),
+        n("Gather", ["p1", "i1"], ["y1"], axis=0),
+        n("Sub", ["gx", "x0"], ["a"]),
+        n("Sub", ["x1", "gx"], ["b"]),
+        n("Sub", ["gy", "y0"], ["c"]),
+        n("Sub", ["y1", "gy"], ["d"]),
+        n("Min", ["a", "b"], ["ab"]),  # [1, 256]
+        n("Min", ["c", "d"], ["cd"]),  # [256, 1]
+        n("Min", ["ab", "cd"], ["m2"]),  # [256, 256]: positive inside the box
+        n("ReduceMean", ["image_embeddings"], ["e"], keepdims=0),
+        n("ReduceSum", ["point_labels"], ["l"], keepdims=0),
+        n("ReduceSum", ["mask_input"], ["mi"], keepdims=0),
+        n("ReduceSum", ["has_mask_input"], ["hm"], keepdims=0),
+        n("ReduceSum", ["orig_im_size"], ["os"], keepdims=0),
+        n("Sum", ["e", "l", "mi", "hm", "os"], ["s"]),
+        n("Mul", ["s", "zero"], ["nothing"]),
+        n("Add", ["m2", "nothing"], ["m2z"]),
+        n("Reshape", ["m2z", "shape4"], ["low_res_masks"]),
+        n("Add", ["quality", "nothing"], ["iou_predictions"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "tiny_sam_decoder",
+        [
+            _tensor("image_embeddings", T.FLOAT, [1, 256, 64, 64]),
+            _tensor("point_coords", T.FLOAT, [1, "num_points", 2]),
+            _tensor("point_labels", T.FLOAT, [1, "num_points"]),
+            _tensor("mask_input", T.FLOAT, [1, 1, 256, 256]),
+            _tensor("has_mask_input", T.FLOAT, [1]),
+            _tensor("orig_im_size", T.FLOAT, [2]),
+        ],
+        [_tensor("low_res_masks", T.FLOAT, [1, 1, 256, 256]), _tensor("iou_predictions", T.FLOAT, [1, 1])],
+    )
+    _save(graph, path)
+
+
+MANIFEST_TEMPLATE = """\
+version = 1
+description = "tiny test models with the real exports' tensor names, shapes and dtypes"
+
+[detector]
+kind = "grounding_dino"
+file = "detector.onnx"
+sha256 = "{det}"
+tokenizer = "vocab.txt"
+tokenizer_sha256 = "{vocab}"
+box_threshold = 0.35
+text_threshold = 0.25
+
+[detector.inputs]
+image = {{ name = "inputs", shape = [1, 3, 544, 960], dtype = "float32" }}
+input_ids = {{ name = "input_ids", shape = [1, 256], dtype = "int64" }}
+attention_mask = {{ name = "attention_mask", shape = [1, 256], dtype = "int64" }}
+position_ids = {{ name = "position_ids", shape = [1, 256], dtype = "int64" }}
+token_type_ids = {{ name = "token_type_ids", shape = [1, 256], dtype = "int64" }}
+text_token_mask = {{ name = "text_token_mask", shape = [1, 256, 256], dtype = "bool" }}
+
+[detector.outputs]
+logits = {{ name = "pred_logits", shape = [1, 900, 256], dtype = "float32" }}
+boxes = {{ name = "pred_boxes", shape = [1, 900, 4], dtype = "float32" }}
+{segmenter}"""
+
+SEGMENTER_TEMPLATE = """
+[segmenter]
+kind = "sam"
+encoder_file = "sam_encoder.onnx"
+encoder_sha256 = "{enc}"
+decoder_file = "sam_decoder.onnx"
+decoder_sha256 = "{dec}"
+image_size = 1024
+
+[segmenter.encoder_inputs]
+image = {{ name = "image", shape = [1, 3, 1024, 1024], dtype = "float32" }}
+
+[segmenter.encoder_outputs]
+embeddings = {{ name = "image_embeddings", shape = [1, 256, 64, 64], dtype = "float32" }}
+
+[segmenter.decoder_inputs]
+embeddings = {{ name = "image_embeddings", shape = [1, 256, 64, 64], dtype = "float32" }}
+point_coords = {{ name = "point_coords", shape = [1, -1, 2], dtype = "float32" }}
+point_labels = {{ name = "point_labels", shape = [1, -1], dtype = "float32" }}
+mask_input = {{ name = "mask_input", shape = [1, 1, 256, 256], dtype = "float32" }}
+has_mask_input = {{ name = "has_mask_input", shape = [1], dtype = "float32" }}
+orig_im_size = {{ name = "orig_im_size", shape = [2], dtype = "float32" }}
+
+[segmenter.decoder_outputs]
+low_res_masks = {{ name = "low_res_masks", shape = [1, 1, 256, 256], dtype = "float32" }}
+iou_predictions = {{ name = "iou_predictions", shape = [1, 1], dtype = "float32" }}
+"""
+
+
+def write_tiny_models(
+    directory: Path,
+    *,
+    hit_word: str = "tower",
+    box_cxcywh: tuple[float, float, float, float] = (0.5, 0.25, 0.2, 0.3),
+    segmenter: bool = True,
+) -> Path:
+    """Write the tiny models, the vocabulary and ``manifest.toml`` into ``directory``; returns the
+    manifest's path."""
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / "vocab.txt").write_text("\n".join(VOCAB) + "\n")
+    detector_model(directory / "detector.onnx", hit_token=VOCAB.index(hit_word), box_cxcywh=box_cxcywh)
+    seg = ""
+    if segmenter:
+        sam_encoder_model(directory / "sam_encoder.onnx")
+        sam_decoder_model(directory / "sam_decoder.onnx")
+        seg = SEGMENTER_TEMPLATE.format(
+            enc=sha256_of(directory / "sam_encoder.onnx"), dec=sha256_of(directory / "sam_decoder.onnx")
+        )
+    manifest = directory / "manifest.toml"
+    manifest.write_text(
+        MANIFEST_TEMPLATE.format(
+            det=sha256_of(directory / "detector.onnx"), vocab=sha256_of(directory / "vocab.txt"), segmenter=seg
+        )
+    )
+    return manifest
