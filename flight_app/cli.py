@@ -300,6 +300,14 @@ def cmd_bench_matching(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_bench_perception(args: argparse.Namespace) -> int:
+    from flight_app.bench import perception
+
+    results = perception.run(frames=args.frames, manifest=Path(args.manifest) if args.manifest else None)
+    _out(json.dumps(results, indent=2) if args.json else perception.format_table(results))
+    return EXIT_OK
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from flight_app.replay import replay
 
@@ -404,6 +412,11 @@ def build_parser() -> argparse.ArgumentParser:
     bmt = bench_sub.add_parser("matching", help="landmark matchers: precision / recall on a labelled phrase set")
     bmt.add_argument("--json", action="store_true", help="print one JSON document")
     bmt.set_defaults(handler=cmd_bench_matching)
+    bpc = bench_sub.add_parser("perception", help="per-stage perception latency (ONNX on this machine's provider)")
+    bpc.add_argument("--json", action="store_true", help="print one JSON document")
+    bpc.add_argument("--frames", type=_positive_int, default=10)
+    bpc.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
+    bpc.set_defaults(handler=cmd_bench_perception)
 
     rp = sub.add_parser("replay", help="re-run map -> STMR from a flight recording (.mcap) and compare")
     rp.add_argument("file", metavar="FILE.mcap")

@@ -48,7 +48,7 @@ class DetectorSpec(_Strict):
     box_threshold: float = Field(0.35, ge=0.0, le=1.0)
     text_threshold: float = Field(0.25, ge=0.0, le=1.0)
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
-    #: logical name -> tensor: image, input_ids, attention_mask, position_ids, token_type_ids, text_token_mask
+    #: logical name -> tensor: image, input_ids, attention_mask [, position_ids, token_type_ids, text_token_mask]
     inputs: dict[str, TensorSpec]
     #: logical name -> tensor: logits, boxes
     outputs: dict[str, TensorSpec]
@@ -80,8 +80,11 @@ class Manifest(_Strict):
     segmenter: SegmenterSpec | None = None
 
 
+#: Logical tensors each section must name. Grounding DINO exports differ: NVIDIA TAO's takes
+#: position_ids / token_type_ids / text_token_mask as inputs, Hugging Face's computes them inside;
+#: whichever of those the manifest lists are fed.
 REQUIRED = {
-    "detector.inputs": {"image", "input_ids", "attention_mask", "position_ids", "token_type_ids", "text_token_mask"},
+    "detector.inputs": {"image", "input_ids", "attention_mask"},
     "detector.outputs": {"logits", "boxes"},
     "segmenter.encoder_inputs": {"image"},
     "segmenter.encoder_outputs": {"embeddings"},
@@ -148,3 +151,70 @@ def load_manifest(path: Path | str) -> tuple[Manifest, dict[str, Path]]:
         files["encoder"] = _check_file(base, s.encoder_file, s.encoder_sha256, "segmenter.encoder_file")
         files["decoder"] = _check_file(base, s.decoder_file, s.decoder_sha256, "segmenter.decoder_file")
     return m, files
+
+
+# ------------------------------------------------------------------ writing (export time)
+_ONNX_DTYPES = {1: "float32", 10: "float16", 7: "int64", 6: "int32", 9: "bool", 2: "uint8"}
+
+
+def tensor_specs(onnx_file: Path, names: dict[str, str], *, outputs: bool) -> dict[str, dict[str, Any]]:
+    """``{logical: {name, shape, dtype}}`` read from an ONNX file's graph (needs the ``onnx``
+    package; dynamic axes become -1). ``names``: logical name -> tensor name."""
+    import onnx
+
+    graph = onnx.load(str(onnx_file), load_external_data=False).graph
+    values = {v.name: v for v in (graph.output if outputs else graph.input)}
+    out: dict[str, dict[str, Any]] = {}
+    for logical, name in names.items():
+        if name not in values:
+            raise ManifestError(f"{onnx_file}: no {'output' if outputs else 'input'} {name!r} (has {sorted(values)})")
+        t = values[name].type.tensor_type
+        shape = [d.dim_value if d.HasField("dim_value") else -1 for d in t.shape.dim]
+        out[logical] = {"name": name, "shape": shape, "dtype": _ONNX_DTYPES.get(t.elem_type, str(t.elem_type))}
+    return out
+
+
+def write_manifest(
+    directory: Path,
+    *,
+    detector: Path,
+    tokenizer: Path,
+    detector_inputs: dict[str, str],
+    detector_outputs: dict[str, str],
+    encoder: Path | None = None,
+    decoder: Path | None = None,
+    encoder_names: tuple[dict[str, str], dict[str, str]] | None = None,
+    decoder_names: tuple[dict[str, str], dict[str, str]] | None = None,
+    description: str = "",
+    detector_options: dict[str, Any] | None = None,
+) -> Path:
+    """Write ``directory/manifest.toml`` for model files in ``directory`` (hashes and tensor specs
+    read from the files themselves, so the manifest cannot disagree with them)."""
+    import tomli_w
+
+    data: dict[str, Any] = {"version": 1, "description": description}
+    data["detector"] = {
+        "kind": "grounding_dino",
+        "file": detector.name,
+        "sha256": sha256_of(detector),
+        "tokenizer": tokenizer.name,
+        "tokenizer_sha256": sha256_of(tokenizer),
+        **(detector_options or {}),
+        "inputs": tensor_specs(detector, detector_inputs, outputs=False),
+        "outputs": tensor_specs(detector, detector_outputs, outputs=True),
+    }
+    if encoder is not None and decoder is not None and encoder_names and decoder_names:
+        data["segmenter"] = {
+            "kind": "sam",
+            "encoder_file": encoder.name,
+            "encoder_sha256": sha256_of(encoder),
+            "decoder_file": decoder.name,
+            "decoder_sha256": sha256_of(decoder),
+            "encoder_inputs": tensor_specs(encoder, encoder_names[0], outputs=False),
+            "encoder_outputs": tensor_specs(encoder, encoder_names[1], outputs=True),
+            "decoder_inputs": tensor_specs(decoder, decoder_names[0], outputs=False),
+            "decoder_outputs": tensor_specs(decoder, decoder_names[1], outputs=True),
+        }
+    path = directory / "manifest.toml"
+    path.write_text(tomli_w.dumps(data))
+    return path

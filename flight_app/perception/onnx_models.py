@@ -76,10 +76,15 @@ def open_session(path: Path, providers: Sequence[str], trt_cache_dir: Path | Non
         raise ManifestError(f"{path}: onnxruntime cannot load it: {str(exc).splitlines()[0][:300]}") from None
 
 
-def check_tensors(args: Sequence[Any], specs: dict[str, TensorSpec], what: str) -> None:
+def check_tensors(args: Sequence[Any], specs: dict[str, TensorSpec], what: str, *, all_listed: bool = False) -> None:
     """Compare the session's inputs or outputs with the manifest's specs (ManifestError on the first
-    difference)."""
+    difference). ``all_listed``: every tensor of the model must be in the manifest (inputs: the
+    perceptor feeds exactly what the manifest lists)."""
     have = {a.name: a for a in args}
+    if all_listed:
+        unlisted = sorted(set(have) - {s.name for s in specs.values()})
+        if unlisted:
+            raise ManifestError(f"{what}: the model needs {', '.join(unlisted)}, which the manifest does not list")
     for logical, spec in specs.items():
         arg = have.get(spec.name)
         if arg is None:
@@ -120,16 +125,16 @@ class OnnxPerceptor:
         self.text_threshold = d.text_threshold if text_threshold is None else text_threshold
         self.tokenizer = WordPiece.from_lines(self.files["tokenizer"].read_text().splitlines())
         self.det = open_session(self.files["detector"], providers, trt_cache_dir)
-        check_tensors(self.det.get_inputs(), d.inputs, "detector input")
+        check_tensors(self.det.get_inputs(), d.inputs, "detector input", all_listed=True)
         check_tensors(self.det.get_outputs(), d.outputs, "detector output")
         self.enc = self.dec = None
         if self.m.segmenter is not None:
             s = self.m.segmenter
             self.enc = open_session(self.files["encoder"], providers, trt_cache_dir)
             self.dec = open_session(self.files["decoder"], providers, trt_cache_dir)
-            check_tensors(self.enc.get_inputs(), s.encoder_inputs, "segmenter encoder input")
+            check_tensors(self.enc.get_inputs(), s.encoder_inputs, "segmenter encoder input", all_listed=True)
             check_tensors(self.enc.get_outputs(), s.encoder_outputs, "segmenter encoder output")
-            check_tensors(self.dec.get_inputs(), s.decoder_inputs, "segmenter decoder input")
+            check_tensors(self.dec.get_inputs(), s.decoder_inputs, "segmenter decoder input", all_listed=True)
             check_tensors(self.dec.get_outputs(), s.decoder_outputs, "segmenter decoder output")
         img = d.inputs["image"].shape
         self.input_hw = (img[2], img[3])
@@ -173,8 +178,11 @@ class OnnxPerceptor:
             "warmup_ms": self.warmup_ms,
         }
 
-    def _detect(self, rgb: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
+    def _detect(
+        self, rgb: npt.NDArray[np.uint8], times: dict[str, float] | None = None
+    ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
         assert self._text is not None
+        t0 = time.perf_counter()
         d = self.m.detector
         h, w = self.input_hw
         image = normalized_nchw(rgb, (w, h), d.mean, d.std).astype(_np_dtype(d.inputs["image"]))
@@ -188,7 +196,11 @@ class OnnxPerceptor:
             "text_token_mask": t.text_token_mask,
         }
         feeds = {spec.name: values[k].astype(_np_dtype(spec)) for k, spec in d.inputs.items() if k in values}
+        t1 = time.perf_counter()
         logits, boxes = self.det.run([d.outputs["logits"].name, d.outputs["boxes"].name], feeds)
+        if times is not None:
+            times["preprocess"] = round((t1 - t0) * 1000, 2)
+            times["detector"] = round((time.perf_counter() - t1) * 1000, 2)
         return np.asarray(logits, np.float32)[0], np.asarray(boxes, np.float32)[0]
 
     def _segment(
@@ -223,8 +235,7 @@ class OnnxPerceptor:
         if self._text is None:
             return Perception(frame.seq, frame.t_s, note="no vocabulary")
         times: dict[str, float] = {}
-        t0 = time.perf_counter()
-        logits, boxes = self._detect(frame.rgb)
+        logits, boxes = self._detect(frame.rgb, times)
         t1 = time.perf_counter()
         h, w = frame.rgb.shape[:2]
         dets = grounding_detections(
@@ -248,11 +259,7 @@ class OnnxPerceptor:
                 m[y0:y1, x0:x1] = True
                 masks.append(m)
         t3 = time.perf_counter()
-        times.update(
-            detector=round((t1 - t0) * 1000, 2),
-            postprocess=round((t2 - t1) * 1000, 2),
-            segmenter=round((t3 - t2) * 1000, 2),
-        )
+        times.update(postprocess=round((t2 - t1) * 1000, 2), segmenter=round((t3 - t2) * 1000, 2))
         instances = tuple(
             Instance(m, d.phrase_index + 1, self._vocabulary[d.phrase_index], d.score, d.box_xyxy_px)
             for d, m in zip(dets, masks, strict=True)

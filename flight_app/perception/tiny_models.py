@@ -10,7 +10,8 @@ validation, pre- and post-processing path runs through real onnxruntime sessions
 * SAM decoder: low-resolution logits that are positive inside the prompt box (the two points), so
   the mask comes out as the box.
 
-Needs the ``onnx`` package (a development dependency); writes ``manifest.toml`` beside the files.
+Needs the ``onnx`` package (a development dependency); writes ``manifest.toml`` beside the files
+with :func:`~flight_app.perception.manifest.write_manifest`, as ``scripts/export_models.py`` does.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from flight_app.perception.manifest import sha256_of
+from flight_app.perception.manifest import write_manifest
 
 TEXT_LEN = 256
 QUERIES = 900
@@ -205,59 +206,28 @@ def sam_decoder_model(path: Path) -> None:
     _save(graph, path)
 
 
-MANIFEST_TEMPLATE = """\
-version = 1
-description = "tiny test models with the real exports' tensor names, shapes and dtypes"
-
-[detector]
-kind = "grounding_dino"
-file = "detector.onnx"
-sha256 = "{det}"
-tokenizer = "vocab.txt"
-tokenizer_sha256 = "{vocab}"
-box_threshold = 0.35
-text_threshold = 0.25
-
-[detector.inputs]
-image = {{ name = "inputs", shape = [1, 3, 544, 960], dtype = "float32" }}
-input_ids = {{ name = "input_ids", shape = [1, 256], dtype = "int64" }}
-attention_mask = {{ name = "attention_mask", shape = [1, 256], dtype = "int64" }}
-position_ids = {{ name = "position_ids", shape = [1, 256], dtype = "int64" }}
-token_type_ids = {{ name = "token_type_ids", shape = [1, 256], dtype = "int64" }}
-text_token_mask = {{ name = "text_token_mask", shape = [1, 256, 256], dtype = "bool" }}
-
-[detector.outputs]
-logits = {{ name = "pred_logits", shape = [1, 900, 256], dtype = "float32" }}
-boxes = {{ name = "pred_boxes", shape = [1, 900, 4], dtype = "float32" }}
-{segmenter}"""
-
-SEGMENTER_TEMPLATE = """
-[segmenter]
-kind = "sam"
-encoder_file = "sam_encoder.onnx"
-encoder_sha256 = "{enc}"
-decoder_file = "sam_decoder.onnx"
-decoder_sha256 = "{dec}"
-image_size = 1024
-
-[segmenter.encoder_inputs]
-image = {{ name = "image", shape = [1, 3, 1024, 1024], dtype = "float32" }}
-
-[segmenter.encoder_outputs]
-embeddings = {{ name = "image_embeddings", shape = [1, 256, 64, 64], dtype = "float32" }}
-
-[segmenter.decoder_inputs]
-embeddings = {{ name = "image_embeddings", shape = [1, 256, 64, 64], dtype = "float32" }}
-point_coords = {{ name = "point_coords", shape = [1, -1, 2], dtype = "float32" }}
-point_labels = {{ name = "point_labels", shape = [1, -1], dtype = "float32" }}
-mask_input = {{ name = "mask_input", shape = [1, 1, 256, 256], dtype = "float32" }}
-has_mask_input = {{ name = "has_mask_input", shape = [1], dtype = "float32" }}
-orig_im_size = {{ name = "orig_im_size", shape = [2], dtype = "float32" }}
-
-[segmenter.decoder_outputs]
-low_res_masks = {{ name = "low_res_masks", shape = [1, 1, 256, 256], dtype = "float32" }}
-iou_predictions = {{ name = "iou_predictions", shape = [1, 1], dtype = "float32" }}
-"""
+#: The tensor names of NVIDIA TAO's Grounding DINO export and of segment-anything's SAM exports.
+DETECTOR_INPUTS = {
+    "image": "inputs",
+    "input_ids": "input_ids",
+    "attention_mask": "attention_mask",
+    "position_ids": "position_ids",
+    "token_type_ids": "token_type_ids",
+    "text_token_mask": "text_token_mask",
+}
+DETECTOR_OUTPUTS = {"logits": "pred_logits", "boxes": "pred_boxes"}
+ENCODER_NAMES = ({"image": "image"}, {"embeddings": "image_embeddings"})
+DECODER_NAMES = (
+    {
+        "embeddings": "image_embeddings",
+        "point_coords": "point_coords",
+        "point_labels": "point_labels",
+        "mask_input": "mask_input",
+        "has_mask_input": "has_mask_input",
+        "orig_im_size": "orig_im_size",
+    },
+    {"low_res_masks": "low_res_masks", "iou_predictions": "iou_predictions"},
+)
 
 
 def write_tiny_models(
@@ -272,17 +242,19 @@ def write_tiny_models(
     directory.mkdir(parents=True, exist_ok=True)
     (directory / "vocab.txt").write_text("\n".join(VOCAB) + "\n")
     detector_model(directory / "detector.onnx", hit_token=VOCAB.index(hit_word), box_cxcywh=box_cxcywh)
-    seg = ""
     if segmenter:
         sam_encoder_model(directory / "sam_encoder.onnx")
         sam_decoder_model(directory / "sam_decoder.onnx")
-        seg = SEGMENTER_TEMPLATE.format(
-            enc=sha256_of(directory / "sam_encoder.onnx"), dec=sha256_of(directory / "sam_decoder.onnx")
-        )
-    manifest = directory / "manifest.toml"
-    manifest.write_text(
-        MANIFEST_TEMPLATE.format(
-            det=sha256_of(directory / "detector.onnx"), vocab=sha256_of(directory / "vocab.txt"), segmenter=seg
-        )
+    return write_manifest(
+        directory,
+        detector=directory / "detector.onnx",
+        tokenizer=directory / "vocab.txt",
+        detector_inputs=DETECTOR_INPUTS,
+        detector_outputs=DETECTOR_OUTPUTS,
+        encoder=directory / "sam_encoder.onnx" if segmenter else None,
+        decoder=directory / "sam_decoder.onnx" if segmenter else None,
+        encoder_names=ENCODER_NAMES,
+        decoder_names=DECODER_NAMES,
+        description="tiny test models with the real exports' tensor names, shapes and dtypes",
+        detector_options={"box_threshold": 0.35, "text_threshold": 0.25},
     )
-    return manifest

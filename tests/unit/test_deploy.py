@@ -101,3 +101,10 @@ def test_an_instruction_file_authorizes_one_flight(tmp_path):
     assert _take_instruction(args) == "fly to the red building"
     assert not f.exists() and (tmp_path / "instruction.txt.taken").exists()
     assert _take_instruction(args) is None  # a restart finds nothing: observe only
+
+
+def test_export_script_compiles_and_documents_its_use():
+    import py_compile
+
+    py_compile.compile(str(ROOT / "scripts" / "export_models.py"), doraise=True)
+    assert "scripts/export_models.py" in (ROOT / "models" / "README.md").read_text()

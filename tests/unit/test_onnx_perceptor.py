@@ -8,6 +8,8 @@ import shutil
 
 import numpy as np
 import pytest
+import tomli
+import tomli_w
 
 from flight_app.mapping.geometry import Intrinsics
 from flight_app.perception.manifest import ManifestError, load_manifest, sha256_of
@@ -105,31 +107,64 @@ def test_missing_file_wrong_hash_and_corrupt_model(models, tmp_path):
         load_manifest(tmp_path / "nowhere.toml")
 
 
+def _set(path: str, value):
+    def mutate(data: dict) -> None:
+        *parents, last = path.split(".")
+        node = data
+        for k in parents:
+            node = node[k]
+        if value is None:
+            del node[last]
+        else:
+            node[last] = value
+
+    return mutate
+
+
 @pytest.mark.parametrize(
-    ("old", "new", "message"),
+    ("mutate", "message"),
     [
-        ('name = "pred_boxes"', 'name = "boxes"', "no tensor 'boxes'"),
+        (_set("detector.outputs.boxes.name", "boxes"), "no tensor 'boxes'"),
+        (_set("detector.inputs.input_ids.dtype", "int32"), "is int64, the manifest says int32"),
         (
-            'name = "input_ids", shape = [1, 256], dtype = "int64"',
-            'name = "input_ids", shape = [1, 256], dtype = "int32"',
-            "is int64, the manifest says int32",
+            _set("detector.outputs.boxes.shape", [1, 300, 4]),
+            r"has shape \[1, 900, 4\], the manifest says \[1, 300, 4\]",
         ),
-        ("shape = [1, 900, 4]", "shape = [1, 300, 4]", r"has shape \[1, 900, 4\], the manifest says \[1, 300, 4\]"),
-        (
-            'text_token_mask = { name = "text_token_mask", shape = [1, 256, 256], dtype = "bool" }\n',
-            "",
-            "lacks text_token_mask",
-        ),
-        ("version = 1", "version = 2", "version"),
-        ("box_threshold = 0.35", "box_threshold = 3.5", "box_threshold"),
+        (_set("segmenter.decoder_inputs.point_coords.shape", [1, 2]), "point_coords"),
+        (_set("detector.inputs.input_ids", None), "lacks input_ids"),
+        (_set("version", 2), "version"),
+        (_set("detector.box_threshold", 3.5), "box_threshold"),
+        (_set("detector.surprise", 1), "surprise"),
     ],
 )
-def test_manifest_that_does_not_match_the_model_is_refused(models, tmp_path, old, new, message):
+def test_manifest_that_does_not_match_the_model_is_refused(models, tmp_path, mutate, message):
     m = _copy(models, tmp_path)
-    text = m.read_text()
-    assert old in text
-    m.write_text(text.replace(old, new, 1))
+    data = tomli.loads(m.read_text())
+    mutate(data)
+    m.write_text(tomli_w.dumps(data))
     with pytest.raises(ManifestError, match=message):
+        OnnxPerceptor(m, providers=("cpu",))
+
+
+def test_invalid_toml_is_refused(models, tmp_path):
+    m = _copy(models, tmp_path)
+    m.write_text("[detector\n")
+    with pytest.raises(ManifestError, match="not valid TOML"):
+        load_manifest(m)
+
+
+def test_hugging_face_layout_without_the_optional_text_tensors(models, tmp_path):
+    """HF's Grounding DINO export computes position ids and the text mask inside: a manifest that
+    does not list them is valid, and only the listed tensors are fed."""
+    m = _copy(models, tmp_path)
+    data = tomli.loads(m.read_text())
+    for k in ("position_ids", "token_type_ids", "text_token_mask"):
+        del data["detector"]["inputs"][k]
+    m.write_text(tomli_w.dumps(data))
+    manifest, _ = load_manifest(m)
+    assert set(manifest.detector.inputs) == {"image", "input_ids", "attention_mask"}
+    # These tiny models do take the TAO inputs, so a session refuses the shortened manifest.
+    with pytest.raises(ManifestError, match="the model needs position_ids, text_token_mask, token_type_ids"):
         OnnxPerceptor(m, providers=("cpu",))
 
 
@@ -181,3 +216,16 @@ def test_sam_geometry_and_mask_packing():
     np.testing.assert_array_equal(unpack_masks(pack_masks(masks), 7, 9), masks)
     with pytest.raises(ValueError, match="do not fit a 8x9 frame"):
         unpack_masks(pack_masks(masks), 8, 9)
+
+
+def test_safety_check_loads_the_models_and_reports_providers(models, tmp_path):
+    from flight_app.config import AppConfig
+    from flight_app.safety.checks import _model_item
+
+    item = _model_item(AppConfig(perception={"backend": "onnx", "manifest": str(models)}))
+    assert item.status == "WARN" and "CPUExecutionProvider" in item.detail and "warm-up" in item.detail
+    cpu_only = AppConfig(perception={"backend": "onnx", "manifest": str(models), "providers": ["cpu"]})
+    assert _model_item(cpu_only).status == "PASS"
+    missing = AppConfig(perception={"backend": "onnx", "manifest": str(tmp_path / "none.toml")})
+    item = _model_item(missing)
+    assert item.status == "FAIL" and "is missing" in item.detail

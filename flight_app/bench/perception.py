@@ -1,0 +1,105 @@
+"""`flight-app bench perception`: median milliseconds per stage of local perception on whatever
+provider this machine has: preprocess, detector, postprocess, segmenter, and mask -> labelled points
+(label image + back-projection + map integration), on frames rendered from the simulated town.
+
+With ``--manifest`` (or ``perception.manifest`` when that file exists) the real models are timed;
+otherwise the tiny generated models with the real exports' tensor shapes, whose figures measure the
+pipeline around the networks (resizing 640x480 to 960x544 and 1024x1024, feeding 256-token text
+tensors, decoding 900 queries, mask upsampling), not the networks. The ground-truth perceptor is
+timed beside it. Printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from flight_app.mapping.geometry import CameraMount, Pose
+from flight_app.mapping.pipeline import MappingParams, MappingPipeline
+from flight_app.perception.ground_truth import GroundTruthPerceptor
+from flight_app.perception.onnx_models import OnnxPerceptor
+from flight_app.perception.types import Perception, Perceptor
+from flight_app.sim.world import CLASSES, generate_world, render
+from flight_app.sources.frames import Frame
+from flight_app.sources.sim_camera import d435_like_intrinsics
+
+STAGES = ("preprocess", "detector", "postprocess", "segmenter", "labels_to_points", "total")
+VOCABULARY = ("red brick building", "radio tower", "parking lot")
+
+
+def _frames(n: int) -> list[Frame]:
+    world = generate_world(0)
+    mount = CameraMount(pitch_deg=-30.0)
+    intr = d435_like_intrinsics(640, 480)
+    out = []
+    for k in range(n):
+        pose = Pose.from_euler_deg((-20.0 + 3.0 * k, 5.0, -20.0), yaw_deg=15.0 * k)
+        r = render(world, pose, mount, intr)
+        out.append(Frame(k + 1, float(k), r.rgb, r.depth_m, intr, pose, r.instance, world.captions))
+    return out
+
+
+def _time(p: Perceptor, frames: list[Frame], mount: CameraMount) -> dict[str, Any]:
+    p.set_vocabulary(VOCABULARY)
+    pipe = MappingPipeline(MappingParams(max_range_m=60.0), mount)
+    per_stage: dict[str, list[float]] = {s: [] for s in STAGES}
+    instances = 0
+    for k, f in enumerate(frames):
+        t0 = time.perf_counter()
+        r: Perception = p.perceive(f)
+        t1 = time.perf_counter()
+        assert f.pose is not None
+        pipe.add_frame(f.depth_m, f.intrinsics, f.pose, r.label_image(f.intrinsics.height, f.intrinsics.width))
+        t2 = time.perf_counter()
+        if k == 0:
+            continue  # the first frame warms caches
+        instances += len(r.instances)
+        for s in ("preprocess", "detector", "postprocess", "segmenter"):
+            if s in r.timings_ms:
+                per_stage[s].append(r.timings_ms[s])
+        per_stage["labels_to_points"].append((t2 - t1) * 1e3)
+        per_stage["total"].append((t2 - t0) * 1e3)
+    return {
+        "median_ms": {s: round(statistics.median(v), 2) for s, v in per_stage.items() if v},
+        "instances_per_frame": round(instances / max(1, len(frames) - 1), 2),
+    }
+
+
+def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
+    fs = _frames(frames + 1)
+    mount = CameraMount(pitch_deg=-30.0)
+    world = generate_world(0)
+    out: dict[str, Any] = {"frames": frames, "frame_size": "640x480", "vocabulary": list(VOCABULARY)}
+    gt = GroundTruthPerceptor({i: CLASSES[c] for i, c in world.instance_class.items()})
+    out["ground_truth"] = _time(gt, fs, mount)
+    with tempfile.TemporaryDirectory() as tmp:
+        if manifest is not None and manifest.is_file():
+            path, models = manifest, "manifest"
+        else:
+            from flight_app.perception.tiny_models import write_tiny_models
+
+            path, models = write_tiny_models(Path(tmp)), "tiny generated models (real tensor shapes)"
+        onnx = OnnxPerceptor(path, providers=("tensorrt", "cuda", "cpu"))
+        out["onnx"] = {**_time(onnx, fs, mount), "models": models, **onnx.describe()}
+    return out
+
+
+def format_table(r: dict[str, Any]) -> str:
+    o = r["onnx"]
+    lines = [
+        f"perception benchmark: {r['frames']} frames {r['frame_size']}, vocabulary {r['vocabulary']}",
+        f"  onnx: {o['models']}, providers {o['providers']}, warm-up {o['warmup_ms']:g} ms",
+        f"  {'stage':<18} {'onnx ms':>9} {'ground truth ms':>16}",
+    ]
+    for s in STAGES:
+        a = o["median_ms"].get(s)
+        b = r["ground_truth"]["median_ms"].get(s)
+        fa = f"{a:9.2f}" if a is not None else f"{'-':>9}"
+        fb = f"{b:16.2f}" if b is not None else f"{'-':>16}"
+        lines.append(f"  {s:<18} {fa} {fb}")
+    gt = r["ground_truth"]["instances_per_frame"]
+    lines.append(f"  instances per frame: onnx {o['instances_per_frame']}, ground truth {gt}")
+    return "\n".join(lines)
