@@ -308,6 +308,45 @@ def cmd_bench_perception(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_tasks(args: argparse.Namespace) -> int:
+    from flight_app.eval.tasks import generate_suite, save_suite
+
+    episodes = generate_suite(args.split, args.episodes, first_world_seed=args.first_seed)
+    save_suite(Path(args.out), args.split, episodes, first_world_seed=args.first_seed, count=args.episodes)
+    _out(f"wrote {len(episodes)} {args.split} episodes to {args.out}")
+    return EXIT_OK
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from flight_app.eval.runner import EvalOptions, evaluate, markdown_table
+    from flight_app.eval.tasks import load_suite
+
+    _load(None, args)
+    try:
+        split, episodes = load_suite(args.suite)
+    except (OSError, ValueError, KeyError) as exc:
+        _err(f"flight-app: cannot read the suite {args.suite!r}: {exc}")
+        return EXIT_USAGE
+    episodes = episodes[: args.episodes] if args.episodes else episodes
+    opts = EvalOptions(
+        planner=args.planner,
+        llm_url=args.llm_url,
+        spatial_format=args.format,
+        status_updates=not args.no_status_updates,
+        cells=args.cells,
+        vehicle=args.vehicle,
+        max_steps=args.max_steps,
+        seed=args.seed,
+    )
+    report = evaluate(split, episodes, opts, out_dir=Path(args.out), workers=args.workers, progress=_err)
+    if args.json:
+        _out(json.dumps({k: report[k] for k in ("split", "run", "options", "summary")}))
+    else:
+        _out(markdown_table([report]))
+        _out(f"details: {args.out}/results-{split}-{opts.run_name}.json, .md, trajectories and metrics .png")
+    return EXIT_OK
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from flight_app.replay import replay
 
@@ -375,6 +414,29 @@ def build_parser() -> argparse.ArgumentParser:
     )
     msim.add_argument("--json", action="store_true", help="print the result as one JSON object")
     msim.set_defaults(handler=cmd_sim)
+
+    ev = sub.add_parser("eval", help="run a task suite closed loop with a planner and report NE / SR / nDTW ...")
+    ev.add_argument("--suite", default="simple", help="simple | complex | a task file (default simple)")
+    ev.add_argument("--episodes", type=_positive_int, help="only the first N episodes")
+    ev.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], default="heuristic")
+    ev.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
+    ev.add_argument("--format", choices=["stmr", "topo", "metric"], default="stmr", help="LLM spatial format")
+    ev.add_argument("--no-status-updates", action="store_true", help="ablation: the LLM cannot update sub-goals")
+    ev.add_argument("--cells", type=_positive_int, default=20, help="STMR matrix size (default 20)")
+    ev.add_argument("--vehicle", choices=["kinematic", "mavlink"], default="kinematic")
+    ev.add_argument("--max-steps", type=_positive_int, default=80)
+    ev.add_argument("--seed", type=int, default=0, help="seed of the random / sampling baselines")
+    ev.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default 2)")
+    ev.add_argument("--out", metavar="DIR", default="eval-out", help="results; rerun to resume (default eval-out)")
+    ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ev.set_defaults(handler=cmd_eval)
+
+    tasks = sub.add_parser("tasks", help="generate an evaluation task suite (seeded, versioned JSON)")
+    tasks.add_argument("--split", choices=["simple", "complex"], required=True)
+    tasks.add_argument("--episodes", type=_positive_int, default=50)
+    tasks.add_argument("--first-seed", type=int, default=0)
+    tasks.add_argument("--out", metavar="FILE", required=True)
+    tasks.set_defaults(handler=cmd_tasks)
 
     run = sub.add_parser("run", help="the real flight: camera, perception, planner, MAVSDK, from the config")
     run.add_argument("--config", metavar="FILE", required=True, help="TOML file")

@@ -20,7 +20,6 @@ import anyio
 import anyio.to_thread
 
 from flight_app.config import AppConfig
-from flight_app.eval.metrics import resample_path, score_episode
 from flight_app.flight import bringup
 from flight_app.logs import get_logger
 from flight_app.mission.app import fly_mission
@@ -117,6 +116,7 @@ async def fly_sim(
     base: AppConfig,
     *,
     seed: int = 0,
+    scenario: Scenario | None = None,
     planner: str | None = None,
     planner_obj: Planner | None = None,
     llm_url: str | None = None,
@@ -128,9 +128,12 @@ async def fly_sim(
     runner_options: dict[str, Any] | None = None,
     wrap_source: Callable[[FrameSource], FrameSource] | None = None,
 ) -> SimOutcome:
-    """Fly the built-in scenario ``seed``. ``px4_params`` go to the simulated PX4 (tests use a fast
-    airframe); ``sim_px4_hook`` gets the simulated PX4 once it runs (fault injection in tests)."""
-    scenario = await anyio.to_thread.run_sync(builtin_scenario, seed)
+    """Fly the built-in scenario ``seed`` (or ``scenario``, e.g. an evaluation episode, in its
+    world). ``px4_params`` go to the simulated PX4 (tests use a fast airframe); ``sim_px4_hook``
+    gets the simulated PX4 once it runs (fault injection in tests)."""
+    if scenario is None:
+        scenario = await anyio.to_thread.run_sync(builtin_scenario, seed)
+    seed = scenario.seed
     world = await anyio.to_thread.run_sync(generate_world, seed)
     px4: SimPx4 | None = None
     if vehicle_url is None:
@@ -167,22 +170,7 @@ async def fly_sim(
             px4.stop()
     outcome = SimOutcome(scenario, result, recording=recording)
     outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in report.items]
-    # DTW depends on sampling density: both paths are resampled every 2 m (flown: 1 Hz telemetry).
-    path = resample_path([scenario.start_ned_m, *result.path_ned_m], 2.0)
-    score = score_episode(
-        path,
-        resample_path(scenario.reference_path_ned_m, 2.0),
-        scenario.goal_ned_m,
-        steps=len(result.steps),
-        step_cap=config.planner.max_steps,
-    )
-    outcome.metrics = {
-        "ne_m": round(score.ne_m, 2),
-        "sr": int(score.success),
-        "osr": int(score.oracle_success),
-        "ndtw": round(score.ndtw, 3),
-        "sdtw": round(score.sdtw, 3),
-    }
+    outcome.metrics = scenario.score(result.path_ned_m, steps=len(result.steps), step_cap=config.planner.max_steps)
     fence = mission.runner.gate.fence if mission is not None else None
     md, png = await anyio.to_thread.run_sync(
         functools.partial(

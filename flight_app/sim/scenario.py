@@ -11,9 +11,13 @@ the start, then approach 1 -> approach 2 at the flight altitude; the goal is app
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+
+from flight_app.eval.metrics import resample_path, score_episode
 from flight_app.sim.world import CLASS_IDS, SceneObject, World, generate_world
 
 Ned = tuple[float, float, float]
@@ -34,6 +38,27 @@ class Scenario:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def score(self, flown_ned_m: Sequence[Sequence[float]], *, steps: int, step_cap: int | None) -> dict[str, Any]:
+        """NE / SR / OSR / nDTW / SDTW of a flown path (the start is prepended). DTW depends on
+        sampling density, so both paths are resampled every 2 m first."""
+        path = resample_path([self.start_ned_m, *flown_ned_m], 2.0)
+        s = score_episode(
+            path,
+            resample_path(self.reference_path_ned_m, 2.0),
+            self.goal_ned_m,
+            steps=steps,
+            step_cap=step_cap,
+        )
+        return {
+            "ne_m": round(s.ne_m, 2),
+            "sr": int(s.success),
+            "osr": int(s.oracle_success),
+            "ndtw": round(s.ndtw, 3),
+            "sdtw": round(s.sdtw, 3),
+            "path_length_m": round(s.path_length_m, 1),
+            "hit_step_cap": s.hit_step_cap,
+        }
 
 
 def approach_point(obj: SceneObject, frm: tuple[float, float], standoff_m: float) -> tuple[float, float]:
@@ -67,49 +92,74 @@ def _nearest_of_its_kind(world: World, obj: SceneObject, frm: tuple[float, float
     )
 
 
-def builtin_scenario(seed: int = 0, *, altitude_m: float = 20.0, standoff_m: float = 5.0) -> Scenario:
-    world = generate_world(seed)
-    return scenario_in(world, seed, altitude_m=altitude_m, standoff_m=standoff_m)
-
-
-def scenario_in(world: World, seed: int, *, altitude_m: float = 20.0, standoff_m: float = 5.0) -> Scenario:
+def landmark_chain(
+    world: World,
+    legs: Sequence[tuple[float, float]],
+    *,
+    standoff_m: float = 5.0,
+    rng: np.random.Generator | None = None,
+) -> tuple[list[SceneObject], list[tuple[float, float]]]:
+    """Landmarks for a route from the origin: the first 40-90 m ahead (``legs[0]`` from the
+    origin, north +-45 degrees), each next one ``legs[k]`` from the previous one's centre, with a
+    different caption, at least 20 m of flying away, and the nearest of its caption from where the
+    UAV is then. The nearest candidate is taken, or a random one with ``rng``. Returns the objects
+    and the approach points (origin first)."""
     candidates = [o for o in world.objects if o.class_id in _LANDMARK_CLASSES]
+    chosen: list[SceneObject] = []
+    points = [(0.0, 0.0)]
+    centre = (0.0, 0.0)
+    for k, (lo, hi) in enumerate(legs):
+        here = points[-1]
+        options = [
+            o
+            for o in candidates
+            if o not in chosen
+            and (not chosen or o.caption != chosen[-1].caption)
+            and lo <= math.dist(o.centre, centre) <= hi
+            and (k > 0 or abs(math.degrees(math.atan2(o.centre[1], o.centre[0]))) <= 45.0)
+            and (k == 0 or math.dist(approach_point(o, here, standoff_m), here) >= 20.0)
+            and _nearest_of_its_kind(world, o, here, ahead_only=k == 0)
+        ]
+        if not options:
+            where = "ahead of the start" if k == 0 else f"from the {chosen[-1].caption}"
+            raise ValueError(f"world {world.seed} has no landmark {k + 1} {lo:g}-{hi:g} m {where}")
+        if rng is None:
+            o = min(options, key=lambda c: math.dist(c.centre, centre))
+        else:
+            o = options[int(rng.integers(len(options)))]
+        chosen.append(o)
+        points.append(approach_point(o, here, standoff_m))
+        centre = o.centre
+    return chosen, points
 
-    def bearing(p: tuple[float, float]) -> float:
-        return math.degrees(math.atan2(p[1], p[0]))
 
-    first = [
-        o
-        for o in candidates
-        if 40.0 <= math.hypot(*o.centre) <= 90.0
-        and abs(bearing(o.centre)) <= 45.0
-        and _nearest_of_its_kind(world, o, (0.0, 0.0), ahead_only=True)
-    ]
-    if not first:
-        raise ValueError(f"world {seed} has no distinctive landmark 40-90 m ahead of the start")
-    a = min(first, key=lambda o: math.hypot(*o.centre))
-    p1 = approach_point(a, (0.0, 0.0), standoff_m)
-    second = [
-        o
-        for o in candidates
-        if o.caption != a.caption
-        and 25.0 <= math.dist(o.centre, a.centre) <= 100.0
-        and math.dist(approach_point(o, p1, standoff_m), p1) >= 20.0
-        and _nearest_of_its_kind(world, o, p1)
-    ]
-    if not second:
-        raise ValueError(f"world {seed} has no second landmark 25-100 m from the {a.caption}")
-    b = min(second, key=lambda o: math.dist(o.centre, a.centre))
-    p2 = approach_point(b, p1, standoff_m)
+def scenario_from_chain(
+    name: str,
+    seed: int,
+    instruction: str,
+    chain: tuple[list[SceneObject], list[tuple[float, float]]],
+    altitude_m: float,
+) -> Scenario:
+    objs, points = chain
     down = -altitude_m
+    path = ((0.0, 0.0, 0.0), *((n, e, down) for n, e in points))
     return Scenario(
-        name=f"builtin-{seed}",
+        name=name,
         seed=seed,
-        instruction=f"Fly to the {a.caption}, then go to the {b.caption}.",
+        instruction=instruction,
         altitude_m=altitude_m,
         start_ned_m=(0.0, 0.0, 0.0),
         start_yaw_deg=0.0,
-        reference_path_ned_m=((0.0, 0.0, 0.0), (0.0, 0.0, down), (p1[0], p1[1], down), (p2[0], p2[1], down)),
-        goal_ned_m=(p2[0], p2[1], down),
-        landmark_ids=(a.instance_id, b.instance_id),
+        reference_path_ned_m=path,
+        goal_ned_m=path[-1],
+        landmark_ids=tuple(o.instance_id for o in objs),
     )
+
+
+def builtin_scenario(seed: int = 0, *, altitude_m: float = 20.0, standoff_m: float = 5.0) -> Scenario:
+    """The simulator's default mission in world ``seed``: two landmarks, the nearest candidates."""
+    world = generate_world(seed)
+    chain = landmark_chain(world, [(40.0, 90.0), (25.0, 100.0)], standoff_m=standoff_m)
+    a, b = chain[0]
+    instruction = f"Fly to the {a.caption}, then go to the {b.caption}."
+    return scenario_from_chain(f"builtin-{seed}", seed, instruction, chain, altitude_m)

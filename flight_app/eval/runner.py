@@ -1,0 +1,264 @@
+"""`flight-app eval`: run a task suite closed loop with a planner, in parallel, resumably, and report.
+
+Each finished episode is written to ``<out>/episodes/<run>/<episode>.json`` at once; a rerun with the
+same ``--out`` and options skips those (resume after a crash or Ctrl-C). Episodes run in worker
+processes (``--workers``; spawn, one asyncio loop each). ``vehicle="kinematic"`` is
+:mod:`flight_app.eval.closed_loop` (simulated time); ``"mavlink"`` flies each episode through
+``flight-app sim``'s path (simulated PX4 over MAVLink, real time, the whole runtime).
+
+Outputs: ``results.json`` (per episode and aggregate), ``results.md`` (the table), ``metrics.png``
+(bar chart) and ``trajectories.png`` (a grid of top-down overlays: reference green, flown white,
+goal yellow).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import multiprocessing
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from flight_app.config import AppConfig
+from flight_app.eval.closed_loop import LoopOptions, run_episode
+from flight_app.sim.scenario import Scenario
+
+METRICS = ("ne_m", "sr", "osr", "ndtw", "sdtw")
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    planner: str = "heuristic"
+    llm_url: str | None = None
+    spatial_format: str = "stmr"
+    status_updates: bool = True
+    cells: int = 20
+    vehicle: str = "kinematic"  # kinematic | mavlink
+    max_steps: int = 80
+    seed: int = 0
+
+    @property
+    def run_name(self) -> str:
+        name = self.planner
+        if self.planner == "llm":
+            name += f"-{self.spatial_format}" + ("" if self.status_updates else "-nostatus")
+        if self.cells != 20:
+            name += f"-{self.cells}x{self.cells}"
+        return name + ("-mavlink" if self.vehicle == "mavlink" else "")
+
+
+def _config(opts: EvalOptions) -> AppConfig:
+    data: dict[str, Any] = {
+        "planner": {"kind": opts.planner, "spatial_format": opts.spatial_format, "max_steps": opts.max_steps},
+        "mapping": {"stmr_cells": opts.cells},
+    }
+    if opts.llm_url:
+        data["planner"]["llm"] = {"base_url": opts.llm_url}
+    return AppConfig.model_validate(data)
+
+
+async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict[str, Any]:
+    from flight_app.mission.app import build_planner
+
+    config = _config(opts)
+    if opts.vehicle == "mavlink":
+        from flight_app.mission.sim import fly_sim
+
+        t0 = time.perf_counter()
+        o = await fly_sim(config, scenario=scenario, out_dir=out_dir / "mavlink" / scenario.name)
+        m = o.mission
+        return {
+            "name": scenario.name,
+            "planner": opts.planner,
+            "outcome": m.outcome,
+            "metrics": o.metrics,
+            "steps": len(m.steps),
+            "fence_violations": m.fence_violations,
+            "failsafes": [f["cause"] + ": " + f["action"] for f in m.flight.failsafes],
+            "wall_time_s": round(time.perf_counter() - t0, 1),
+            "path_ned_m": [list(p) for p in m.path_ned_m],
+        }
+    planner, close = build_planner(config, seed=opts.seed * 100_003 + scenario.seed, status_updates=opts.status_updates)
+    try:
+        r = await run_episode(scenario, planner, config=config, options=LoopOptions(max_steps=opts.max_steps))
+    finally:
+        if close is not None:
+            await close()
+    return r.as_dict()
+
+
+def _run_one(scenario_dict: dict[str, Any], opts_dict: dict[str, Any], out_dir: str) -> dict[str, Any]:
+    """The worker process body (module level, so it pickles)."""
+    from flight_app.eval.tasks import parse_suite
+    from flight_app.logs import configure_logging
+
+    configure_logging(level="warning")
+    _, (scenario,) = parse_suite({"schema": "flight-app-tasks/1", "split": "", "episodes": [scenario_dict]})
+    return asyncio.run(_episode(scenario, EvalOptions(**opts_dict), Path(out_dir)))
+
+
+def evaluate(
+    split: str,
+    episodes: list[Scenario],
+    opts: EvalOptions,
+    *,
+    out_dir: Path,
+    workers: int = 1,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) the episodes; write and return the report."""
+    from flight_app.eval.tasks import suite_document
+
+    run_dir = out_dir / "episodes" / f"{split}-{opts.run_name}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    results: dict[str, dict[str, Any]] = {}
+    for e in episodes:
+        f = run_dir / f"{e.name}.json"
+        if f.is_file():
+            results[e.name] = json.loads(f.read_text())
+    todo = [e for e in episodes if e.name not in results]
+    docs = {e["name"]: e for e in suite_document(split, todo)["episodes"]}
+    t0 = time.perf_counter()
+
+    def done(name: str, r: dict[str, Any]) -> None:
+        results[name] = r
+        (run_dir / f"{name}.json").write_text(json.dumps(r))
+        if progress is not None:
+            n = len(results)
+            bar = "#" * int(30 * n / len(episodes))
+            m = r["metrics"]
+            progress(
+                f"[{bar:<30}] {n}/{len(episodes)} {name}: {r['outcome']}, SR {m['sr']}, NE {m['ne_m']:.1f} m, "
+                f"{r['steps']} steps ({time.perf_counter() - t0:.0f} s)"
+            )
+
+    if progress is not None and len(todo) < len(episodes):
+        progress(f"resuming: {len(episodes) - len(todo)} of {len(episodes)} episodes already in {run_dir}")
+    if workers <= 1 or len(todo) <= 1:
+        for e in todo:
+            done(e.name, _run_one(docs[e.name], asdict(opts), str(out_dir)))
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {pool.submit(_run_one, docs[e.name], asdict(opts), str(out_dir)): e.name for e in todo}
+            for fut in as_completed(futures):
+                done(futures[fut], fut.result())
+    ordered = [results[e.name] for e in episodes]
+    report = {
+        "split": split,
+        "run": opts.run_name,
+        "options": asdict(opts),
+        "summary": summarize(ordered),
+        "episodes": ordered,
+    }
+    (out_dir / f"results-{split}-{opts.run_name}.json").write_text(json.dumps(report, indent=1))
+    (out_dir / f"results-{split}-{opts.run_name}.md").write_text(markdown_table([report]) + "\n")
+    cv2.imwrite(str(out_dir / f"trajectories-{split}-{opts.run_name}.png"), trajectory_grid(episodes, ordered))
+    cv2.imwrite(str(out_dir / f"metrics-{split}-{opts.run_name}.png"), metrics_chart([report]))
+    return report
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(rows)
+    if n == 0:
+        return {"episodes": 0}
+    return {
+        "episodes": n,
+        **{k: round(float(np.mean([r["metrics"][k] for r in rows])), 3) for k in METRICS},
+        "steps": round(float(np.mean([r["steps"] for r in rows])), 1),
+        "fence_violations": int(sum(r.get("fence_violations", 0) for r in rows)),
+        "failsafes": int(sum(len(r.get("failsafes", [])) for r in rows)),
+        "gate_rejections": int(sum(r.get("gate_rejections", 0) for r in rows)),
+        "hit_step_cap": int(sum(bool(r["metrics"].get("hit_step_cap")) for r in rows)),
+        "wall_time_s": round(float(sum(r.get("wall_time_s", 0.0) for r in rows)), 1),
+        "llm_tokens_per_episode": round(float(np.mean([r.get("llm_tokens", 0) for r in rows])), 1),
+        "llm_latency_s": round(float(np.mean([r.get("llm_latency_s", 0.0) for r in rows])), 3),
+    }
+
+
+def markdown_table(reports: list[dict[str, Any]]) -> str:
+    lines = [
+        "| split | planner | episodes | NE (m) | SR | OSR | nDTW | SDTW | steps | fence viol. | failsafes | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in reports:
+        s = r["summary"]
+        lines.append(
+            f"| {r['split']} | {r['run']} | {s['episodes']} | {s['ne_m']:.1f} | {s['sr']:.2f} | {s['osr']:.2f} "
+            f"| {s['ndtw']:.3f} | {s['sdtw']:.3f} | {s['steps']:.1f} | {s['fence_violations']} | {s['failsafes']} "
+            f"| {s['wall_time_s']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def metrics_chart(reports: list[dict[str, Any]], size: tuple[int, int] = (640, 360)) -> np.ndarray:
+    """Bars of SR, OSR, nDTW, SDTW (0-1) per run."""
+    w, h = size
+    img = np.full((h, w, 3), 255, np.uint8)
+    keys = ("sr", "osr", "ndtw", "sdtw")
+    colours = [(200, 120, 40), (60, 160, 60), (40, 80, 200), (150, 60, 150)]
+    group_w = (w - 60) / max(1, len(keys))
+    bar_w = group_w / (len(reports) + 1)
+    base = h - 40
+    cv2.line(img, (40, base), (w - 10, base), (0, 0, 0), 1)
+    for gi, k in enumerate(keys):
+        x0 = 50 + gi * group_w
+        cv2.putText(img, k.upper(), (int(x0), h - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
+        for ri, r in enumerate(reports):
+            v = float(r["summary"].get(k, 0.0))
+            x = int(x0 + ri * bar_w)
+            top = int(base - v * (base - 30))
+            cv2.rectangle(img, (x, top), (int(x + bar_w * 0.9), base), colours[ri % len(colours)], -1)
+            cv2.putText(img, f"{v:.2f}", (x, top - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.35, (0, 0, 0), 1)
+    for ri, r in enumerate(reports):
+        cv2.putText(
+            img,
+            f"{r['split']} {r['run']}",
+            (50 + 200 * ri, 18),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.45,
+            colours[ri % len(colours)],
+            1,
+        )
+    return img
+
+
+def trajectory_grid(episodes: list[Scenario], results: list[dict[str, Any]], tile: int = 160) -> np.ndarray:
+    cols = min(8, max(1, len(episodes)))
+    rows = math.ceil(len(episodes) / cols)
+    img = np.full((rows * tile, cols * tile, 3), 30, np.uint8)
+    for k, (ep, r) in enumerate(zip(episodes, results, strict=True)):
+        oy, ox = (k // cols) * tile, (k % cols) * tile
+        pts = [p[:2] for p in ep.reference_path_ned_m] + [p[:2] for p in r.get("path_ned_m", [])]
+        reach = max(30.0, max(max(abs(a), abs(b)) for a, b in pts) + 15.0)
+        scale = (tile / 2 - 4) / reach
+
+        def px(p: Any, ox: int = ox, oy: int = oy, scale: float = scale) -> tuple[int, int]:
+            return int(ox + tile / 2 + p[1] * scale), int(oy + tile / 2 - p[0] * scale)
+
+        ref = np.array([px(p) for p in ep.reference_path_ned_m], np.int32)
+        cv2.polylines(img, [ref], False, (0, 200, 0), 1)
+        flown = [px(p) for p in r.get("path_ned_m", [])]
+        if len(flown) > 1:
+            cv2.polylines(img, [np.array(flown, np.int32)], False, (255, 255, 255), 1)
+        cv2.circle(img, px(ep.goal_ned_m), max(2, int(20 * scale)), (0, 215, 255), 1)
+        ok = r["metrics"]["sr"]
+        cv2.putText(
+            img,
+            f"{ep.name[-4:]} {'ok' if ok else 'x'}",
+            (ox + 3, oy + 12),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.35,
+            (0, 255, 0) if ok else (0, 0, 255),
+            1,
+        )
+        cv2.rectangle(img, (ox, oy), (ox + tile - 1, oy + tile - 1), (80, 80, 80), 1)
+    return img

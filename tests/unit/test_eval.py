@@ -1,0 +1,92 @@
+"""The task suites, the closed-loop evaluator and its report (kinematic vehicle, simulated time)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import pytest
+
+from flight_app.cli import main
+from flight_app.eval.closed_loop import run_episode
+from flight_app.eval.runner import EvalOptions, evaluate, markdown_table
+from flight_app.eval.tasks import SCHEMA, generate_suite, load_suite, parse_suite, suite_document
+from flight_app.planning.baselines import ScriptedPlanner
+from flight_app.planning.heuristic import HeuristicPlanner
+from flight_app.planning.subgoals import rule_based_plan
+from flight_app.safety.actions import parse_actions
+
+
+@pytest.mark.parametrize("split", ["simple", "complex"])
+def test_shipped_suites_are_what_the_generator_makes(split):
+    name, shipped = load_suite(split)
+    assert name == split and len(shipped) >= 50
+    fresh = parse_suite(suite_document(split, generate_suite(split, len(shipped))))[1]
+    assert [e.instruction for e in fresh] == [e.instruction for e in shipped]
+    for a, b in zip(fresh, shipped, strict=True):
+        assert a.goal_ned_m == pytest.approx(b.goal_ned_m, abs=1e-3) and a.seed == b.seed
+
+
+def test_splits_differ_in_size_and_every_instruction_parses_into_its_landmarks():
+    simple, complex_ = load_suite("simple")[1], load_suite("complex")[1]
+
+    def length(e):
+        pts = e.reference_path_ned_m[1:]
+        return sum(((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5 for a, b in itertools.pairwise(pts))
+
+    assert max(length(e) for e in simple) < 150 and sum(map(length, complex_)) / len(complex_) > 150
+    assert {len(e.landmark_ids) for e in simple} == {1, 2} and {len(e.landmark_ids) for e in complex_} == {3, 4}
+    assert len({e.instruction.split(" the ")[0] for e in simple + complex_}) >= 4  # varied wording
+    for e in simple + complex_:
+        plan = rule_based_plan(e.instruction)
+        assert len(plan.subgoals) == len(e.landmark_ids) and all(len(s.landmarks) == 1 for s in plan.subgoals)
+
+
+def test_suite_file_schema_is_checked(tmp_path):
+    with pytest.raises(ValueError, match="flight-app-tasks/1"):
+        parse_suite({"schema": "other"})
+    f = tmp_path / "mine.json"
+    f.write_text(json.dumps(suite_document("simple", generate_suite("simple", 2))))
+    assert load_suite(str(f))[0] == "simple" and json.loads(f.read_text())["schema"] == SCHEMA
+
+
+async def test_heuristic_episode_succeeds_in_simulated_time():
+    ep = load_suite("simple")[1][0]
+    r = await run_episode(ep, HeuristicPlanner())
+    assert r.outcome == "stop" and r.metrics["sr"] == 1 and r.fence_violations == 0
+    assert r.sim_time_s > 5 * r.wall_time_s  # far faster than real time
+    assert r.path_ned_m[0] == [0.0, 0.0, -20.0]
+
+
+async def test_gate_rejections_and_the_step_cap_are_counted():
+    ep = load_suite("simple")[1][0]
+    # 30 m exceeds the configured 20 m step limit (rejected); then turning in place until the script ends.
+    r = await run_episode(ep, ScriptedPlanner(parse_actions("forward 30; " + "; ".join(["turn_left 90"] * 10))))
+    assert r.gate_rejections == 1 and r.metrics["sr"] == 0
+
+
+def test_evaluate_resumes_and_reports(tmp_path):
+    _, eps = load_suite("simple")
+    lines: list[str] = []
+    rep = evaluate("simple", eps[:3], EvalOptions(), out_dir=tmp_path, workers=1, progress=lines.append)
+    assert rep["summary"]["episodes"] == 3 and rep["summary"]["fence_violations"] == 0
+    assert len(lines) == 3 and "SR" in lines[0]
+    assert (tmp_path / "results-simple-heuristic.md").read_text().startswith("| split | planner |")
+    for png in ("trajectories-simple-heuristic.png", "metrics-simple-heuristic.png"):
+        assert (tmp_path / png).stat().st_size > 1000
+    # A rerun finds the three done and runs only the new ones, in two worker processes.
+    lines.clear()
+    rep2 = evaluate("simple", eps[:5], EvalOptions(), out_dir=tmp_path, workers=2, progress=lines.append)
+    assert lines[0].startswith("resuming: 3 of 5") and len(lines) == 3
+    assert rep2["episodes"][:3] == rep["episodes"]
+    assert "| simple | heuristic | 5 |" in markdown_table([rep2])
+
+
+def test_eval_command_prints_one_json_summary(tmp_path, capsys):
+    code = main(
+        ["eval", "--suite", "complex", "--episodes", "2", "--planner", "random", "--out", str(tmp_path), "--json"]
+    )
+    assert code == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["split"] == "complex" and out["run"] == "random" and out["summary"]["episodes"] == 2
+    assert main(["eval", "--suite", str(tmp_path / "missing.json")]) == 2
