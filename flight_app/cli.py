@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -347,6 +348,53 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_bench_pipeline(args: argparse.Namespace) -> int:
+    from flight_app.bench import pipeline
+
+    results = pipeline.run(planner_delay_s=args.planner_delay)
+    fmt = pipeline.format_pump if args.bench_command == "pump" else pipeline.format_e2e
+    _out(json.dumps(results, indent=2) if args.json else fmt(results))
+    return EXIT_OK
+
+
+def cmd_bench_soak(args: argparse.Namespace) -> int:
+    from flight_app.bench import soak
+
+    results = soak.run(sim_hours=args.sim_hours)
+    _out(json.dumps(results, indent=2) if args.json else soak.format_table(results))
+    return EXIT_OK
+
+
+def cmd_bench_all(args: argparse.Namespace) -> int:
+    """Every benchmark, one JSON document (what a Jetson owner runs and compares)."""
+    import platform
+
+    from flight_app.bench import mapping, matching, perception, pipeline, prompt, render, soak
+
+    log = get_logger("bench")
+    doc: dict[str, object] = {
+        "version": __version__,
+        "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
+    }
+    steps: list[tuple[str, Callable[[], object]]] = [
+        ("mapping", lambda: mapping.run(frames=20)),
+        ("render", render.run),
+        ("prompt", prompt.run),
+        ("matching", matching.run),
+        ("perception", perception.run),
+        ("pipeline", pipeline.run),
+        ("soak", lambda: soak.run(sim_hours=args.sim_hours)),
+    ]
+    for name, fn in steps:
+        log.info("bench.running", benchmark=name)
+        doc[name] = fn()
+    soak_doc = doc.get("soak")
+    if isinstance(soak_doc, dict):
+        soak_doc.pop("samples", None)  # the summary only
+    _out(json.dumps(doc, indent=None if args.json else 2, default=str))
+    return EXIT_OK
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from flight_app.replay import replay
 
@@ -479,6 +527,22 @@ def build_parser() -> argparse.ArgumentParser:
     bpc.add_argument("--frames", type=_positive_int, default=10)
     bpc.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
     bpc.set_defaults(handler=cmd_bench_perception)
+    for name, help_text in (
+        ("pump", "setpoint interval jitter and loop stalls during a mission with a slow planner"),
+        ("e2e", "frame -> setpoint latency during a mission, planner time excluded"),
+    ):
+        b = bench_sub.add_parser(name, help=help_text)
+        b.add_argument("--json", action="store_true", help="print one JSON document (pump and e2e together)")
+        b.add_argument("--planner-delay", type=float, default=1.0, metavar="S", help="planner wait per step")
+        b.set_defaults(handler=cmd_bench_pipeline)
+    bs = bench_sub.add_parser("soak", help="an accelerated long flight: memory, threads, tasks, recorder drops")
+    bs.add_argument("--json", action="store_true", help="print one JSON document")
+    bs.add_argument("--sim-hours", type=float, default=1.0)
+    bs.set_defaults(handler=cmd_bench_soak)
+    ba = bench_sub.add_parser("all", help="every benchmark, one JSON document")
+    ba.add_argument("--json", action="store_true", help="compact JSON (one line)")
+    ba.add_argument("--sim-hours", type=float, default=1.0, help="soak length")
+    ba.set_defaults(handler=cmd_bench_all)
 
     rp = sub.add_parser("replay", help="re-run map -> STMR from a flight recording (.mcap) and compare")
     rp.add_argument("file", metavar="FILE.mcap")

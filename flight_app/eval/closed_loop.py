@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -25,6 +26,7 @@ import numpy as np
 from flight_app.config import AppConfig
 from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
+from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.perception.ground_truth import GroundTruthPerceptor
 from flight_app.perception.matching import make_matcher
 from flight_app.planning.types import ActionBounds, HistoryEntry, Planner, PlanRequest, PlanResult
@@ -46,7 +48,7 @@ class LoopOptions:
     width_px: int = 320
     height_px: int = 240
     depth_max_m: float = 60.0
-    plan_timeout_s: float = 60.0
+    sim_time_limit_s: float | None = None  # end the episode (outcome "time limit") after this much
 
 
 @dataclass
@@ -123,7 +125,11 @@ async def run_episode(
     config: AppConfig | None = None,
     options: LoopOptions | None = None,
     world: World | None = None,
+    recorder: Any = None,
+    on_step: Callable[[int, float, SemanticMap], None] | None = None,
 ) -> EpisodeResult:
+    """``recorder`` (a FlightRecorder) gets every frame and decision; ``on_step(step, sim_t_s, map)``
+    is called after each step (the soak benchmark samples memory there)."""
     t_wall = time.perf_counter()
     opts = options or LoopOptions()
     cfg = eval_config(config or AppConfig(), scenario)
@@ -156,12 +162,19 @@ async def run_episode(
         frame = Frame(seq[0], v.t_s, out.rgb, out.depth_m, intr, pose, out.instance, world.captions)
         labels = perceptor.perceive(frame).label_image(intr.height, intr.width)
         pipe.add_frame(frame.depth_m, intr, pose, labels)
+        if recorder is not None:
+            recorder.record_frame(frame.seq, v.t_s, frame.rgb, frame.depth_m, intr, pose, labels)
 
     history: list[HistoryEntry] = []
     target: tuple[float, float, float, float] | None = None
     latencies: list[float] = []
     observe()
     for step in range(opts.max_steps):
+        if opts.sim_time_limit_s is not None and v.t_s - 1000.0 >= opts.sim_time_limit_s:
+            res.outcome = "time limit"
+            break
+        if on_step is not None and step:
+            on_step(step, v.t_s - 1000.0, pipe.map)
         res.steps = step + 1
         stmr = pipe.map.stmr(
             v.ned,
@@ -196,6 +209,12 @@ async def run_episode(
                 break
             continue
         decision = gate.evaluate(result.action, v.state(), v.t_s, target)
+        if recorder is not None:
+            recorder.record(
+                "/safety/decision",
+                v.t_s,
+                {"step": step, "action": str(result.action), "kind": decision.kind, "reason": decision.reason},
+            )
         if not decision.approved:
             res.gate_rejections += 1
             history.append(HistoryEntry(step, str(result.action), "rejected", decision.reason, v.ned, v.yaw_deg))

@@ -14,6 +14,7 @@ planner as the source of actions.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import AsyncIterator, Iterable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
@@ -102,6 +103,7 @@ class FlightRunner:
         self.clock = clock or RealClock()
         self.recorder = recorder
         self.summary = FlightSummary()
+        self.send_times: deque[float] = deque(maxlen=100_000)  # clock time of each setpoint sent (benchmarks)
         self._ramp: SetpointRamp | None = None
         self._move: MoveProgress | None = None
         self._target: tuple[float, float, float, float] | None = None
@@ -169,6 +171,7 @@ class FlightRunner:
                 break
             if sp is not None:
                 await self.vehicle.send(sp)
+                self.send_times.append(self._now())
                 self.summary.setpoints_sent += 1
                 self._record("/setpoints", {"n": sp.north_m, "e": sp.east_m, "d": sp.down_m, "yaw_deg": sp.yaw_deg})
             if self.summary.setpoints_sent % 4 == 0:

@@ -76,6 +76,9 @@ class StepRecord:
     latency_s: float = 0.0
     tokens: int = 0
     stmr_text: str = ""
+    frame_t_s: float | None = None  # capture time (host monotonic) of the newest frame in the map
+    planned_t_s: float = 0.0  # when the planner was asked
+    decided_t_s: float = 0.0  # when the action went to the runner
 
 
 @dataclass
@@ -129,7 +132,7 @@ class Mission:
         self.worker = PerceptionWorker(perceptor)
         self.frames: LatestCell[Frame] = LatestCell("frames")
         self.percepts: LatestCell[tuple[Frame, Perception]] = LatestCell("percepts")
-        self.mapped: LatestCell[int] = LatestCell("mapped")  # frame seq of each integrated frame
+        self.mapped: LatestCell[float] = LatestCell("mapped")  # capture time of each integrated frame
         self._map_lock = threading.Lock()  # the map is written by the mapping thread, read for STMR
         self._camera = {"frames": 0, "timeouts": 0, "without_pose": 0}
         self._history: list[HistoryEntry] = []
@@ -265,7 +268,7 @@ class Mission:
                 self._record(
                     "/perception", {"seq": frame.seq, "instances": perception.footprint(), "note": perception.note}
                 )
-            self.mapped.publish(frame.seq, self._now())
+            self.mapped.publish(frame.t_s, self._now())
 
     async def _telemetry_stage(self) -> None:
         """Poses for frames without one (RealSense), the flown path (1 Hz) and the fence watch."""
@@ -291,18 +294,22 @@ class Mission:
             await anyio.sleep(0.05)
 
     async def _watchdog_stage(self) -> None:
-        """Measure event-loop lag; ping systemd's watchdog only while the loop keeps time."""
+        """Measure event-loop lag every 0.1 s; ping systemd's watchdog (at half its interval) only
+        while the loop keeps time."""
         interval = watchdog_interval_s()
-        period = min(interval or 0.5, 0.5)
+        period = 0.1
+        last_ping = -math.inf
         while True:
             t0 = time.monotonic()
             await anyio.sleep(period)
-            stall = time.monotonic() - t0 - period
+            now = time.monotonic()
+            stall = now - t0 - period
             self.result.max_loop_stall_ms = max(self.result.max_loop_stall_ms, round(stall * 1000.0, 1))
             if stall > self.opts.stall_warn_s:
                 log.warning("mission.loop_stall", stall_ms=round(stall * 1000.0))
-            elif interval is not None:
+            elif interval is not None and now - last_ping >= interval:
                 sd_notify("WATCHDOG=1")
+                last_ping = now
 
     # ------------------------------------------------------------------ the planner loop
     def _stmr(self, center: tuple[float, float, float], heading_deg: float, priority: tuple[int, ...]) -> Stmr:
@@ -340,6 +347,7 @@ class Mission:
             if s.position_ned_m is None or s.yaw_deg is None:
                 yield Action(kind="hover")  # the monitor handles stale telemetry
                 continue
+            frame_t = self.mapped.peek()  # the newest frame in the map this STMR is made from
             stmr = await anyio.to_thread.run_sync(self._stmr, s.position_ned_m, s.yaw_deg, plan.current_labels())
             request = PlanRequest(
                 plan,
@@ -351,6 +359,7 @@ class Mission:
                 tuple(self._history[-self.opts.history_len :]) if self.opts.history_len else (),
                 self.opts.bounds,
             )
+            planned_t = time.monotonic()
             result = await self._ask(request)
             if result.plan is not None and result.plan != plan:
                 await self._subgoal_changes(plan, result.plan)
@@ -368,6 +377,9 @@ class Mission:
                 round(result.latency_s, 3),
                 result.tokens_in + result.tokens_out,
                 stmr.text if step % 5 == 0 or result.stop else "",
+                frame_t,
+                planned_t,
+                time.monotonic(),
             )
             self.result.steps.append(rec)
             self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=plan.current_labels()))

@@ -44,6 +44,7 @@ class SimOutcome:
     report_md: str | None = None
     report_png: str | None = None
     checks: list[dict[str, str]] = field(default_factory=list)
+    setpoint_send_times: list[float] = field(default_factory=list)  # the runner's, host monotonic
 
     @property
     def ok(self) -> bool:
@@ -169,6 +170,8 @@ async def fly_sim(
         if px4 is not None:
             px4.stop()
     outcome = SimOutcome(scenario, result, recording=recording)
+    if mission is not None:
+        outcome.setpoint_send_times = list(mission.runner.send_times)
     outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in report.items]
     outcome.metrics = scenario.score(result.path_ned_m, steps=len(result.steps), step_cap=config.planner.max_steps)
     fence = mission.runner.gate.fence if mission is not None else None

@@ -1,0 +1,162 @@
+"""`flight-app bench pump` / `bench e2e`: the whole mission runtime under load, measured from outside.
+
+One simulated mission (seed 0: simulated PX4 over MAVLink, simulated camera at 5 fps, ground-truth
+perception, mapping, the recorder) with a slow planner (the heuristic behind ``planner_delay_s`` of
+waiting, like an LLM) flies while the runner timestamps every setpoint it sends:
+
+* pump: setpoint rate, interval percentiles and the largest interval over the offboard phase, the
+  mission's largest event-loop stall (sampled every 100 ms). Targets: >= 10 Hz, p99 <= 1.5x the
+  nominal interval, stall <= 50 ms.
+* e2e: per step, capture time of the newest frame in the map the planner read -> the runner sending
+  the first setpoint of the resulting action, minus the planner's own time. Target
+  <= 100 ms with the ground-truth perceptor on the CI machine. The wait for that frame is part of
+  it; the planner's (LLM's) thinking is not.
+
+Printed, never asserted.
+"""
+
+from __future__ import annotations
+
+import bisect
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flight_app.config import AppConfig
+from flight_app.mission.runtime import StepRecord
+from flight_app.planning.heuristic import HeuristicPlanner
+from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
+
+TARGETS = {"rate_hz_min": 10.0, "p99_over_nominal_max": 1.5, "max_stall_ms": 50.0, "e2e_ms_max": 100.0}
+# A quick airframe so that the benchmark takes about a minute, not three.
+_FAST = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 3.0, "MPC_Z_VEL_MAX_DN": 3.0, "MPC_XY_VEL_MAX": 8.0}
+
+
+class SlowPlanner:
+    """The heuristic planner behind a fixed wait: an LLM's latency without an LLM."""
+
+    name = "heuristic+delay"
+
+    def __init__(self, delay_s: float) -> None:
+        self.inner = HeuristicPlanner()
+        self.delay_s = delay_s
+
+    async def subgoals(self, instruction: str) -> MissionPlan:
+        return await self.inner.subgoals(instruction)
+
+    async def next_action(self, request: PlanRequest) -> PlanResult:
+        import asyncio
+
+        await asyncio.sleep(self.delay_s)
+        return await self.inner.next_action(request)
+
+
+def _pct(values: list[float], q: float) -> float:
+    return round(float(np.percentile(values, q)), 2) if values else float("nan")
+
+
+def run(planner_delay_s: float = 1.0, seed: int = 0) -> dict[str, Any]:
+    import asyncio
+
+    from flight_app.mission.sim import fly_sim
+
+    base = AppConfig(
+        safety={"limits": {"max_horizontal_speed_mps": 8.0, "max_vertical_speed_mps": 3.0}},
+        recorder={"min_free_disk_mb": 0},
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        outcome = asyncio.run(
+            fly_sim(
+                base,
+                seed=seed,
+                planner_obj=SlowPlanner(planner_delay_s),
+                out_dir=Path(tmp),
+                px4_params=_FAST,
+            )
+        )
+    m = outcome.mission
+    return {
+        "mission": {"outcome": m.outcome, "steps": len(m.steps), "sr": outcome.metrics.get("sr")},
+        "planner_delay_s": planner_delay_s,
+        "targets": TARGETS,
+        # The runner's own send times (the autopilot also receives MAVSDK's background re-sends of
+        # the last setpoint, which would hide a stalled pump).
+        "pump": {
+            **pump_stats(outcome.setpoint_send_times, 1000.0 / base.safety.limits.setpoint_rate_hz),
+            "max_loop_stall_ms": m.max_loop_stall_ms,
+        },
+        "e2e": e2e_stats(m.steps, outcome.setpoint_send_times),
+    }
+
+
+def pump_stats(send_times_s: list[float], nominal_ms: float) -> dict[str, Any]:
+    """Rate and interval percentiles of the setpoints sent (the pump runs from offboard entry to the
+    landing command, so every interval counts)."""
+    intervals = list(np.diff(send_times_s) * 1000.0) if len(send_times_s) > 1 else []
+    duration = send_times_s[-1] - send_times_s[0] if len(send_times_s) > 1 else 0.0
+    return {
+        "setpoints": len(send_times_s),
+        "duration_s": round(duration, 1),
+        "rate_hz": round((len(send_times_s) - 1) / duration, 2) if duration else 0.0,
+        "nominal_interval_ms": nominal_ms,
+        "p50_ms": _pct(intervals, 50),
+        "p99_ms": _pct(intervals, 99),
+        "max_ms": round(max(intervals), 1) if intervals else float("nan"),
+        "p99_over_nominal": round(_pct(intervals, 99) / nominal_ms, 2) if intervals else float("nan"),
+    }
+
+
+def e2e_stats(steps: list[StepRecord], send_times_s: list[float]) -> dict[str, Any]:
+    """Per accepted step: newest mapped frame's capture -> first setpoint sent after the decision,
+    minus the planner's time."""
+    e2e, planner_ms = [], []
+    for s in steps:
+        if s.frame_t_s is None or s.action is None or s.verdict != "accepted":
+            continue
+        k = bisect.bisect_right(send_times_s, s.decided_t_s)
+        if k < len(send_times_s):
+            think = s.decided_t_s - s.planned_t_s
+            e2e.append((send_times_s[k] - s.frame_t_s - think) * 1000.0)
+            planner_ms.append(think * 1000.0)
+    return {
+        "steps": len(e2e),
+        "median_ms": _pct(e2e, 50),
+        "p90_ms": _pct(e2e, 90),
+        "max_ms": round(max(e2e), 1) if e2e else float("nan"),
+        "planner_median_ms": _pct(planner_ms, 50),
+    }
+
+
+def _ok(ok: bool) -> str:
+    return "ok" if ok else "MISSED"
+
+
+def format_pump(r: dict[str, Any]) -> str:
+    p, t = r["pump"], r["targets"]
+    return "\n".join(
+        [
+            f"setpoint pump during a mission (planner delay {r['planner_delay_s']:g} s; {r['mission']})",
+            f"  rate          {p['rate_hz']:7.2f} Hz   target >= {t['rate_hz_min']:g}  "
+            f"{_ok(p['rate_hz'] >= t['rate_hz_min'])}",
+            f"  interval p50  {p['p50_ms']:7.2f} ms   (nominal {p['nominal_interval_ms']:g} ms)",
+            f"  interval p99  {p['p99_ms']:7.2f} ms   {p['p99_over_nominal']:.2f}x nominal, target <= "
+            f"{t['p99_over_nominal_max']:g}x  {_ok(p['p99_over_nominal'] <= t['p99_over_nominal_max'])}",
+            f"  interval max  {p['max_ms']:7.2f} ms",
+            f"  loop stall    {p['max_loop_stall_ms']:7.2f} ms   target <= {t['max_stall_ms']:g}  "
+            f"{_ok(p['max_loop_stall_ms'] <= t['max_stall_ms'])}",
+        ]
+    )
+
+
+def format_e2e(r: dict[str, Any]) -> str:
+    e, t = r["e2e"], r["targets"]
+    return "\n".join(
+        [
+            f"frame -> setpoint latency, planner time excluded ({e['steps']} steps; {r['mission']})",
+            f"  median {e['median_ms']:7.1f} ms  p90 {e['p90_ms']:7.1f} ms  max {e['max_ms']:7.1f} ms  "
+            f"target <= {t['e2e_ms_max']:g} ms  {_ok(e['median_ms'] <= t['e2e_ms_max'])}",
+            f"  (planner time median {e['planner_median_ms']:.0f} ms, excluded)",
+        ]
+    )

@@ -1,0 +1,43 @@
+"""The runtime benchmarks' arithmetic and the soak run (short), not their figures."""
+
+from __future__ import annotations
+
+import pytest
+
+from flight_app.bench import soak
+from flight_app.bench.pipeline import e2e_stats, format_e2e, format_pump, pump_stats
+from flight_app.mission.runtime import StepRecord
+
+
+def test_pump_stats_find_the_stall():
+    times = [i * 0.05 for i in range(100)] + [4.95 + 0.2] + [5.15 + i * 0.05 for i in range(1, 20)]
+    p = pump_stats(times, 50.0)
+    assert p["setpoints"] == 120 and p["p50_ms"] == pytest.approx(50.0)
+    assert p["max_ms"] == pytest.approx(200.0) and p["rate_hz"] == pytest.approx(119 / times[-1], rel=1e-3)
+
+
+def test_e2e_excludes_the_planner_and_skips_steps_without_a_new_setpoint():
+    steps = [
+        StepRecord(0, "x", "forward 5", "accepted", "", frame_t_s=10.0, planned_t_s=10.02, decided_t_s=11.02),
+        StepRecord(1, "x", None, "no action", "", frame_t_s=12.0, planned_t_s=12.0, decided_t_s=12.1),
+        StepRecord(2, "x", "turn_left 90", "rejected", "", frame_t_s=13.0, planned_t_s=13.0, decided_t_s=13.1),
+    ]
+    sends = [11.0, 11.05, 11.07]
+    e = e2e_stats(steps, sends)
+    # frame 10.00 -> first send after the decision 11.05, minus 1.0 s of planning = 50 ms
+    assert e["steps"] == 1 and e["median_ms"] == pytest.approx(50.0) and e["planner_median_ms"] == pytest.approx(1000.0)
+    doc = {
+        "planner_delay_s": 1.0,
+        "mission": {},
+        "targets": {"rate_hz_min": 10, "p99_over_nominal_max": 1.5, "max_stall_ms": 50, "e2e_ms_max": 100},
+        "pump": {**pump_stats(sends, 50.0), "max_loop_stall_ms": 3.0},
+        "e2e": e,
+    }
+    assert "ok" in format_e2e(doc) and "interval p99" in format_pump(doc)
+
+
+def test_short_soak_reports_memory_threads_and_recorder():
+    r = soak.run(sim_hours=0.02)
+    assert r["fence_violations"] == 0 and r["recorder"]["messages"] > 10 and not r["recorder"]["dropped"]
+    assert r["speed_up"] > 5 and r["rss_mb_end"] > 0 and r["tasks_start_end"] == [1, 1]
+    assert "memory" in soak.format_table(r)
