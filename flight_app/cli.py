@@ -12,6 +12,7 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import structlog
 import tomli_w
@@ -56,6 +57,33 @@ def cmd_config_validate(args: argparse.Namespace) -> int:
     _load(args.file, args)
     _out(f"{args.file}: valid")
     return EXIT_OK
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """A benchmark from ``_BENCHMARKS``: run it, print its table or one JSON document."""
+    import importlib
+
+    module, run, formatter = _BENCHMARKS[args.bench_command]
+    mod = importlib.import_module(f"flight_app.bench.{module}")
+    results = run(mod, args)
+    _out(json.dumps(results, indent=2) if args.json else getattr(mod, formatter)(results))
+    return EXIT_OK
+
+
+def _manifest(args: argparse.Namespace) -> Path | None:
+    return Path(args.manifest) if args.manifest else None
+
+
+#: bench command -> (module in flight_app.bench, its run called with the parsed arguments, its formatter)
+_BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]] = {
+    "prompt": ("prompt", lambda m, a: m.run(calls=a.calls), "format_table"),
+    "render": ("render", lambda m, a: m.run(frames=a.frames), "format_table"),
+    "matching": ("matching", lambda m, a: m.run(), "format_table"),
+    "perception": ("perception", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
+    "pump": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay), "format_pump"),
+    "e2e": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay), "format_e2e"),
+    "soak": ("soak", lambda m, a: m.run(sim_hours=a.sim_hours), "format_table"),
+}
 
 
 def cmd_bench_mapping(args: argparse.Namespace) -> int:
@@ -277,38 +305,6 @@ def cmd_safety_check(args: argparse.Namespace) -> int:
     return EXIT_OK if report.passed else EXIT_CHECK_FAILED
 
 
-def cmd_bench_prompt(args: argparse.Namespace) -> int:
-    from flight_app.bench import prompt
-
-    results = prompt.run(calls=args.calls)
-    _out(json.dumps(results, indent=2) if args.json else prompt.format_table(results))
-    return EXIT_OK
-
-
-def cmd_bench_render(args: argparse.Namespace) -> int:
-    from flight_app.bench import render
-
-    results = render.run(frames=args.frames)
-    _out(json.dumps(results, indent=2) if args.json else render.format_table(results))
-    return EXIT_OK
-
-
-def cmd_bench_matching(args: argparse.Namespace) -> int:
-    from flight_app.bench import matching
-
-    results = matching.run()
-    _out(json.dumps(results, indent=2) if args.json else matching.format_table(results))
-    return EXIT_OK
-
-
-def cmd_bench_perception(args: argparse.Namespace) -> int:
-    from flight_app.bench import perception
-
-    results = perception.run(frames=args.frames, manifest=Path(args.manifest) if args.manifest else None)
-    _out(json.dumps(results, indent=2) if args.json else perception.format_table(results))
-    return EXIT_OK
-
-
 def cmd_tasks(args: argparse.Namespace) -> int:
     from flight_app.eval.tasks import generate_suite, save_suite
 
@@ -345,23 +341,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
     else:
         _out(markdown_table([report]))
         _out(f"details: {args.out}/results-{split}-{opts.run_name}.json, .md, trajectories and metrics .png")
-    return EXIT_OK
-
-
-def cmd_bench_pipeline(args: argparse.Namespace) -> int:
-    from flight_app.bench import pipeline
-
-    results = pipeline.run(planner_delay_s=args.planner_delay)
-    fmt = pipeline.format_pump if args.bench_command == "pump" else pipeline.format_e2e
-    _out(json.dumps(results, indent=2) if args.json else fmt(results))
-    return EXIT_OK
-
-
-def cmd_bench_soak(args: argparse.Namespace) -> int:
-    from flight_app.bench import soak
-
-    results = soak.run(sim_hours=args.sim_hours)
-    _out(json.dumps(results, indent=2) if args.json else soak.format_table(results))
     return EXIT_OK
 
 
@@ -514,19 +493,19 @@ def build_parser() -> argparse.ArgumentParser:
     bp = bench_sub.add_parser("prompt", help="prompt size per format and matrix size; LLM client overhead")
     bp.add_argument("--json", action="store_true", help="print one JSON document")
     bp.add_argument("--calls", type=_positive_int, default=50)
-    bp.set_defaults(handler=cmd_bench_prompt)
+    bp.set_defaults(handler=cmd_bench)
     br = bench_sub.add_parser("render", help="simulated camera: ms per frame at 320x240 and 640x480")
     br.add_argument("--json", action="store_true", help="print one JSON document")
     br.add_argument("--frames", type=_positive_int, default=20)
-    br.set_defaults(handler=cmd_bench_render)
+    br.set_defaults(handler=cmd_bench)
     bmt = bench_sub.add_parser("matching", help="landmark matchers: precision / recall on a labelled phrase set")
     bmt.add_argument("--json", action="store_true", help="print one JSON document")
-    bmt.set_defaults(handler=cmd_bench_matching)
+    bmt.set_defaults(handler=cmd_bench)
     bpc = bench_sub.add_parser("perception", help="per-stage perception latency (ONNX on this machine's provider)")
     bpc.add_argument("--json", action="store_true", help="print one JSON document")
     bpc.add_argument("--frames", type=_positive_int, default=10)
     bpc.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
-    bpc.set_defaults(handler=cmd_bench_perception)
+    bpc.set_defaults(handler=cmd_bench)
     for name, help_text in (
         ("pump", "setpoint interval jitter and loop stalls during a mission with a slow planner"),
         ("e2e", "frame -> setpoint latency during a mission, planner time excluded"),
@@ -534,11 +513,11 @@ def build_parser() -> argparse.ArgumentParser:
         b = bench_sub.add_parser(name, help=help_text)
         b.add_argument("--json", action="store_true", help="print one JSON document (pump and e2e together)")
         b.add_argument("--planner-delay", type=float, default=1.0, metavar="S", help="planner wait per step")
-        b.set_defaults(handler=cmd_bench_pipeline)
+        b.set_defaults(handler=cmd_bench)
     bs = bench_sub.add_parser("soak", help="an accelerated long flight: memory, threads, tasks, recorder drops")
     bs.add_argument("--json", action="store_true", help="print one JSON document")
     bs.add_argument("--sim-hours", type=float, default=1.0)
-    bs.set_defaults(handler=cmd_bench_soak)
+    bs.set_defaults(handler=cmd_bench)
     ba = bench_sub.add_parser("all", help="every benchmark, one JSON document")
     ba.add_argument("--json", action="store_true", help="compact JSON (one line)")
     ba.add_argument("--sim-hours", type=float, default=1.0, help="soak length")

@@ -32,7 +32,7 @@ from flight_app.perception.matching import make_matcher
 from flight_app.planning.types import ActionBounds, HistoryEntry, Planner, PlanRequest, PlanResult
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
-from flight_app.sim.scenario import Scenario
+from flight_app.sim.scenario import Scenario, widen_fence
 from flight_app.sim.world import CLASSES, DepthNoise, World, generate_world, render
 from flight_app.sources.frames import Frame
 from flight_app.sources.sim_camera import d435_like_intrinsics
@@ -75,10 +75,7 @@ class EpisodeResult:
 def eval_config(base: AppConfig, scenario: Scenario) -> AppConfig:
     """The fence of the flight (``base``'s, widened to hold the scenario as ``flight-app sim`` does)."""
     data = base.model_dump()
-    reach = max(abs(v) for p in scenario.reference_path_ned_m for v in p[:2])
-    gf = data["safety"]["geofence"]
-    gf.update(max_distance_from_home_m=max(gf["max_distance_from_home_m"], reach + 60.0))
-    gf.update(ceiling_m=max(gf["ceiling_m"], scenario.altitude_m + 10.0))
+    widen_fence(data["safety"]["geofence"], scenario)
     return AppConfig.model_validate(data)
 
 

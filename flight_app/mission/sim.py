@@ -28,7 +28,7 @@ from flight_app.mission.runtime import MissionResult
 from flight_app.planning.types import Planner
 from flight_app.safety.checks import apply_profile, settled_state
 from flight_app.sim.px4 import SimPx4
-from flight_app.sim.scenario import Scenario, builtin_scenario
+from flight_app.sim.scenario import Scenario, builtin_scenario, widen_fence
 from flight_app.sim.world import generate_world
 from flight_app.sources.frames import FrameSource
 
@@ -95,10 +95,8 @@ def sim_config(
     # The simulated camera renders at 320 x 240 (14 ms a frame) and sees depth to 60 m.
     data["camera"].update(source="sim", width_px=320, height_px=240, depth_max_m=60.0)
     data["perception"].update(backend="ground_truth")
-    reach = max(abs(v) for p in scenario.reference_path_ned_m for v in p[:2])
     gf = data["safety"]["geofence"]
-    gf.update(max_distance_from_home_m=max(gf["max_distance_from_home_m"], reach + 60.0))
-    gf.update(ceiling_m=max(gf["ceiling_m"], scenario.altitude_m + 10.0))
+    widen_fence(gf, scenario)
     # PX4's own cylinder stays outside the app fence by the configured margin (the profile says so).
     params = data["px4_profile"]["params"]
     params["GF_MAX_HOR_DIST"] = max(

@@ -38,17 +38,28 @@ class TensorSpec(_Strict):
 
 
 class DetectorSpec(_Strict):
-    kind: Literal["grounding_dino"] = "grounding_dino"
+    """Grounding DINO (image + tokenised text in one model) or OWL-ViT (a text encoder run once per
+    vocabulary, and an image model that takes its text embeddings)."""
+
+    kind: Literal["grounding_dino", "owlvit"] = "grounding_dino"
     file: str
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
-    tokenizer: str = Field(description="WordPiece vocab.txt (bert-base-uncased)")
+    tokenizer: str = Field(description="grounding_dino: WordPiece vocab.txt; owlvit: CLIP vocab.json")
     tokenizer_sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    merges: str | None = Field(None, description="owlvit: CLIP merges.txt")
+    merges_sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$")
+    text_encoder: str | None = Field(None, description="owlvit: the text encoder ONNX")
+    text_encoder_sha256: str | None = Field(None, pattern=r"^[0-9a-f]{64}$")
+    #: owlvit: logical -> tensor: input_ids, attention_mask / text_embeds
+    text_inputs: dict[str, TensorSpec] = Field(default_factory=dict)
+    text_outputs: dict[str, TensorSpec] = Field(default_factory=dict)
     mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
     std: tuple[float, float, float] = (0.229, 0.224, 0.225)
     box_threshold: float = Field(0.35, ge=0.0, le=1.0)
     text_threshold: float = Field(0.25, ge=0.0, le=1.0)
     nms_iou: float = Field(0.5, gt=0.0, le=1.0)
-    #: logical name -> tensor: image, input_ids, attention_mask [, position_ids, token_type_ids, text_token_mask]
+    #: grounding_dino: image, input_ids, attention_mask [, position_ids, token_type_ids, text_token_mask];
+    #: owlvit: image, text_embeds
     inputs: dict[str, TensorSpec]
     #: logical name -> tensor: logits, boxes
     outputs: dict[str, TensorSpec]
@@ -84,7 +95,6 @@ class Manifest(_Strict):
 #: position_ids / token_type_ids / text_token_mask as inputs, Hugging Face's computes them inside;
 #: whichever of those the manifest lists are fed.
 REQUIRED = {
-    "detector.inputs": {"image", "input_ids", "attention_mask"},
     "detector.outputs": {"logits", "boxes"},
     "segmenter.encoder_inputs": {"image"},
     "segmenter.encoder_outputs": {"embeddings"},
@@ -133,7 +143,15 @@ def load_manifest(path: Path | str) -> tuple[Manifest, dict[str, Path]]:
         first = exc.errors(include_url=False)[0]
         where = ".".join(str(p) for p in first["loc"])
         raise ManifestError(f"model manifest {path}: {where}: {first['msg']}") from None
-    for key, need in REQUIRED.items():
+    need_by_kind = {
+        "grounding_dino": {"detector.inputs": {"image", "input_ids", "attention_mask"}},
+        "owlvit": {
+            "detector.inputs": {"image", "text_embeds"},
+            "detector.text_inputs": {"input_ids", "attention_mask"},
+            "detector.text_outputs": {"text_embeds"},
+        },
+    }[m.detector.kind]
+    for key, need in {**REQUIRED, **need_by_kind}.items():
         section, field = key.split(".")
         spec = getattr(m, section)
         if spec is None:
@@ -142,10 +160,17 @@ def load_manifest(path: Path | str) -> tuple[Manifest, dict[str, Path]]:
         if missing:
             raise ManifestError(f"model manifest {path}: {key} lacks {', '.join(sorted(missing))}")
     base = path.parent
+    d = m.detector
     files = {
-        "detector": _check_file(base, m.detector.file, m.detector.sha256, "detector.file"),
-        "tokenizer": _check_file(base, m.detector.tokenizer, m.detector.tokenizer_sha256, "detector.tokenizer"),
+        "detector": _check_file(base, d.file, d.sha256, "detector.file"),
+        "tokenizer": _check_file(base, d.tokenizer, d.tokenizer_sha256, "detector.tokenizer"),
     }
+    if d.kind == "owlvit":
+        for key in ("merges", "text_encoder"):
+            rel, digest = getattr(d, key), getattr(d, f"{key}_sha256")
+            if rel is None or digest is None:
+                raise ManifestError(f"model manifest {path}: an owlvit detector needs detector.{key} and its sha256")
+            files[key] = _check_file(base, rel, digest, f"detector.{key}")
     if m.segmenter is not None:
         s = m.segmenter
         files["encoder"] = _check_file(base, s.encoder_file, s.encoder_sha256, "segmenter.encoder_file")
@@ -187,6 +212,10 @@ def write_manifest(
     decoder_names: tuple[dict[str, str], dict[str, str]] | None = None,
     description: str = "",
     detector_options: dict[str, Any] | None = None,
+    kind: str = "grounding_dino",
+    merges: Path | None = None,
+    text_encoder: Path | None = None,
+    text_names: tuple[dict[str, str], dict[str, str]] | None = None,
 ) -> Path:
     """Write ``directory/manifest.toml`` for model files in ``directory`` (hashes and tensor specs
     read from the files themselves, so the manifest cannot disagree with them)."""
@@ -194,7 +223,7 @@ def write_manifest(
 
     data: dict[str, Any] = {"version": 1, "description": description}
     data["detector"] = {
-        "kind": "grounding_dino",
+        "kind": kind,
         "file": detector.name,
         "sha256": sha256_of(detector),
         "tokenizer": tokenizer.name,
@@ -203,6 +232,15 @@ def write_manifest(
         "inputs": tensor_specs(detector, detector_inputs, outputs=False),
         "outputs": tensor_specs(detector, detector_outputs, outputs=True),
     }
+    if merges is not None and text_encoder is not None and text_names is not None:
+        data["detector"].update(
+            merges=merges.name,
+            merges_sha256=sha256_of(merges),
+            text_encoder=text_encoder.name,
+            text_encoder_sha256=sha256_of(text_encoder),
+            text_inputs=tensor_specs(text_encoder, text_names[0], outputs=False),
+            text_outputs=tensor_specs(text_encoder, text_names[1], outputs=True),
+        )
     if encoder is not None and decoder is not None and encoder_names and decoder_names:
         data["segmenter"] = {
             "kind": "sam",

@@ -1,5 +1,9 @@
-"""Local perception on the Jetson: Grounding DINO (open-vocabulary boxes) + SAM (box-prompted masks)
-as ONNX through onnxruntime. The only module that imports onnxruntime.
+"""Local perception on the Jetson: Grounding DINO or OWL-ViT (open-vocabulary boxes) + SAM
+(box-prompted masks) as ONNX through onnxruntime. The only module that imports onnxruntime.
+
+OWL-ViT comes as two models (NanoOWL's split): a text encoder run once per vocabulary (CLIP BPE
+queries -> text embeddings) and an image model that takes those embeddings and returns per-patch
+query logits and boxes.
 
 Sessions are opened with the configured providers in order (TensorRT -> CUDA -> CPU; those not
 compiled into this onnxruntime are skipped), with TensorRT's engine cache on (a first engine build
@@ -12,6 +16,7 @@ from the ground station (Tokenize Anything has no ONNX export).
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,11 +29,13 @@ import onnxruntime as ort
 from flight_app.logs import get_logger
 from flight_app.perception.manifest import Manifest, ManifestError, TensorSpec, load_manifest
 from flight_app.perception.processing import (
+    ClipBpe,
     TextInputs,
     WordPiece,
     grounding_detections,
     grounding_text,
     normalized_nchw,
+    owl_detections,
     sam_box_prompt,
     sam_image,
     sam_mask,
@@ -123,10 +130,27 @@ class OnnxPerceptor:
         d = self.m.detector
         self.box_threshold = d.box_threshold if box_threshold is None else box_threshold
         self.text_threshold = d.text_threshold if text_threshold is None else text_threshold
-        self.tokenizer = WordPiece.from_lines(self.files["tokenizer"].read_text().splitlines())
         self.det = open_session(self.files["detector"], providers, trt_cache_dir)
         check_tensors(self.det.get_inputs(), d.inputs, "detector input", all_listed=True)
         check_tensors(self.det.get_outputs(), d.outputs, "detector output")
+        self.wordpiece: WordPiece | None = None
+        self.clip: ClipBpe | None = None
+        self.text_enc: Any = None
+        self.max_queries = 0
+        if d.kind == "grounding_dino":
+            self.wordpiece = WordPiece.from_lines(self.files["tokenizer"].read_text().splitlines())
+            self.max_text_len = d.inputs["input_ids"].shape[1]
+        else:
+            try:
+                vocab = json.loads(self.files["tokenizer"].read_text())
+                self.clip = ClipBpe(vocab, self.files["merges"].read_text().splitlines())
+            except (ValueError, TypeError) as exc:
+                raise ManifestError(f"detector.tokenizer / merges: not a CLIP BPE vocabulary: {exc}") from None
+            self.text_enc = open_session(self.files["text_encoder"], providers, trt_cache_dir)
+            check_tensors(self.text_enc.get_inputs(), d.text_inputs, "text encoder input", all_listed=True)
+            check_tensors(self.text_enc.get_outputs(), d.text_outputs, "text encoder output")
+            self.max_text_len = d.text_inputs["input_ids"].shape[1]
+            self.max_queries = d.text_inputs["input_ids"].shape[0]  # -1: as many as the vocabulary
         self.enc = self.dec = None
         if self.m.segmenter is not None:
             s = self.m.segmenter
@@ -138,12 +162,12 @@ class OnnxPerceptor:
             check_tensors(self.dec.get_outputs(), s.decoder_outputs, "segmenter decoder output")
         img = d.inputs["image"].shape
         self.input_hw = (img[2], img[3])
-        self.max_text_len = d.inputs["input_ids"].shape[1]
         if min(self.input_hw) <= 0 or self.max_text_len <= 0:
-            raise ManifestError("detector image and input_ids must have fixed sizes in the manifest")
+            raise ManifestError("detector image and the text length must have fixed sizes in the manifest")
         self.providers_in_use: list[str] = list(self.det.get_providers())
         self._vocabulary: tuple[str, ...] = ()
         self._text: TextInputs | None = None
+        self._text_embeds: npt.NDArray[np.float32] | None = None
         self.warmup_ms = self._warm_up()
         log.info(
             "perception.onnx_ready",
@@ -166,8 +190,30 @@ class OnnxPerceptor:
 
     # ------------------------------------------------------------------ Perceptor
     def set_vocabulary(self, landmarks: Sequence[str]) -> None:
+        """Encode the text once: Grounding DINO's token tensors, or OWL-ViT's query embeddings."""
         self._vocabulary = tuple(landmarks)
-        self._text = grounding_text(self.tokenizer, landmarks, self.max_text_len) if landmarks else None
+        self._text, self._text_embeds = None, None
+        if not landmarks:
+            return
+        if self.wordpiece is not None:
+            self._text = grounding_text(self.wordpiece, landmarks, self.max_text_len)
+            return
+        assert self.clip is not None
+        phrases = list(landmarks)
+        if self.max_queries > 0:
+            if len(phrases) > self.max_queries:
+                raise ValueError(f"{len(phrases)} landmarks; the text encoder takes {self.max_queries} queries")
+            phrases += [""] * (self.max_queries - len(phrases))  # padding queries, ignored afterwards
+        ids, mask = self.clip.queries(phrases, self.max_text_len)
+        ti = self.m.detector.text_inputs
+        (emb,) = self.text_enc.run(
+            [self.m.detector.text_outputs["text_embeds"].name],
+            {
+                ti["input_ids"].name: ids.astype(_np_dtype(ti["input_ids"])),
+                ti["attention_mask"].name: mask.astype(_np_dtype(ti["attention_mask"])),
+            },
+        )
+        self._text_embeds = np.asarray(emb, np.float32)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -181,20 +227,23 @@ class OnnxPerceptor:
     def _detect(
         self, rgb: npt.NDArray[np.uint8], times: dict[str, float] | None = None
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
-        assert self._text is not None
         t0 = time.perf_counter()
         d = self.m.detector
         h, w = self.input_hw
         image = normalized_nchw(rgb, (w, h), d.mean, d.std).astype(_np_dtype(d.inputs["image"]))
-        t = self._text
-        values = {
-            "image": image,
-            "input_ids": t.input_ids,
-            "attention_mask": t.attention_mask,
-            "position_ids": t.position_ids,
-            "token_type_ids": t.token_type_ids,
-            "text_token_mask": t.text_token_mask,
-        }
+        values: dict[str, np.ndarray] = {"image": image}
+        if self._text is not None:
+            t = self._text
+            values.update(
+                input_ids=t.input_ids,
+                attention_mask=t.attention_mask,
+                position_ids=t.position_ids,
+                token_type_ids=t.token_type_ids,
+                text_token_mask=t.text_token_mask,
+            )
+        else:
+            assert self._text_embeds is not None
+            values["text_embeds"] = self._text_embeds
         feeds = {spec.name: values[k].astype(_np_dtype(spec)) for k, spec in d.inputs.items() if k in values}
         t1 = time.perf_counter()
         logits, boxes = self.det.run([d.outputs["logits"].name, d.outputs["boxes"].name], feeds)
@@ -232,22 +281,33 @@ class OnnxPerceptor:
         return masks
 
     def perceive(self, frame: Frame) -> Perception:
-        if self._text is None:
+        if not self._vocabulary:
             return Perception(frame.seq, frame.t_s, note="no vocabulary")
         times: dict[str, float] = {}
         logits, boxes = self._detect(frame.rgb, times)
         t1 = time.perf_counter()
         h, w = frame.rgb.shape[:2]
-        dets = grounding_detections(
-            logits,
-            boxes,
-            self._text.phrase_tokens,
-            width=w,
-            height=h,
-            box_threshold=self.box_threshold,
-            text_threshold=self.text_threshold,
-            iou_threshold=self.m.detector.nms_iou,
-        )
+        if self._text is not None:
+            dets = grounding_detections(
+                logits,
+                boxes,
+                self._text.phrase_tokens,
+                width=w,
+                height=h,
+                box_threshold=self.box_threshold,
+                text_threshold=self.text_threshold,
+                iou_threshold=self.m.detector.nms_iou,
+            )
+        else:
+            dets = owl_detections(
+                logits,
+                boxes,
+                len(self._vocabulary),
+                width=w,
+                height=h,
+                threshold=self.box_threshold,
+                iou_threshold=self.m.detector.nms_iou,
+            )
         t2 = time.perf_counter()
         if self.enc is not None and dets:
             masks = self._segment(frame.rgb, [d.box_xyxy_px for d in dets])

@@ -3,6 +3,8 @@
 * Grounding DINO text: BERT WordPiece tokenisation of "phrase one . phrase two ." with the
   model's phrase-wise attention mask and position ids (phrases are separated by the special tokens
   ``[CLS] [SEP] . ?``, as in the reference implementation), and the token span of each phrase.
+* OWL-ViT text: CLIP's byte-level BPE (vocab.json + merges.txt), each phrase one query of
+  ``<|startoftext|> ... <|endoftext|>`` padded to the context length.
 * Grounding DINO image: resize to the export's fixed input, normalise (ImageNet mean / std), NCHW.
 * Boxes: normalised (cx, cy, w, h) -> pixel (x0, y0, x1, y1); per-phrase non-maximum suppression.
 * SAM: longest side to ``image_size``, pad, normalise in 0-255 units; a box prompt is two points
@@ -13,6 +15,8 @@
 
 from __future__ import annotations
 
+import itertools
+import re
 import unicodedata
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -141,6 +145,78 @@ def grounding_text(tok: WordPiece, phrases: Sequence[str], max_len: int = 256) -
     return TextInputs(ids, attn, pos, np.zeros((1, max_len), np.int64), mask, tuple(spans), " . ".join(phrases) + " .")
 
 
+# ------------------------------------------------------------------ CLIP BPE (OWL-ViT)
+def _bytes_to_unicode() -> dict[int, str]:
+    """CLIP / GPT-2's reversible byte -> printable character table."""
+    bs = list(range(ord("!"), ord("~") + 1)) + list(range(ord("\xa1"), ord("\xac") + 1))
+    bs += list(range(ord("\xae"), ord("\xff") + 1))
+    cs = bs[:]
+    n = 0
+    for b in range(256):
+        if b not in bs:
+            bs.append(b)
+            cs.append(256 + n)
+            n += 1
+    return dict(zip(bs, (chr(c) for c in cs), strict=True))
+
+
+# CLIP's pattern with \p{L} / \p{N} written for the standard library's re.
+_CLIP_PATTERN = re.compile(r"<\|startoftext\|>|<\|endoftext\|>|'s|'t|'re|'ve|'m|'ll|'d|[^\W\d_]+|\d|[^\s\w]+", re.I)
+
+
+class ClipBpe:
+    """CLIP's tokenizer: lower case, byte-level BPE with ``</w>`` word ends."""
+
+    def __init__(self, vocab: Mapping[str, int], merges: Sequence[str]) -> None:
+        for tok in ("<|startoftext|>", "<|endoftext|>"):
+            if tok not in vocab:
+                raise ValueError(f"CLIP vocabulary lacks {tok}")
+        self.vocab = dict(vocab)
+        lines = [m for m in merges if m.strip() and not m.startswith("#version")]
+        self.ranks = {tuple(m.split()): i for i, m in enumerate(lines)}
+        self.byte_encoder = _bytes_to_unicode()
+        self.sot, self.eot = self.vocab["<|startoftext|>"], self.vocab["<|endoftext|>"]
+
+    def bpe(self, token: str) -> list[str]:
+        word = [*token[:-1], token[-1] + "</w>"]
+        while len(word) > 1:
+            pairs = {(a, b) for a, b in itertools.pairwise(word)}
+            best = min(pairs, key=lambda p: self.ranks.get(p, 1 << 60))
+            if best not in self.ranks:
+                break
+            merged: list[str] = []
+            i = 0
+            while i < len(word):
+                if i < len(word) - 1 and (word[i], word[i + 1]) == best:
+                    merged.append(word[i] + word[i + 1])
+                    i += 2
+                else:
+                    merged.append(word[i])
+                    i += 1
+            word = merged
+        return word
+
+    def encode(self, text: str) -> list[int]:
+        out: list[int] = []
+        for tok in _CLIP_PATTERN.findall(" ".join(text.split()).lower()):
+            chars = "".join(self.byte_encoder[b] for b in tok.encode("utf-8"))
+            for piece in self.bpe(chars):
+                if piece not in self.vocab:
+                    raise ValueError(f"token {piece!r} of {text!r} is not in the CLIP vocabulary")
+                out.append(self.vocab[piece])
+        return out
+
+    def queries(self, phrases: Sequence[str], context: int = 16) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """input_ids and attention_mask [len(phrases), context] (too long phrases are cut)."""
+        ids = np.zeros((len(phrases), context), np.int64)
+        mask = np.zeros((len(phrases), context), np.int64)
+        for q, p in enumerate(phrases):
+            toks = [self.sot, *self.encode(p)[: context - 2], self.eot]
+            ids[q, : len(toks)] = toks
+            mask[q, : len(toks)] = 1
+        return ids, mask
+
+
 # ------------------------------------------------------------------ images
 def normalized_nchw(
     rgb: npt.NDArray[np.uint8],
@@ -238,6 +314,39 @@ class Detection:
     box_xyxy_px: tuple[float, float, float, float]
     phrase_index: int
     score: float
+
+
+def owl_detections(
+    logits: npt.NDArray[np.floating],
+    boxes_cxcywh: npt.NDArray[np.floating],
+    n_phrases: int,
+    *,
+    width: int,
+    height: int,
+    threshold: float,
+    iou_threshold: float = 0.5,
+) -> list[Detection]:
+    """OWL-ViT outputs ([P, Q] per-patch query logits, [P, 4] boxes) -> detections: each patch's best
+    query among the first ``n_phrases`` (the rest are padding), kept above ``threshold``, then
+    non-maximum suppression per phrase."""
+    lg = np.asarray(logits, np.float32)
+    bx = np.asarray(boxes_cxcywh, np.float32)
+    if lg.ndim != 2 or lg.shape[1] < n_phrases or bx.shape != (lg.shape[0], 4):
+        raise ValueError(f"logits {lg.shape} and boxes {bx.shape} do not fit {n_phrases} phrases")
+    if not np.isfinite(lg).all() or not np.isfinite(bx).all():
+        raise ValueError("the detector produced NaN or infinite values")
+    prob = 1.0 / (1.0 + np.exp(-lg[:, :n_phrases]))
+    best = prob.argmax(axis=1)
+    score = prob[np.arange(len(best)), best]
+    xyxy = cxcywh_to_xyxy(bx, width, height)
+    out: list[Detection] = []
+    for p in range(n_phrases):
+        idx = np.flatnonzero((score > threshold) & (best == p))
+        for k in nms(xyxy[idx], score[idx], iou_threshold) if idx.size else []:
+            x0, y0, x1, y1 = (float(v) for v in xyxy[idx[k]])
+            if x1 - x0 >= 1.0 and y1 - y0 >= 1.0:
+                out.append(Detection((x0, y0, x1, y1), p, float(score[idx[k]])))
+    return sorted(out, key=lambda d: -d.score)
 
 
 def grounding_detections(

@@ -1,7 +1,8 @@
 """Tiny stand-ins for the real exports, for tests and for `flight-app bench perception` where no real
 model is installed: the same tensor names, shapes and dtypes as the Grounding DINO (NVIDIA TAO
-layout) and SAM exports, with a few operators that produce known outputs, so the whole loading,
-validation, pre- and post-processing path runs through real onnxruntime sessions.
+layout), OWL-ViT (NanoOWL's text encoder + image model split, 768 x 768, CLIP BPE) and SAM
+exports, with a few operators that produce known outputs, so the whole loading, validation, pre-
+and post-processing path runs through real onnxruntime sessions.
 
 * detector: query 0 is the box ``box_cxcywh`` and its logits are high exactly on the tokens equal to
   ``hit_token`` (so it is labelled with whichever vocabulary phrase contains that word); the other
@@ -257,4 +258,133 @@ def write_tiny_models(
         decoder_names=DECODER_NAMES,
         description="tiny test models with the real exports' tensor names, shapes and dtypes",
         detector_options={"box_threshold": 0.35, "text_threshold": 0.25},
+    )
+
+
+# ------------------------------------------------------------------ OWL-ViT (NanoOWL's two-model split)
+OWL_WORDS = ("red", "brick", "building", "radio", "tower", "parking", "lot", "object", "blue", "warehouse")
+OWL_EMBED = 8
+OWL_PATCHES = 4
+OWL_CONTEXT = 16
+
+
+def clip_vocab_and_merges() -> tuple[dict[str, int], list[str]]:
+    """A tiny CLIP BPE vocabulary: bytes, every prefix of ``OWL_WORDS`` and the word-end tokens,
+    with the merges that build each word left to right (merges of different words interfere, as in
+    any BPE: "warehouse" ends up in pieces; "radio" and "tower" come out whole)."""
+    from flight_app.perception.processing import _bytes_to_unicode
+
+    tokens = list(_bytes_to_unicode().values())
+    tokens += [t + "</w>" for t in tokens]
+    merges = ["#version: 0.2"]
+    for word in OWL_WORDS:
+        for k in range(2, len(word) + 1):
+            left, right = word[: k - 1], word[k - 1]
+            end = "</w>" if k == len(word) else ""
+            merges.append(f"{left} {right}{end}")
+            tokens.append(word[:k] + end)
+    vocab: dict[str, int] = {}
+    for t in [*tokens, "<|startoftext|>", "<|endoftext|>"]:
+        vocab.setdefault(t, len(vocab))
+    return vocab, merges
+
+
+def owl_text_encoder_model(path: Path, vocab: dict[str, int], hit_word: str) -> None:
+    """input_ids / attention_mask [Q, 16] -> text_embeds [Q, 8]: the sum of token embeddings; only
+    ``hit_word`` has one (axis 0), so a query's embedding says whether it contains that word."""
+    from onnx import TensorProto as T
+    from onnx import helper
+
+    table = np.zeros((len(vocab), OWL_EMBED), np.float32)
+    table[vocab[hit_word + "</w>"], 0] = 1.0
+    n = helper.make_node
+    nodes = [
+        _const("table", table),
+        _const("zero", np.array(0.0, np.float32)),
+        n("Gather", ["table", "input_ids"], ["per_token"], axis=0),  # [Q, 16, 8]
+        n("ReduceSum", ["per_token", "axis1"], ["summed"], keepdims=0),  # [Q, 8]
+        n("Cast", ["attention_mask"], ["m_f"], to=T.FLOAT),
+        n("ReduceSum", ["m_f"], ["m_s"], keepdims=0),
+        n("Mul", ["m_s", "zero"], ["nothing"]),
+        n("Add", ["summed", "nothing"], ["text_embeds"]),
+    ]
+    nodes.insert(0, _const("axis1", np.array([1], np.int64)))
+    graph = helper.make_graph(
+        nodes,
+        "tiny_owlvit_text",
+        [
+            _tensor("input_ids", T.INT64, ["queries", OWL_CONTEXT]),
+            _tensor("attention_mask", T.INT64, ["queries", OWL_CONTEXT]),
+        ],
+        [_tensor("text_embeds", T.FLOAT, ["queries", OWL_EMBED])],
+    )
+    _save(graph, path)
+
+
+def owl_image_model(path: Path, box_cxcywh: tuple[float, float, float, float]) -> None:
+    """pixel_values [1, 3, 768, 768] + text_embeds [Q, 8] -> logits [1, 4, Q], pred_boxes [1, 4, 4]:
+    patch 0 scores +8 on queries whose embedding has axis 0 set, every other logit is -8."""
+    from onnx import TensorProto as T
+    from onnx import helper
+
+    w = np.zeros((OWL_PATCHES, OWL_EMBED), np.float32)
+    w[0, 0] = 16.0
+    boxes = np.tile(np.array([0.5, 0.5, 0.1, 0.1], np.float32), (1, OWL_PATCHES, 1))
+    boxes[0, 0] = box_cxcywh
+    n = helper.make_node
+    nodes = [
+        _const("w", w),
+        _const("eight", np.array(8.0, np.float32)),
+        _const("zero", np.array(0.0, np.float32)),
+        _const("boxes_c", boxes),
+        _const("axis0", np.array([0], np.int64)),
+        n("Transpose", ["text_embeds"], ["te_t"], perm=[1, 0]),  # [8, Q]
+        n("MatMul", ["w", "te_t"], ["raw"]),  # [4, Q]
+        n("Sub", ["raw", "eight"], ["lg"]),
+        n("ReduceMean", ["pixel_values"], ["img_mean"], keepdims=0),
+        n("Mul", ["img_mean", "zero"], ["nothing"]),
+        n("Add", ["lg", "nothing"], ["lg2"]),
+        n("Unsqueeze", ["lg2", "axis0"], ["logits"]),
+        n("Add", ["boxes_c", "nothing"], ["pred_boxes"]),
+    ]
+    graph = helper.make_graph(
+        nodes,
+        "tiny_owlvit_image",
+        [_tensor("pixel_values", T.FLOAT, [1, 3, 768, 768]), _tensor("text_embeds", T.FLOAT, ["queries", OWL_EMBED])],
+        [_tensor("logits", T.FLOAT, [1, OWL_PATCHES, "queries"]), _tensor("pred_boxes", T.FLOAT, [1, OWL_PATCHES, 4])],
+    )
+    _save(graph, path)
+
+
+def write_tiny_owl_models(
+    directory: Path,
+    *,
+    hit_word: str = "tower",
+    box_cxcywh: tuple[float, float, float, float] = (0.5, 0.25, 0.2, 0.3),
+) -> Path:
+    """An OWL-ViT text encoder + image model pair and their manifest (no segmenter)."""
+    import json
+
+    directory.mkdir(parents=True, exist_ok=True)
+    vocab, merges = clip_vocab_and_merges()
+    (directory / "vocab.json").write_text(json.dumps(vocab))
+    (directory / "merges.txt").write_text("\n".join(merges) + "\n")
+    owl_text_encoder_model(directory / "owl_text.onnx", vocab, hit_word)
+    owl_image_model(directory / "owl_image.onnx", box_cxcywh)
+    return write_manifest(
+        directory,
+        kind="owlvit",
+        detector=directory / "owl_image.onnx",
+        tokenizer=directory / "vocab.json",
+        merges=directory / "merges.txt",
+        text_encoder=directory / "owl_text.onnx",
+        detector_inputs={"image": "pixel_values", "text_embeds": "text_embeds"},
+        detector_outputs={"logits": "logits", "boxes": "pred_boxes"},
+        text_names=({"input_ids": "input_ids", "attention_mask": "attention_mask"}, {"text_embeds": "text_embeds"}),
+        description="tiny OWL-ViT stand-ins (NanoOWL's text / image split)",
+        detector_options={
+            "mean": [0.48145466, 0.4578275, 0.40821073],
+            "std": [0.26862954, 0.26130258, 0.27577711],
+            "box_threshold": 0.1,
+        },
     )

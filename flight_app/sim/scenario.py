@@ -61,6 +61,14 @@ class Scenario:
         }
 
 
+def widen_fence(geofence: dict[str, Any], scenario: Scenario) -> None:
+    """Grow a geofence config section (in place) so that it holds ``scenario`` with 60 m to spare
+    and 10 m above its altitude; never shrinks it."""
+    reach = max(abs(v) for p in scenario.reference_path_ned_m for v in p[:2])
+    geofence["max_distance_from_home_m"] = max(geofence["max_distance_from_home_m"], reach + 60.0)
+    geofence["ceiling_m"] = max(geofence["ceiling_m"], scenario.altitude_m + 10.0)
+
+
 def approach_point(obj: SceneObject, frm: tuple[float, float], standoff_m: float) -> tuple[float, float]:
     """The point ``standoff_m`` outside ``obj``'s footprint on the way from ``frm`` (north, east)."""
     n = min(max(frm[0], obj.north[0]), obj.north[1])

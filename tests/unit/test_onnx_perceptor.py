@@ -229,3 +229,36 @@ def test_safety_check_loads_the_models_and_reports_providers(models, tmp_path):
     missing = AppConfig(perception={"backend": "onnx", "manifest": str(tmp_path / "none.toml")})
     item = _model_item(missing)
     assert item.status == "FAIL" and "is missing" in item.detail
+
+
+def test_owlvit_pair_encodes_text_once_and_finds_the_known_box(tmp_path):
+    from flight_app.perception.tiny_models import write_tiny_owl_models
+
+    p = OnnxPerceptor(write_tiny_owl_models(tmp_path), providers=("cpu",))
+    assert p.describe()["files"].keys() >= {"text_encoder", "merges"}
+    inv = {v: k for k, v in p.clip.vocab.items()}
+    assert [inv[i] for i in p.clip.encode("Radio Tower!")] == ["radio</w>", "tower</w>", "!</w>"]
+    ids, mask = p.clip.queries(["radio tower", ""], 16)
+    assert ids[0, 0] == p.clip.sot and ids[0, 3] == p.clip.eot and mask.sum(axis=1).tolist() == [4, 2]
+    p.set_vocabulary(["red brick building", "radio tower"])
+    assert p._text_embeds is not None and p._text_embeds.shape == (2, 8)  # encoded at set_vocabulary
+    (inst,) = p.perceive(_frame()).instances
+    assert (inst.label, inst.phrase) == (2, "radio tower")
+    assert inst.box_xyxy_px == pytest.approx((256.0, 48.0, 384.0, 192.0)) and inst.pixels == 128 * 144
+
+
+def test_owlvit_manifest_needs_its_text_encoder_and_merges(tmp_path):
+    from flight_app.perception.tiny_models import write_tiny_owl_models
+
+    m = write_tiny_owl_models(tmp_path)
+    data = tomli.loads(m.read_text())
+    del data["detector"]["merges"]
+    m.write_text(tomli_w.dumps(data))
+    with pytest.raises(ManifestError, match=r"owlvit detector needs detector.merges"):
+        load_manifest(m)
+    m = write_tiny_owl_models(tmp_path / "b")
+    data = tomli.loads(m.read_text())
+    del data["detector"]["text_inputs"]["attention_mask"]
+    m.write_text(tomli_w.dumps(data))
+    with pytest.raises(ManifestError, match="text_inputs lacks attention_mask"):
+        load_manifest(m)
