@@ -239,6 +239,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     config = _load(args.config, args)
     say = _progress(args.json)
     instruction = _take_instruction(args)
+    world = None
+    if config.camera.source == "sim":  # a simulated camera over any autopilot (PX4 SITL, sim-px4)
+        from flight_app.sim.world import generate_world
+
+        world = generate_world(config.camera.sim_world_seed)
 
     def authorize(report: CheckReport) -> bool:
         for line in report.lines():
@@ -257,7 +262,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                     _out(f"observe only (no authorized instruction): {why}")
                     return EXIT_OK
                 result, _, _ = await fly_mission(
-                    config, vehicle, instruction, authorize=authorize, on_state=say, recorder=recorder
+                    config, vehicle, instruction, world=world, authorize=authorize, on_state=say, recorder=recorder
                 )
                 if result.outcome == "observe_only":  # restarted in the air: watch until it is down
                     result.detail += "; " + await observe(config, vehicle, recorder)

@@ -64,6 +64,7 @@ class MountConfig(_Section):
 
 class CameraConfig(_Section):
     source: Literal["realsense", "playback", "sim"] = "sim"
+    sim_world_seed: int = Field(0, ge=0, description="source 'sim': the built-in world rendered (e.g. with PX4 SITL)")
     serial: str | None = Field(None, description="RealSense serial number; None = the first one found")
     playback_file: Path | None = None
     playback_real_time: bool = False

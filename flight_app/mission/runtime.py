@@ -35,7 +35,7 @@ from flight_app.mapping.geometry import CameraMount
 from flight_app.mapping.pipeline import MappingPipeline
 from flight_app.mapping.stmr import Stmr
 from flight_app.mission.notify import sd_notify, watchdog_interval_s
-from flight_app.perception.types import Perception, Perceptor
+from flight_app.perception.types import Perception, PerceptionError, Perceptor
 from flight_app.perception.worker import PerceptionWorker
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, PlanResult
 from flight_app.replay import stmr_payload
@@ -165,7 +165,11 @@ class Mission:
             self.result.outcome, self.result.detail = "aborted", "sub-goal planning timed out; nothing flown"
             return self.result
         plan = self.plan
-        await anyio.to_thread.run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
+        try:
+            await anyio.to_thread.run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
+        except (ValueError, PerceptionError) as exc:  # e.g. more landmarks than the model's text input takes
+            self.result.outcome, self.result.detail = "aborted", f"perception cannot take the vocabulary: {exc}"
+            return self.result
         self.mapping.map.set_label_names(plan.label_names)
         self._record(
             "/mission",

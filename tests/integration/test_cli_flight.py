@@ -170,3 +170,38 @@ def test_sigterm_mid_mission_lands_and_reports(tmp_path):
     assert result["outcome"] == "stopped" and "SIGTERM" in result["detail"], result
     assert result["landed"] and result["fence_violations"] == 0
     assert proc.returncode == 1
+
+
+def test_run_flies_one_authorized_instruction_then_only_observes(tmp_path, sim_port):
+    """`flight-app run` as the service starts it, against a separate autopilot process (here the
+    simulated PX4; PX4 SITL the same way) with the simulated camera: the instruction file authorizes
+    one flight and is consumed, so the next start only observes."""
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text(
+        tomli_w.dumps(
+            {
+                "vehicle": {"url": f"udpin://127.0.0.1:{sim_port}", "takeoff_altitude_m": 20.0},
+                "camera": {
+                    "source": "sim",
+                    "sim_world_seed": 0,
+                    "width_px": 320,
+                    "height_px": 240,
+                    "depth_max_m": 60.0,
+                },
+                "safety": {"limits": {"max_horizontal_speed_mps": 8.0, "braking_accel_mps2": 4.0}},
+                "recorder": {"directory": str(tmp_path), "min_free_disk_mb": 1},
+            }
+        )
+    )
+    assert _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes").returncode == 0
+    instruction = tmp_path / "instruction.txt"
+    instruction.write_text("Fly to the blue warehouse, then go to the radio tower.\n")
+    flown = _run("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes", "--json", timeout=240)
+    assert flown.returncode == 0, flown.stderr[-3000:]
+    result = json.loads(flown.stdout)
+    assert result["outcome"] == "completed" and result["fence_violations"] == 0, result["detail"]
+    assert [s["status"] for s in result["plan"]] == ["completed", "completed"]
+    assert result["flight"]["landed"] and result["recording"].endswith(".mcap")
+    assert not instruction.exists() and (tmp_path / "instruction.txt.taken").exists()
+    again = _run("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes")
+    assert again.returncode == 0 and "observe only" in again.stdout
