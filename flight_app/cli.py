@@ -380,13 +380,43 @@ def cmd_bench_all(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from flight_app.replay import replay
+    from flight_app.replay import replan, replay
 
     path = Path(args.file)
     if not path.is_file():
         _err(f"flight-app: no recording at {path}")
         return EXIT_USAGE
-    report = replay(path)
+    planner = None
+    close = None
+    if args.planner:
+        from flight_app.mission.app import build_planner
+
+        data: dict[str, Any] = {"planner": {"kind": args.planner}}
+        if args.llm_url:
+            data["planner"]["llm"] = {"base_url": args.llm_url}
+        planner, close = build_planner(AppConfig.model_validate(data))
+    perceptor = None
+    if args.manifest:
+        from flight_app.perception.manifest import ManifestError
+        from flight_app.perception.onnx_models import OnnxPerceptor
+
+        try:
+            perceptor = OnnxPerceptor(args.manifest)
+        except ManifestError as exc:
+            _err(f"flight-app: {exc}")
+            return EXIT_USAGE
+    report = replay(path, perceptor)
+    if planner is not None:
+        import asyncio
+
+        async def again() -> None:
+            try:
+                await replan(report, planner)
+            finally:
+                if close is not None:
+                    await close()
+
+        asyncio.run(again())
     if args.json:
         _out(json.dumps(report.as_dict()))
     else:
@@ -396,6 +426,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
         )
         for d in report.differences[:20]:
             _out(f"  step {d['step']}: {d['cells_differing']} cells differ")
+        if planner is not None:
+            _out(f"  {report.decisions_identical}/{report.decisions_compared} decisions identical ({args.planner})")
+            for d in report.decision_differences[:20]:
+                _out(f"  step {d['step']}: flown {d['flown']}, replayed {d['replayed']} ({d['reason']})")
         if report.error:
             _out(f"  stopped early: {report.error}")
     return EXIT_OK if report.reproduced else EXIT_CHECK_FAILED
@@ -530,6 +564,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("replay", help="re-run map -> STMR from a flight recording (.mcap) and compare")
     rp.add_argument("file", metavar="FILE.mcap")
+    rp.add_argument("--manifest", metavar="FILE", help="run perception again with these ONNX models")
+    rp.add_argument("--planner", choices=["heuristic", "llm"], help="also ask this planner every recorded decision")
+    rp.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
     rp.add_argument("--json", action="store_true", help="print the report as one JSON object")
     rp.set_defaults(handler=cmd_replay)
     return parser

@@ -5,6 +5,11 @@ mapping parameters (``/mission``) and every STMR the planner saw (``/stmr``). Re
 frames through the same :class:`MappingPipeline`, recomputes each STMR with the recorded window
 parameters, and reports where they differ. A damaged file is replayed up to the damage, whose byte
 offset is reported.
+
+With a ``planner`` (the heuristic, or an LLM through its client), every recorded decision is asked
+again, in order, with the recomputed STMR and the recorded sub-goal statuses, pose and history
+(``/planner/reply`` carries them), and the new actions are compared with the flown ones. The
+heuristic planner reproduces its decisions exactly; an LLM shows how its answers drift.
 """
 
 from __future__ import annotations
@@ -17,8 +22,11 @@ import numpy as np
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
+from flight_app.mapping.stmr import Stmr
+from flight_app.perception.types import Perceptor
+from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, Subgoal
 from flight_app.record import RecordingError, decode_image, read_messages
-from flight_app.sources.frames import depth_from_mm
+from flight_app.sources.frames import Frame, depth_from_mm
 
 
 @dataclass
@@ -26,23 +34,41 @@ class ReplayReport:
     path: str
     frames: int = 0
     frames_without_pose: int = 0
+    frames_perceived: int = 0  # frames perception ran on again (with a perceptor)
     stmr_compared: int = 0
     stmr_identical: int = 0
     max_cells_differing: int = 0
     differences: list[dict[str, Any]] = field(default_factory=list)
+    decisions_compared: int = 0
+    decisions_identical: int = 0
+    decision_differences: list[dict[str, Any]] = field(default_factory=list)
     error: str | None = None
     error_offset: int | None = None
+    #: (request, flown action) per recorded decision, for :func:`replan` (not part of the report)
+    requests: list[tuple[PlanRequest, str | None]] = field(default_factory=list, repr=False)
 
     def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        d.pop("requests")
+        return d
 
     @property
     def reproduced(self) -> bool:
-        return self.error is None and self.stmr_compared == self.stmr_identical
+        return (
+            self.error is None
+            and self.stmr_compared == self.stmr_identical
+            and self.decisions_compared == self.decisions_identical
+        )
 
 
-def replay(path: Path | str) -> ReplayReport:
+def replay(path: Path | str, perceptor: Perceptor | None = None) -> ReplayReport:
+    """Map -> STMR again from the recording; the recorded decisions are kept for :func:`replan`.
+    With a ``perceptor`` (e.g. the ONNX models), perception runs again on the recorded colour frames
+    with the mission's vocabulary and its labels replace the recorded ones, so the report shows how
+    a different model or threshold would have changed the STMR the planner saw."""
     report = ReplayReport(str(path))
+    mission: dict[str, Any] = {}
+    last_stmr: Stmr | None = None
     errors: list[RecordingError] = []
     pipeline: MappingPipeline | None = None
     params = MappingParams()
@@ -62,16 +88,26 @@ def replay(path: Path | str) -> ReplayReport:
         else:
             if pipeline is None:
                 pipeline = MappingPipeline(params, mount, label_names)
-            pipeline.add_frame(depth_from_mm(frame["depth_mm"]), frame["intr"], pose, frame.get("labels"))
+            depth = depth_from_mm(frame["depth_mm"])
+            labels = frame.get("labels")
+            if perceptor is not None and frame.get("rgb") is not None:
+                intr = frame["intr"]
+                f = Frame(frame.get("seq", 0), 0.0, frame["rgb"], depth, intr, pose)
+                labels = perceptor.perceive(f).label_image(intr.height, intr.width)
+                report.frames_perceived += 1
+            pipeline.add_frame(depth, frame["intr"], pose, labels)
         frame.clear()
 
     for msg in read_messages(path, errors):
         d = msg.data
         if msg.topic == "/mission":
+            mission = d
             params = MappingParams(
                 **{k: d[k] for k in ("voxel_m", "min_range_m", "max_range_m", "decimation") if k in d}
             )
             label_names = {int(k): v for k, v in d.get("label_names", {}).items()}
+            if perceptor is not None:
+                perceptor.set_vocabulary([label_names[k] for k in sorted(label_names)])
         elif msg.topic == "/camera/mount":
             mount = CameraMount(tuple(d["offset_frd_m"]), d["yaw_deg"], d["pitch_deg"], d["roll_deg"])
         elif msg.topic == "/camera/frame":
@@ -87,20 +123,64 @@ def replay(path: Path | str) -> ReplayReport:
             frame["pose"] = Pose.from_quaternion((p["x"], p["y"], p["z"]), (o["w"], o["x"], o["y"], o["z"]))
         elif msg.topic == "/camera/depth":
             frame["depth_mm"] = decode_image(d)
+        elif msg.topic == "/camera/color" and perceptor is not None:
+            frame["rgb"] = decode_image(d)
         elif msg.topic == "/perception/labels":
             frame["labels"] = decode_image(d)
         elif msg.topic == "/stmr":
             flush_frame()
             if pipeline is None:
                 pipeline = MappingPipeline(params, mount, label_names)
-            _compare(pipeline, d, report)
+            last_stmr = _compare(pipeline, d, report)
+        elif msg.topic == "/planner/reply" and last_stmr is not None and "request" in d:
+            report.requests.append((_request(mission, d, last_stmr), d.get("action")))
     flush_frame()
     if errors:
         report.error, report.error_offset = str(errors[0]), errors[0].offset
     return report
 
 
-def _compare(pipeline: MappingPipeline, d: dict[str, Any], report: ReplayReport) -> None:
+def _request(mission: dict[str, Any], d: dict[str, Any], stmr: Stmr) -> PlanRequest:
+    r = d["request"]
+    subgoals = tuple(
+        Subgoal(sg["description"], tuple(sg["landmarks"]), status)
+        for sg, status in zip(mission.get("subgoals", []), r["statuses"], strict=False)
+    )
+    return PlanRequest(
+        MissionPlan(mission.get("instruction", ""), subgoals),
+        stmr,
+        tuple(r["position_ned_m"]),
+        r["heading_deg"],
+        r["altitude_m"],
+        d["step"],
+        tuple(HistoryEntry(**{**h, "position_ned_m": _tuple(h.get("position_ned_m"))}) for h in r["history"]),
+        ActionBounds(**mission["bounds"]) if "bounds" in mission else ActionBounds(),
+    )
+
+
+def _tuple(v: Any) -> Any:
+    return tuple(v) if isinstance(v, list) else v
+
+
+async def replan(report: ReplayReport, planner: Planner) -> ReplayReport:
+    """Ask ``planner`` every recorded decision again, in order; count and list what differs."""
+    if not report.requests:
+        return report
+    await planner.subgoals(report.requests[0][0].plan.instruction)
+    for request, flown in report.requests:
+        result = await planner.next_action(request)
+        again = str(result.action) if result.action is not None else None
+        report.decisions_compared += 1
+        if again == flown:
+            report.decisions_identical += 1
+        else:
+            report.decision_differences.append(
+                {"step": request.step, "flown": flown, "replayed": again, "reason": result.reason}
+            )
+    return report
+
+
+def _compare(pipeline: MappingPipeline, d: dict[str, Any], report: ReplayReport) -> Stmr:
     s = pipeline.map.stmr(
         tuple(d["center_ned"]),
         heading_deg=d["heading_deg"],
@@ -117,6 +197,7 @@ def _compare(pipeline: MappingPipeline, d: dict[str, Any], report: ReplayReport)
     else:
         report.max_cells_differing = max(report.max_cells_differing, diff)
         report.differences.append({"step": d.get("step"), "cells_differing": diff})
+    return s
 
 
 def stmr_payload(s: Any, *, step: int, priority_labels: tuple[int, ...]) -> dict[str, Any]:

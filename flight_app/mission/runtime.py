@@ -178,6 +178,7 @@ class Mission:
                 "subgoals": [{"description": s.description, "landmarks": list(s.landmarks)} for s in plan.subgoals],
                 "label_names": {str(k): v for k, v in plan.label_names.items()},
                 "planner": self.planner.name,
+                "bounds": asdict(self.opts.bounds),
                 **self.mapping.params.as_dict(),
             },
         )
@@ -352,7 +353,11 @@ class Mission:
                 yield Action(kind="hover")  # the monitor handles stale telemetry
                 continue
             frame_t = self.mapped.peek()  # the newest frame in the map this STMR is made from
-            stmr = await anyio.to_thread.run_sync(self._stmr, s.position_ned_m, s.yaw_deg, plan.current_labels())
+            priority = plan.current_labels()
+            stmr = await anyio.to_thread.run_sync(self._stmr, s.position_ned_m, s.yaw_deg, priority)
+            # Recorded before anything else can run on the loop: every frame recorded so far is in
+            # this STMR and none after it, which is what replay reproduces.
+            self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=priority))
             request = PlanRequest(
                 plan,
                 stmr,
@@ -386,7 +391,6 @@ class Mission:
                 time.monotonic(),
             )
             self.result.steps.append(rec)
-            self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=plan.current_labels()))
             self._record(
                 "/planner/reply",
                 {
@@ -399,6 +403,14 @@ class Mission:
                     "reason": result.reason,
                     "thought": result.thought,
                     "latency_s": result.latency_s,
+                    # What the planner was given besides the STMR: replay asks a planner again with it.
+                    "request": {
+                        "statuses": [sg.status for sg in request.plan.subgoals],
+                        "position_ned_m": list(request.position_ned_m),
+                        "heading_deg": request.heading_deg,
+                        "altitude_m": request.altitude_m,
+                        "history": [asdict(h) for h in request.history],
+                    },
                 },
             )
             log.info("mission.step", step=step, action=rec.action, reason=result.reason, statuses=rec.subgoals)

@@ -15,8 +15,9 @@ import pytest
 from flight_app.config import AppConfig
 from flight_app.mission.sim import fly_sim
 from flight_app.planning.fake_llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
+from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.record import read_messages
-from flight_app.replay import replay
+from flight_app.replay import replan, replay
 from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
 from tests.integration.helpers import FAST_PX4
 
@@ -64,6 +65,10 @@ async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_
     assert {"/camera/color", "/camera/depth", "/perception/labels", "/stmr", "/planner/reply", "/mission"} <= topics
     rep = replay(out.recording)
     assert rep.error is None and rep.stmr_compared == r["steps"] and rep.reproduced, rep
+    # Asked again with the recomputed STMR and the recorded statuses / pose / history, the
+    # (deterministic) heuristic planner makes every decision it made in flight.
+    again = await replan(rep, HeuristicPlanner())
+    assert again.decisions_compared == r["steps"] and again.reproduced, again.decision_differences
     md = await asyncio.to_thread(Path(r["report"]).read_text)
     assert "| NE (m) | SR |" in md and "blue warehouse" in md and "## STMR at step 0" in md
     assert (await asyncio.to_thread(Path(r["report_png"]).stat)).st_size > 1000

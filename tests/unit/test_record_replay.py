@@ -145,3 +145,27 @@ def test_replay_of_a_missing_file_is_a_usage_error(tmp_path):
         check=False,
     )
     assert out.returncode == 2 and "no recording" in out.stderr
+
+
+def test_replay_runs_perception_again_with_another_model(tmp_path):
+    """Recorded with nothing labelled; replayed through the (tiny) ONNX detector, whose box lands in
+    the map, so the STMR differs from what was flown, and the report says so."""
+    from flight_app.perception.onnx_models import OnnxPerceptor
+    from flight_app.perception.tiny_models import write_tiny_models
+
+    intr = Intrinsics(64, 48, 40.0, 40.0, 32.0, 24.0)
+    path = tmp_path / "f.mcap"
+    pipe = MappingPipeline(MappingParams(), CameraMount(pitch_deg=-45.0), {1: "radio tower"})
+    pose = Pose.from_euler_deg((0.0, 0.0, -10.0), 0.0)
+    depth = np.full((48, 64), 12.0, np.float32)
+    with FlightRecorder(path, image_format="png") as rec:
+        rec.record("/mission", 99.0, {"label_names": {"1": "radio tower"}, **pipe.params.as_dict()})
+        rec.record_mount(99.0, pipe.mount)
+        rec.record_frame(1, 100.0, np.zeros((48, 64, 3), np.uint8), depth, intr, pose, np.zeros((48, 64), np.uint8))
+        pipe.add_frame(depth, intr, pose, np.zeros((48, 64), np.uint8))
+        s = pipe.map.stmr((0.0, 0.0, -10.0), heading_deg=0.0, priority_labels=(1,))
+        rec.record("/stmr", 101.0, stmr_payload(s, step=0, priority_labels=(1,)))
+    assert replay(path).reproduced  # the recorded labels give the recorded STMR
+    again = replay(path, OnnxPerceptor(write_tiny_models(tmp_path / "m"), providers=("cpu",)))
+    assert again.frames_perceived == 1 and again.stmr_compared == 1
+    assert not again.reproduced and again.differences[0]["cells_differing"] > 0
