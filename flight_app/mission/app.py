@@ -179,8 +179,10 @@ async def fly_mission(
     """Pre-flight checks, authorization, then the mission on a connected ``vehicle``.
     ``wrap_source`` may wrap the configured frame source (fault injection in tests).
 
-    Returns the result, the mission (None when it never started: its map is in ``mission.mapping``)
-    and the check report. A FAIL in the check or a refused authorization flies nothing."""
+    Returns the result, the mission (None when it never started; its map is ``mission.mapping.map``)
+    and the check report. A FAIL in the check, a refused authorization or a camera that delivers no
+    frame flies nothing. READY=1 goes to systemd once the camera has delivered (vehicle link and
+    config are up by then)."""
     result = MissionResult(instruction)
     state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
     if state.armed or state.in_air:
@@ -227,7 +229,6 @@ async def fly_mission(
             on_state=on_state,
         )
         bringup.on_signals(runner.request_stop)
-        sd_notify("READY=1", f"STATUS=flying: {instruction[:80]}")
         try:
             result = await mission.run()
         finally:

@@ -22,6 +22,7 @@ import math
 import threading
 import time
 from collections.abc import AsyncGenerator, Awaitable, Callable
+from contextlib import AsyncExitStack
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -60,6 +61,7 @@ class MissionOptions:
     bounds: ActionBounds = field(default_factory=ActionBounds)
     pose_max_age_s: float = 0.1
     stall_warn_s: float = 0.25  # event-loop lag that the watchdog reports (and stops pinging for)
+    first_frame_timeout_s: float = 10.0  # the camera must deliver a frame within this before arming
 
 
 @dataclass
@@ -185,22 +187,34 @@ class Mission:
         if self.recorder is not None:
             self.recorder.record_mount(self._now(), self.mount)
         log.info("mission.plan", subgoals=[s.description for s in plan.subgoals], vocabulary=plan.vocabulary)
-        await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, vocabulary {list(plan.vocabulary)}")
-        async with anyio.create_task_group() as tg:
-            for name, stage in (
-                ("camera", self._camera_stage),
-                ("perception", lambda: self.worker.run(self.frames, self.percepts)),
-                ("mapping", self._mapping_stage),
-                ("telemetry", self._telemetry_stage),
-                ("watchdog", self._watchdog_stage),
-            ):
-                tg.start_soon(self._supervised, name, stage)
-            actions = self._actions()
+        async with AsyncExitStack() as stack:
+            # The camera must deliver before anything arms: open it and wait for one frame.
             try:
-                self.result.flight = await self.runner.fly(actions)
-            finally:
-                await actions.aclose()
-                tg.cancel_scope.cancel()
+                await stack.enter_async_context(self.source)
+                with anyio.fail_after(self.opts.first_frame_timeout_s):
+                    await self.source.read()
+            except Exception as exc:  # the driver's own errors (no device, USB) included
+                self.result.outcome = "aborted"
+                self.result.detail = f"the camera delivers no frames ({type(exc).__name__}: {exc}); nothing flown"
+                log.error("mission.camera_not_ready", error=str(exc))
+                return self.result
+            sd_notify("READY=1", f"STATUS=flying: {self.instruction[:80]}")
+            await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, vocabulary {list(plan.vocabulary)}")
+            async with anyio.create_task_group() as tg:
+                for name, stage in (
+                    ("camera", self._camera_stage),
+                    ("perception", lambda: self.worker.run(self.frames, self.percepts)),
+                    ("mapping", self._mapping_stage),
+                    ("telemetry", self._telemetry_stage),
+                    ("watchdog", self._watchdog_stage),
+                ):
+                    tg.start_soon(self._supervised, name, stage)
+                actions = self._actions()
+                try:
+                    self.result.flight = await self.runner.fly(actions)
+                finally:
+                    await actions.aclose()
+                    tg.cancel_scope.cancel()
         self._finish()
         await self._state_change("done", f"done: {self.result.outcome}", outcome=self.result.outcome)
         return self.result
@@ -229,26 +243,26 @@ class Mission:
 
     # ------------------------------------------------------------------ stages
     async def _camera_stage(self) -> None:
-        async with self.source:
-            while True:
-                try:
-                    frame = await self.source.read()
-                except SourceTimeout as exc:
-                    self._camera["timeouts"] += 1
-                    log.warning("camera.timeout", error=str(exc), timeouts=self._camera["timeouts"])
+        """Frames from the (already open) source into the frame cell."""
+        while True:
+            try:
+                frame = await self.source.read()
+            except SourceTimeout as exc:
+                self._camera["timeouts"] += 1
+                log.warning("camera.timeout", error=str(exc), timeouts=self._camera["timeouts"])
+                continue
+            except EndOfStream:
+                log.warning("camera.end_of_stream")
+                return  # the monitor sees the camera go stale: hover, then land
+            if frame.pose is None:
+                pose = self.poses.pose_at(frame.t_s)
+                if pose is None:
+                    self._camera["without_pose"] += 1
                     continue
-                except EndOfStream:
-                    log.warning("camera.end_of_stream")
-                    return  # the monitor sees the camera go stale: hover, then land
-                if frame.pose is None:
-                    pose = self.poses.pose_at(frame.t_s)
-                    if pose is None:
-                        self._camera["without_pose"] += 1
-                        continue
-                    frame = replace(frame, pose=pose)
-                self._camera["frames"] += 1
-                self.runner.monitor.camera_frame(self._now())
-                self.frames.publish(frame, frame.t_s)
+                frame = replace(frame, pose=pose)
+            self._camera["frames"] += 1
+            self.runner.monitor.camera_frame(self._now())
+            self.frames.publish(frame, frame.t_s)
 
     def _integrate(self, frame: Frame, labels: Any) -> None:
         assert frame.pose is not None
