@@ -5,8 +5,8 @@ facing north, an instruction, the reference path and the goal, like an AerialVLN
 
 * ``simple`` (like the paper's simple set): 1-2 landmarks, the first 40-90 m ahead, the second
   25-70 m from it: paths of ~40-130 m.
-* ``complex`` (like AerialVLN-S): 3-4 landmarks, each 60-140 m from the previous one, paths of
-  ~150-400 m, with longer instructions.
+* ``complex`` (like AerialVLN-S): 4-5 landmarks, each 70-150 m from the previous one, paths of
+  ~160-440 m (mean ~280 m), with longer instructions.
 
 Instructions come from templates with varied wording ("Head for the blue warehouse. Then fly over
 to the radio tower."), naming each landmark by its caption ("the tall white building"); every
@@ -58,8 +58,8 @@ _LAST = (
 def _legs(split: str, rng: np.random.Generator) -> list[tuple[float, float]]:
     if split == "simple":
         return [(40.0, 90.0)] + ([(25.0, 70.0)] if rng.random() < 0.6 else [])
-    n = 3 if rng.random() < 0.5 else 4
-    return [(40.0, 90.0)] + [(60.0, 140.0)] * (n - 1)
+    n = 4 if rng.random() < 0.5 else 5
+    return [(40.0, 90.0)] + [(70.0, 150.0)] * (n - 1)
 
 
 def _instruction(captions: list[str], rng: np.random.Generator) -> str:

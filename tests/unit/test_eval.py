@@ -34,8 +34,8 @@ def test_splits_differ_in_size_and_every_instruction_parses_into_its_landmarks()
         pts = e.reference_path_ned_m[1:]
         return sum(((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2) ** 0.5 for a, b in itertools.pairwise(pts))
 
-    assert max(length(e) for e in simple) < 150 and sum(map(length, complex_)) / len(complex_) > 150
-    assert {len(e.landmark_ids) for e in simple} == {1, 2} and {len(e.landmark_ids) for e in complex_} == {3, 4}
+    assert max(length(e) for e in simple) < 150 and sum(map(length, complex_)) / len(complex_) > 250
+    assert {len(e.landmark_ids) for e in simple} == {1, 2} and {len(e.landmark_ids) for e in complex_} == {4, 5}
     assert len({e.instruction.split(" the ")[0] for e in simple + complex_}) >= 4  # varied wording
     for e in simple + complex_:
         plan = rule_based_plan(e.instruction)
