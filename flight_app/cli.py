@@ -339,6 +339,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         vehicle=args.vehicle,
         max_steps=args.max_steps,
         seed=args.seed,
+        px4_params=tuple(args.px4_param or ()),
     )
     report = evaluate(split, episodes, opts, out_dir=Path(args.out), workers=args.workers, progress=_err)
     if args.json:
@@ -491,6 +492,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--cells", type=_positive_int, default=20, help="STMR matrix size (default 20)")
     ev.add_argument("--vehicle", choices=["kinematic", "mavlink"], default="kinematic")
     ev.add_argument("--max-steps", type=_positive_int, default=80)
+    ev.add_argument(
+        "--px4-param", action="append", type=_px4_param, metavar="NAME=VALUE", help="with --vehicle mavlink"
+    )
     ev.add_argument("--seed", type=int, default=0, help="seed of the random / sampling baselines")
     ev.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default 2)")
     ev.add_argument("--out", metavar="DIR", default="eval-out", help="results; rerun to resume (default eval-out)")

@@ -44,6 +44,7 @@ class EvalOptions:
     vehicle: str = "kinematic"  # kinematic | mavlink
     max_steps: int = 80
     seed: int = 0
+    px4_params: tuple[tuple[str, float], ...] = ()  # vehicle="mavlink": simulated PX4 parameters
 
     @property
     def run_name(self) -> str:
@@ -73,7 +74,9 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
         from flight_app.mission.sim import fly_sim
 
         t0 = time.perf_counter()
-        o = await fly_sim(config, scenario=scenario, out_dir=out_dir / "mavlink" / scenario.name)
+        o = await fly_sim(
+            config, scenario=scenario, out_dir=out_dir / "mavlink" / scenario.name, px4_params=dict(opts.px4_params)
+        )
         m = o.mission
         return {
             "name": scenario.name,
@@ -102,6 +105,7 @@ def _run_one(scenario_dict: dict[str, Any], opts_dict: dict[str, Any], out_dir: 
 
     configure_logging(level="warning")
     _, (scenario,) = parse_suite({"schema": "flight-app-tasks/1", "split": "", "episodes": [scenario_dict]})
+    opts_dict = {**opts_dict, "px4_params": tuple(tuple(p) for p in opts_dict.get("px4_params", ()))}
     return asyncio.run(_episode(scenario, EvalOptions(**opts_dict), Path(out_dir)))
 
 

@@ -185,3 +185,15 @@ async def test_a_camera_that_delivers_nothing_means_nothing_is_flown(tmp_path):
     r = out.as_dict()
     assert r["outcome"] == "aborted" and "camera delivers no frames" in r["detail"], r
     assert out.mission.flight.events == [] and not any("rmed" in line for line in px4s[0].status_log)
+
+
+def test_eval_runs_an_episode_through_the_mavlink_runtime(tmp_path):
+    from flight_app.eval.runner import EvalOptions, evaluate
+    from flight_app.eval.tasks import load_suite
+
+    _, eps = load_suite("simple")
+    opts = EvalOptions(vehicle="mavlink", px4_params=tuple(FAST_PX4.items()))
+    rep = evaluate("simple", eps[:1], opts, out_dir=tmp_path, workers=1)
+    (ep,) = rep["episodes"]
+    assert ep["outcome"] == "completed" and ep["metrics"]["sr"] == 1 and ep["fence_violations"] == 0, ep
+    assert rep["run"] == "heuristic-mavlink" and (tmp_path / "mavlink" / eps[0].name / "report.md").is_file()
