@@ -167,3 +167,36 @@ async def test_subgoals_from_the_llm_are_cached_and_fall_back_when_invalid():
         plan = await planner.subgoals("fly to the red building, then go to the white car")
         await planner.client.aclose()
     assert plan.vocabulary == ("red building", "white car")  # the rule-based split
+
+
+def _is_subgoal_request(request) -> bool:
+    return request.get("response_format", {}).get("json_schema", {}).get("name") == "subgoals"
+
+
+@pytest.mark.parametrize(("fmt", "status_updates"), [("topo", True), ("metric", False)])
+def test_evaluator_runs_the_llm_ablations_against_a_real_http_server(tmp_path, fmt, status_updates):
+    """The eval path with an LLM: spatial format and the no-status ablation reach the prompt, tokens
+    and latency are counted per episode (the fake LLM flies forward twice, then stops)."""
+    from flight_app.eval.runner import EvalOptions, evaluate
+    from flight_app.eval.tasks import load_suite
+
+    steps = [step_reply({"kind": "forward", "value": 10}), step_reply({"kind": "forward", "value": 10})]
+    done = step_reply({"kind": "hover", "value": None}, statuses=[{"index": 0, "status": "completed"}])
+
+    def respond(request):
+        if _is_subgoal_request(request):
+            return FakeReply("not json")  # the rule-based split takes over
+        return steps.pop(0) if steps else done
+
+    with FakeLlmServer(responder=respond) as server:
+        opts = EvalOptions(planner="llm", llm_url=server.base_url, spatial_format=fmt, status_updates=status_updates)
+        rep = evaluate("simple", load_suite("simple")[1][:1], opts, out_dir=tmp_path, workers=1)
+    (ep,) = rep["episodes"]
+    assert rep["run"] == f"llm-{fmt}" + ("" if status_updates else "-nostatus")
+    assert ep["llm_tokens"] > 0 and ep["steps"] >= 3 and ep["fence_violations"] == 0
+    prompts = [json.dumps(r["messages"]) for r in server.requests if not _is_subgoal_request(r)]
+    assert len(prompts) >= 3 and all("Legend" not in p for p in prompts)  # the chosen format, not STMR
+    if status_updates:
+        assert ep["outcome"] == "stop"  # the LLM completed the only sub-goal
+    else:
+        assert ep["outcome"] == "step cap"  # its status update is ignored: the ablation never completes
