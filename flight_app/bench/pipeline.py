@@ -17,6 +17,7 @@ Printed, never asserted.
 
 from __future__ import annotations
 
+import asyncio
 import bisect
 import tempfile
 from pathlib import Path
@@ -47,8 +48,6 @@ class SlowPlanner:
         return await self.inner.subgoals(instruction)
 
     async def next_action(self, request: PlanRequest) -> PlanResult:
-        import asyncio
-
         await asyncio.sleep(self.delay_s)
         return await self.inner.next_action(request)
 
@@ -58,8 +57,6 @@ def _pct(values: list[float], q: float) -> float:
 
 
 def run(planner_delay_s: float = 1.0, seed: int = 0) -> dict[str, Any]:
-    import asyncio
-
     from flight_app.mission.sim import fly_sim
 
     base = AppConfig(

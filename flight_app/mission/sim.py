@@ -73,7 +73,7 @@ class SimOutcome:
         }
 
 
-def _free_udp_port() -> int:
+def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -136,7 +136,7 @@ async def fly_sim(
     world = await anyio.to_thread.run_sync(generate_world, seed)
     px4: SimPx4 | None = None
     if vehicle_url is None:
-        port = _free_udp_port()
+        port = free_udp_port()
         vehicle_url = f"udpin://127.0.0.1:{port}"
         px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params).start()
         if sim_px4_hook is not None:

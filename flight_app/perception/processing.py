@@ -316,6 +316,37 @@ class Detection:
     score: float
 
 
+def _checked(logits: npt.NDArray[np.floating], boxes: npt.NDArray[np.floating]) -> tuple[np.ndarray, np.ndarray]:
+    lg = np.asarray(logits, np.float32)
+    bx = np.asarray(boxes, np.float32)
+    if lg.ndim != 2 or bx.shape != (lg.shape[0], 4):
+        raise ValueError(f"logits {lg.shape} and boxes {bx.shape} do not fit together")
+    if not np.isfinite(lg).all() or not np.isfinite(bx).all():
+        raise ValueError("the detector produced NaN or infinite values")
+    return lg, bx
+
+
+def _per_phrase(
+    xyxy: npt.NDArray[np.float32],
+    phrase: npt.NDArray[np.intp],
+    score: npt.NDArray[np.floating],
+    keep: npt.NDArray[np.bool_],
+    n_phrases: int,
+    iou_threshold: float,
+) -> list[Detection]:
+    """Kept candidates -> non-maximum suppression per phrase -> detections of at least 1 px, best first."""
+    out: list[Detection] = []
+    for p in range(n_phrases):
+        idx = np.flatnonzero(keep & (phrase == p))
+        if idx.size == 0:
+            continue
+        for k in nms(xyxy[idx], score[idx], iou_threshold):
+            x0, y0, x1, y1 = (float(v) for v in xyxy[idx[k]])
+            if x1 - x0 >= 1.0 and y1 - y0 >= 1.0:
+                out.append(Detection((x0, y0, x1, y1), p, float(score[idx[k]])))
+    return sorted(out, key=lambda d: -d.score)
+
+
 def owl_detections(
     logits: npt.NDArray[np.floating],
     boxes_cxcywh: npt.NDArray[np.floating],
@@ -329,24 +360,13 @@ def owl_detections(
     """OWL-ViT outputs ([P, Q] per-patch query logits, [P, 4] boxes) -> detections: each patch's best
     query among the first ``n_phrases`` (the rest are padding), kept above ``threshold``, then
     non-maximum suppression per phrase."""
-    lg = np.asarray(logits, np.float32)
-    bx = np.asarray(boxes_cxcywh, np.float32)
-    if lg.ndim != 2 or lg.shape[1] < n_phrases or bx.shape != (lg.shape[0], 4):
-        raise ValueError(f"logits {lg.shape} and boxes {bx.shape} do not fit {n_phrases} phrases")
-    if not np.isfinite(lg).all() or not np.isfinite(bx).all():
-        raise ValueError("the detector produced NaN or infinite values")
+    lg, bx = _checked(logits, boxes_cxcywh)
+    if lg.shape[1] < n_phrases:
+        raise ValueError(f"logits {lg.shape} have fewer queries than the {n_phrases} phrases")
     prob = 1.0 / (1.0 + np.exp(-lg[:, :n_phrases]))
     best = prob.argmax(axis=1)
     score = prob[np.arange(len(best)), best]
-    xyxy = cxcywh_to_xyxy(bx, width, height)
-    out: list[Detection] = []
-    for p in range(n_phrases):
-        idx = np.flatnonzero((score > threshold) & (best == p))
-        for k in nms(xyxy[idx], score[idx], iou_threshold) if idx.size else []:
-            x0, y0, x1, y1 = (float(v) for v in xyxy[idx[k]])
-            if x1 - x0 >= 1.0 and y1 - y0 >= 1.0:
-                out.append(Detection((x0, y0, x1, y1), p, float(score[idx[k]])))
-    return sorted(out, key=lambda d: -d.score)
+    return _per_phrase(cxcywh_to_xyxy(bx, width, height), best, score, score > threshold, n_phrases, iou_threshold)
 
 
 def grounding_detections(
@@ -363,29 +383,14 @@ def grounding_detections(
     """Grounding DINO outputs ([Q, L] logits, [Q, 4] boxes) -> detections: a query is kept when its
     best token probability passes ``box_threshold``; its phrase is the one whose tokens score highest
     (which must pass ``text_threshold``); then non-maximum suppression per phrase."""
-    lg = np.asarray(logits, np.float32)
-    bx = np.asarray(boxes_cxcywh, np.float32)
-    if lg.ndim != 2 or bx.shape != (lg.shape[0], 4):
-        raise ValueError(f"logits {lg.shape} and boxes {bx.shape} do not fit together")
-    if not np.isfinite(lg).all() or not np.isfinite(bx).all():
-        raise ValueError("the detector produced NaN or infinite values")
+    lg, bx = _checked(logits, boxes_cxcywh)
     prob = 1.0 / (1.0 + np.exp(-lg))
     per_phrase = np.stack([prob[:, list(t)].max(axis=1) for t in phrase_tokens], axis=1)  # [Q, P]
     best = per_phrase.argmax(axis=1)
     best_score = per_phrase[np.arange(len(best)), best]
     keep = (prob.max(axis=1) > box_threshold) & (best_score > text_threshold)
     xyxy = cxcywh_to_xyxy(bx, width, height)
-    out: list[Detection] = []
-    for p in range(len(phrase_tokens)):
-        idx = np.flatnonzero(keep & (best == p))
-        if idx.size == 0:
-            continue
-        for k in nms(xyxy[idx], best_score[idx], iou_threshold):
-            q = idx[k]
-            x0, y0, x1, y1 = (float(v) for v in xyxy[q])
-            if x1 - x0 >= 1.0 and y1 - y0 >= 1.0:
-                out.append(Detection((x0, y0, x1, y1), p, float(best_score[q])))
-    return sorted(out, key=lambda d: -d.score)
+    return _per_phrase(xyxy, best, best_score, keep, len(phrase_tokens), iou_threshold)
 
 
 # ------------------------------------------------------------------ masks on the wire

@@ -6,8 +6,9 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
+from flight_app.mission.sim import free_udp_port
 from flight_app.sim.px4 import SimPx4
-from tests.integration.helpers import FAST_PX4, free_udp_port
+from tests.integration.helpers import FAST_PX4
 
 
 @pytest.fixture

@@ -4,7 +4,6 @@ library on the other end, and configs tuned so each scenario takes seconds (fast
 from __future__ import annotations
 
 import asyncio
-import socket
 import time
 from collections.abc import Callable
 from typing import Any
@@ -26,12 +25,6 @@ FAST_PX4 = {
     "RTL_RETURN_ALT": 6.0,
     "COM_DISARM_LAND": 0.5,
 }
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def flight_config(port: int, **sections: dict[str, Any]) -> AppConfig:

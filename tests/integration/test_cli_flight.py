@@ -13,7 +13,8 @@ import time
 import pytest
 import tomli_w
 
-from tests.integration.helpers import FAST_PX4, free_udp_port
+from flight_app.mission.sim import free_udp_port
+from tests.integration.helpers import FAST_PX4
 
 pytestmark = pytest.mark.integration
 
