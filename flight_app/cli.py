@@ -100,9 +100,10 @@ def cmd_bench_mapping(args: argparse.Namespace) -> int:
 
 
 def cmd_sim_px4(args: argparse.Namespace) -> int:
+    import contextlib
     import time
 
-    from flight_app.sim.px4 import SimPx4
+    from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 
     params = dict(args.param or [])
     log = get_logger("sim-px4")
@@ -111,7 +112,9 @@ def cmd_sim_px4(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         _err(f"flight-app: cannot start the simulated PX4: {exc}")
         return EXIT_USAGE
-    with sim:
+    with sim, contextlib.ExitStack() as stack:
+        if not args.no_gcs:  # what QGroundControl's heartbeat would do (PX4 arms with NAV_DLL_ACT > 0 only then)
+            stack.enter_context(GcsHeartbeat(sim.port))
         log.info("sim_px4.running", target=args.target, hint="connect with udpin://0.0.0.0:14540; Ctrl-C stops")
         seen = 0
         try:
@@ -130,6 +133,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     from flight_app.flight import bringup
     from flight_app.safety.actions import ActionParseError, parse_actions
+    from flight_app.safety.checks import CheckReport
     from flight_app.safety.geofence import FenceError
     from flight_app.vehicle.base import VehicleError
 
@@ -139,8 +143,15 @@ def cmd_fly(args: argparse.Namespace) -> int:
     except ActionParseError as exc:
         _err(f"flight-app: {exc}")
         return EXIT_USAGE
+
+    def show_report(report: CheckReport) -> None:
+        for line in report.lines():
+            _err(line)
+
+    if args.skip_checks:
+        _err("flight-app: WARNING: --skip-checks: flying without the pre-flight check")
     try:
-        summary = asyncio.run(bringup.fly(config, actions))
+        summary = asyncio.run(bringup.fly(config, actions, skip_checks=args.skip_checks, on_report=show_report))
     except (VehicleError, FenceError) as exc:
         _err(f"flight-app: {exc}")
         return EXIT_CHECK_FAILED
@@ -209,6 +220,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f"NE {r['ne_m']:.1f} m  SR {r['sr']}  OSR {r['osr']}  nDTW {r['ndtw']:.3f}  SDTW {r['sdtw']:.3f}  "
             f"steps {r['steps']}  fence violations {r['fence_violations']}  failsafes {len(r['failsafes'])}"
         )
+        if r["outcome"] == "goal reached" and not r["sr"]:
+            _out(f"the planner stopped, but NOT at the goal: {r['ne_m']:.1f} m from it (success is <= 20 m)")
+        elif r["outcome"] != "goal reached":
+            _out("the mission did not end with the planner reaching its goal")
         _out(f"report: {r['report']}  recording: {r['recording']}")
     return EXIT_OK if outcome.ok else EXIT_CHECK_FAILED
 
@@ -272,7 +287,11 @@ def cmd_run(args: argparse.Namespace) -> int:
             _out(json.dumps({**result.as_dict(), "recording": path}, default=str))
         else:
             _out(f"outcome: {result.outcome} {result.detail}; steps {len(result.steps)}; recording {path}")
-        return EXIT_OK if result.outcome in ("completed", "observe_only") else EXIT_CHECK_FAILED
+        return (
+            EXIT_OK
+            if result.outcome in ("goal reached", "observe_only") and not result.fence_violations
+            else (EXIT_CHECK_FAILED)
+        )
 
     try:
         return asyncio.run(go())
@@ -459,12 +478,21 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--param", action="append", type=_px4_param, metavar="NAME=VALUE", help="override a PX4 parameter default"
     )
+    sim.add_argument(
+        "--no-gcs",
+        action="store_true",
+        help="no simulated ground-station heartbeat (PX4 then refuses to arm with "
+        "NAV_DLL_ACT > 0, as without QGroundControl)",
+    )
     sim.set_defaults(handler=cmd_sim_px4)
 
     fly = sub.add_parser("fly", help="arm, take off, fly scripted actions through the safety gate, land")
     fly.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults (udpin://0.0.0.0:14540)")
     fly.add_argument("--actions", required=True, help='e.g. "up 5; forward 20; turn_right 90; forward 10; land"')
     fly.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    fly.add_argument(
+        "--skip-checks", action="store_true", help="fly without the pre-flight check (logged loudly; bench use only)"
+    )
     fly.set_defaults(handler=cmd_fly)
 
     msim = sub.add_parser("sim", help="fly a mission in the built-in simulated world (needs nothing else)")

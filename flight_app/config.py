@@ -235,6 +235,9 @@ class FailsafeConfig(_Section):
     planner_escalate_after_n: int = Field(3, ge=1, le=100)
     planner_escalate_after_s: float = Field(60.0, gt=0.0, le=3600.0)
     planner_escalate_action: FailsafeAction = "return"
+    planner_escalate_after_rejections: int = Field(
+        3, ge=1, le=100, description="gate rejections in a row that escalate like planner failures"
+    )
     camera_stale_s: float = Field(1.0, gt=0.0, le=30.0)
     camera_stale_land_after_s: float = Field(10.0, gt=0.0, le=300.0)
     telemetry_stale_land_after_s: float = Field(5.0, gt=0.0, le=300.0)

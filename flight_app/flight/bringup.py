@@ -104,18 +104,35 @@ async def close_recorder(recorder: FlightRecorder | None) -> str | None:
     return report.path
 
 
-async def fly(config: AppConfig, actions: list[Action]) -> FlightSummary:
-    """Connect, build gate / monitor / runner, fly the actions (SIGTERM / SIGINT end it safely),
-    recording the flight to ``<recorder.directory>/<flight id>.mcap`` when the recorder is on."""
-    recorder = new_recorder(config)
-    try:
-        async with connected(config) as vehicle:
+async def fly(
+    config: AppConfig,
+    actions: list[Action],
+    *,
+    skip_checks: bool = False,
+    on_report: Callable[[CheckReport], None] | None = None,
+) -> FlightSummary:
+    """Connect, run the pre-flight check (a FAIL refuses the flight, as for `run`), build gate /
+    monitor / runner, fly the actions (SIGTERM / SIGINT end it safely), recording the flight to
+    ``<recorder.directory>/<flight id>.mcap`` when the recorder is on. ``skip_checks`` flies without
+    the check (bench work on a tethered vehicle; logged as an error)."""
+    async with connected(config) as vehicle:
+        if skip_checks:
+            log.error("fly.checks_skipped", hint="the pre-flight check was NOT run: PX4's failsafes are unverified")
+        else:
+            report = await run_checks(config, vehicle)
+            if on_report is not None:
+                on_report(report)
+            if not report.passed:
+                failed = [i.name for i in report.items if i.status == "FAIL"]
+                return FlightSummary(outcome="refused", detail="pre-flight check failed: " + "; ".join(failed))
+        recorder = new_recorder(config)
+        try:
             runner = await build_runner(config, vehicle, recorder=recorder)
             on_signals(runner.request_stop)
             summary = await runner.fly(actions)
-    finally:
-        summary_path = await close_recorder(recorder)
-    summary.recording = summary_path
+        finally:
+            recording = await close_recorder(recorder)
+    summary.recording = recording
     return summary
 
 

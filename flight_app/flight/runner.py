@@ -48,8 +48,12 @@ class ActionOutcome:
 
 @dataclass
 class FlightSummary:
-    outcome: str = "not started"  # completed | failsafe | aborted | observe_only | stopped
+    #: completed (every action flown) | incomplete (some were rejected) | failsafe | aborted |
+    #: observe_only | stopped (SIGTERM)
+    outcome: str = "not started"
     detail: str = ""
+    #: what ended the action loop: "source" (no more actions), "land" / "return" (an action), ""
+    ended_by: str = ""
     actions: list[ActionOutcome] = field(default_factory=list)
     failsafes: list[dict[str, str]] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
@@ -65,6 +69,10 @@ class FlightSummary:
     @property
     def ok(self) -> bool:
         return self.outcome == "completed"
+
+    @property
+    def rejected(self) -> int:
+        return sum(a.verdict == "rejected" for a in self.actions)
 
 
 class Recorder(Protocol):
@@ -163,9 +171,7 @@ class FlightRunner:
             sp: ApprovedSetpoint | None = None
             if self._ramp is not None:
                 sp = self._ramp.at(now)
-            decision = self.monitor.evaluate(now, state, expecting_offboard=True, move=self._move)
-            if decision is not None and self._on_failsafe(decision, state):
-                await self.vehicle.status_text(f"flight-app failsafe {decision.action}: {decision.reason}", "critical")
+            decision = await self._monitor_now(now, state)
             if decision is not None and decision.action == "observe":
                 self._pumping = False
                 break
@@ -178,6 +184,13 @@ class FlightRunner:
                 self._record("/vehicle/telemetry", telemetry_payload(state))
             next_tick += self.period_s
             await self.clock.sleep(max(0.0, next_tick - self._now()))
+
+    async def _monitor_now(self, now: float, state: VehicleState) -> Failsafe | None:
+        """Ask the monitor and act on its decision (tell the ground station the first time)."""
+        decision = self.monitor.evaluate(now, state, expecting_offboard=True, move=self._move)
+        if decision is not None and self._on_failsafe(decision, state):
+            await self.vehicle.status_text(f"flight-app failsafe {decision.action}: {decision.reason}", "critical")
+        return decision
 
     def _on_failsafe(self, f: Failsafe, state: VehicleState) -> bool:
         """Record and act on a monitor decision; True the first time this one is seen."""
@@ -192,15 +205,18 @@ class FlightRunner:
         return first_time
 
     def _hold_here(self, state: VehicleState) -> None:
-        """Replace the current ramp by a hold at the current commanded point (or the measured pose)."""
-        if state.position_ned_m is None or state.yaw_deg is None:
-            return
+        """Stop now: replace the current ramp by a hold at the point commanded this instant (or the
+        measured pose when the vehicle is far from it). Needs no fresh telemetry: stopping is always
+        allowed, and when telemetry is stale the commanded point is the only one to trust."""
         current = self._ramp.at(self._now()) if self._ramp is not None else None
         base = (current.north_m, current.east_m, current.down_m, current.yaw_deg) if current else self._target
         hold = self.gate.evaluate(Action(kind="hover"), state, self._now(), base)
         if hold.ramp is not None:
             self._ramp = hold.ramp
             self._target = hold.ramp.target
+        else:  # no position known at all: send nothing new, PX4's offboard-loss failsafe holds
+            log.error("flight.cannot_hold", reason=hold.reason)
+            self._ramp = None
         self._move = None
 
     # ------------------------------------------------------------------ the flight
@@ -212,9 +228,13 @@ class FlightRunner:
                     await self._preflight_and_takeoff()
                     self._pumping = True
                     tg.start_soon(self._pump)
-                    ended_by_action = await self._run_actions(actions)
-                    self.summary.outcome = "completed"
-                    if not ended_by_action:
+                    ended_by = await self._run_actions(actions)
+                    self.summary.ended_by = ended_by
+                    rejected = self.summary.rejected
+                    self.summary.outcome = "incomplete" if rejected else "completed"
+                    if rejected:
+                        self.summary.detail = f"{rejected} of {len(self.summary.actions)} actions rejected"
+                    if ended_by == "source":
                         await self._finish(self.end_action, "mission complete")
                 except MissionEnded as exc:
                     await self._end_safely(str(exc))
@@ -230,15 +250,17 @@ class FlightRunner:
         for i, a in enumerate(self.summary.actions):
             self._record("/actions", {"step": i, **asdict(a)})
         self.summary.final_position_ned_m = state.position_ned_m
-        self.summary.landed = state.on_ground
+        self.summary.landed = state.landed_and_disarmed
         self.summary.armed = state.armed
         return self.summary
 
     async def _preflight_and_takeoff(self) -> None:
         if not await self._wait_for(
-            "position and health", lambda s: s.position_ned_m is not None and s.connected, 10.0
+            "position, armed and landed state",
+            lambda s: s.position_ned_m is not None and s.connected and s.ground_state_known,
+            10.0,
         ):
-            self._abort("no position from the vehicle")
+            self._abort("no position or armed / landed state from the vehicle")
         state = self._state()
         if state.armed or state.in_air:
             self.summary.outcome = "observe_only"
@@ -282,8 +304,8 @@ class FlightRunner:
             for a in actions:
                 yield a
 
-    async def _run_actions(self, actions: Iterable[Action] | AsyncIterator[Action]) -> bool:
-        """Fly each action; True when one of them (land / return) ended the flight."""
+    async def _run_actions(self, actions: Iterable[Action] | AsyncIterator[Action]) -> str:
+        """Fly each action; what ended the loop: "land" / "return" (an action) or "source"."""
         async for action in self._actions_iter(actions):
             self._check_interrupts()
             decision = self.gate.evaluate(action, self._state(), self._now(), self._target)
@@ -299,13 +321,16 @@ class FlightRunner:
             if not decision.approved:
                 self.summary.actions.append(ActionOutcome(str(action), "rejected", decision.reason))
                 await self._say(f"rejected {action}: {decision.reason}", "warning")
+                self.monitor.action_rejected()
+                await self._monitor_now(self._now(), self._state())  # escalation acts before the next ask
                 continue
+            self.monitor.action_accepted()
             if decision.kind in ("land", "return"):
                 self.summary.actions.append(ActionOutcome(str(action), "accepted", decision.reason))
                 await self._finish(decision.kind, f"{action} requested")
-                return True
+                return decision.kind
             await self._fly_ramp(action, decision)
-        return False
+        return "source"
 
     async def _fly_ramp(self, action: Action, decision: GateDecision) -> None:
         assert decision.ramp is not None
@@ -356,8 +381,7 @@ class FlightRunner:
     async def _wait_landed(self, timeout_s: float) -> None:
         deadline = self._now() + timeout_s
         while self._now() < deadline:
-            s = self._state()
-            if s.on_ground and not s.armed:
+            if self._state().landed_and_disarmed:
                 self._event("landed and disarmed")
                 return
             await self.clock.sleep(0.1)

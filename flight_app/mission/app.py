@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import time
 from collections.abc import Callable
 from contextlib import AsyncExitStack
 from typing import Any
@@ -32,6 +33,8 @@ from flight_app.sources.frames import FrameSource
 from flight_app.vehicle.base import Vehicle
 
 log = get_logger("app")
+
+_GROUND_STATE_MAX_AGE_S = 3.0  # armed rides on the 1 Hz heartbeat, landed state on EXTENDED_SYS_STATE
 
 
 def camera_mount(config: AppConfig) -> CameraMount:
@@ -185,6 +188,13 @@ async def fly_mission(
     config are up by then)."""
     result = MissionResult(instruction)
     state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
+    if not state.ground_state_known:
+        # Without armed / landed telemetry "disarmed on the ground" is only a default: never act on it.
+        result.outcome = "observe_only"
+        result.detail = "no armed / landed state from the vehicle yet: observe only, nothing sent"
+        log.warning("mission.ground_state_unknown")
+        await vehicle.status_text(f"flight-app: {result.detail}", "warning")
+        return result, None, CheckReport([])
     if state.armed or state.in_air:
         # A restart (crash, watchdog, power blip) must never take over a flying vehicle.
         result.outcome = "observe_only"
@@ -248,15 +258,21 @@ async def observe(config: AppConfig, vehicle: Vehicle, recorder: Any = None, *, 
     await vehicle.status_text("flight-app: observe only (no authorized instruction)", "warning")
     last_mode = ""
     interval = watchdog_interval_s()
+    said_unknown = False
     while not stop.is_set():
         s = vehicle.state()
+        now = time.monotonic()  # the clock the vehicle stamps its streams with
         if s.flight_mode != last_mode:
             log.info("observe.mode", mode=s.flight_mode, armed=s.armed, in_air=s.in_air)
             last_mode = s.flight_mode
         if recorder is not None:
             recorder.record("/vehicle/telemetry", asyncio.get_running_loop().time(), telemetry_payload(s))
-        if s.connected and not s.armed and s.on_ground:
+        known = s.connected and max(s.age_s(now, "armed"), s.age_s(now, "landed")) < _GROUND_STATE_MAX_AGE_S
+        if known and not s.armed and s.on_ground:
             return "vehicle on the ground and disarmed"
+        if not known and not said_unknown:
+            said_unknown = True
+            log.warning("observe.ground_state_unknown", hint="no fresh armed / landed telemetry: still observing")
         if interval is not None:
             sd_notify("WATCHDOG=1")
         with contextlib.suppress(asyncio.TimeoutError):

@@ -83,10 +83,24 @@ class StepRecord:
     decided_t_s: float = 0.0  # when the action went to the runner
 
 
+#: What a mission's outcome can be. Only "goal reached" (the planner stopped) is a success.
+OUTCOMES = (
+    "goal reached",  # the planner said the instruction is done (stop)
+    "step limit",  # max_steps actions without a stop
+    "landed by planner",  # the planner chose land (the flight ends, nothing was "reached")
+    "returned by planner",  # the planner chose return
+    "failsafe",  # a failsafe ended the flight
+    "aborted",  # an error before or during the flight (planning, camera, a crashed stage, take-off)
+    "stopped",  # SIGTERM / Ctrl-C
+    "observe_only",  # the vehicle was already flying: nothing sent
+    "refused",  # the pre-flight check or the operator said no
+)
+
+
 @dataclass
 class MissionResult:
     instruction: str
-    outcome: str = "not started"
+    outcome: str = "not started"  # one of OUTCOMES
     detail: str = ""
     flight: FlightSummary = field(default_factory=FlightSummary)
     plan: list[dict[str, Any]] = field(default_factory=list)
@@ -140,6 +154,7 @@ class Mission:
         self._history: list[HistoryEntry] = []
         self.plan: MissionPlan | None = None
         self._outside = False
+        self._source_end = "step limit"  # or "goal reached": how the planner loop ended
 
     # ------------------------------------------------------------------ helpers
     def _now(self) -> float:
@@ -222,7 +237,12 @@ class Mission:
     def _finish(self) -> None:
         r = self.result
         f = r.flight
-        r.outcome = "aborted" if r.stage_errors and f.outcome in ("stopped", "completed") else f.outcome
+        if r.stage_errors and f.outcome in ("stopped", "completed", "incomplete"):
+            r.outcome = "aborted"
+        elif f.outcome in ("completed", "incomplete"):  # the flight ended as the planner loop chose
+            r.outcome = {"land": "landed by planner", "return": "returned by planner"}.get(f.ended_by, self._source_end)
+        else:
+            r.outcome = f.outcome
         r.detail = "; ".join(r.stage_errors) or f.detail
         if f.final_position_ned_m is not None:
             r.path_ned_m.append(tuple(round(v, 2) for v in f.final_position_ned_m))  # type: ignore[arg-type]
@@ -429,6 +449,7 @@ class Mission:
             )
             log.info("mission.step", step=step, action=rec.action, reason=result.reason, statuses=rec.subgoals)
             if result.stop:
+                self._source_end = "goal reached"
                 await self._state_change("goal reached", step=step)
                 return
             if result.action is None:

@@ -27,7 +27,7 @@ from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.planning.types import Planner
 from flight_app.safety.checks import apply_profile, settled_state
-from flight_app.sim.px4 import SimPx4
+from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from flight_app.sim.scenario import Scenario, builtin_scenario, widen_fence
 from flight_app.sim.world import generate_world
 from flight_app.sources.frames import FrameSource
@@ -48,7 +48,9 @@ class SimOutcome:
 
     @property
     def ok(self) -> bool:
-        return self.mission.outcome == "completed" and self.mission.fence_violations == 0
+        """The planner stopped (says it is done) and the flight stayed inside the fence. Whether it
+        stopped in the right place is SR, which is printed beside it."""
+        return self.mission.outcome == "goal reached" and self.mission.fence_violations == 0
 
     def as_dict(self) -> dict[str, Any]:
         m = self.mission
@@ -135,10 +137,13 @@ async def fly_sim(
     seed = scenario.seed
     world = await anyio.to_thread.run_sync(generate_world, seed)
     px4: SimPx4 | None = None
+    gcs: GcsHeartbeat | None = None
     if vehicle_url is None:
         port = free_udp_port()
         vehicle_url = f"udpin://127.0.0.1:{port}"
         px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params).start()
+        # The simulated ground station: with the approved profile (NAV_DLL_ACT) PX4 arms only with one.
+        gcs = GcsHeartbeat(px4.port).start()
         if sim_px4_hook is not None:
             sim_px4_hook(px4)
     config = sim_config(base, scenario, vehicle_url=vehicle_url, planner=planner, llm_url=llm_url, out_dir=out_dir)
@@ -165,6 +170,8 @@ async def fly_sim(
             )
     finally:
         recording = await bringup.close_recorder(recorder)
+        if gcs is not None:
+            gcs.stop()
         if px4 is not None:
             px4.stop()
     outcome = SimOutcome(scenario, result, recording=recording)

@@ -2,8 +2,9 @@
 
 An action is body-relative and bounded: move forward / back / left / right or up / down by metres,
 turn left / right by degrees, hover (the paper's "stop"), land, return. Anything else (unknown kinds,
-extra fields, NaN, inf, negative, zero or huge values, strings for numbers) is rejected with a reason.
-The hard ceilings here are absolute; the configured limits (never looser) are applied by the gate.
+extra fields, NaN, inf, negative, zero, tiny (below 0.1 m / 1 deg: a denormal is no command) or huge
+values, strings for numbers, a unit that does not fit the kind) is rejected with a reason. The hard
+ceilings here are absolute; the configured limits (never looser) are applied by the gate.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ ACTION_KINDS: tuple[str, ...] = MOVES + VERTICAL + TURNS + MODES
 
 _CEILING = {**dict.fromkeys(MOVES, HARD_MAX_STEP_M), **dict.fromkeys(VERTICAL, HARD_MAX_VERTICAL_STEP_M)}
 _CEILING.update(dict.fromkeys(TURNS, HARD_MAX_TURN_DEG))
+#: The smallest commands that mean anything to a multicopter (PX4 holds position to ~0.5 m).
+MIN_DISTANCE_M = 0.1
+MIN_TURN_DEG = 1.0
 
 
 class Action(BaseModel):
@@ -50,6 +54,9 @@ class Action(BaseModel):
             raise ValueError(f"{self.kind} value must be finite, got {self.value}")
         if self.value <= 0:
             raise ValueError(f"{self.kind} value must be positive, got {self.value}")
+        floor = MIN_TURN_DEG if self.kind in TURNS else MIN_DISTANCE_M
+        if self.value < floor:
+            raise ValueError(f"{self.kind} {self.value:g} {self.unit} is below the minimum of {floor:g} {self.unit}")
         ceiling = _CEILING[self.kind]
         if self.value > ceiling:
             raise ValueError(f"{self.kind} {self.value:g} {self.unit} exceeds the hard limit of {ceiling:g}")
@@ -92,6 +99,12 @@ def parse_action(text: str) -> Action:
     if kind not in ACTION_KINDS:
         raise ActionParseError(f"unknown action {m.group(1)!r}; allowed: {', '.join(ACTION_KINDS)}")
     value: float | None = None
+    unit = m.group(3)
+    if unit is not None:
+        expected = "deg" if kind in TURNS else ("m" if kind in MOVES + VERTICAL else None)
+        if unit != expected:
+            wants = f"takes {expected}" if expected else "takes no value"
+            raise ActionParseError(f"{text.strip()!r}: {kind} {wants}, not {unit}")
     if m.group(2) is not None:
         try:
             value = float(m.group(2))

@@ -168,12 +168,14 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
         elif state.battery_pct < fs.battery_return_pct + 30:
             status = "WARN"
         items.append(CheckItem("battery", status, f"{state.battery_pct:.0f} % (return at {fs.battery_return_pct:g} %)"))
-    landed = state.on_ground and not state.armed
+    landed = state.ground_state_known and state.on_ground and not state.armed
     items.append(
         CheckItem(
             "landed and disarmed",
             "PASS" if landed else "FAIL",
-            f"landed state {state.landed_state}, {'armed' if state.armed else 'disarmed'}",
+            f"landed state {state.landed_state}, {'armed' if state.armed else 'disarmed'}"
+            if state.ground_state_known
+            else "no armed / landed telemetry from the vehicle",
         )
     )
     param_items, params = await _param_items(config, vehicle)
@@ -185,12 +187,13 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
 
 
 async def settled_state(vehicle: Vehicle, timeout_s: float = 5.0) -> VehicleState:
-    """Wait (briefly) until the slow streams (health, GPS, battery, home) have arrived."""
+    """Wait (briefly) until the slow streams (health, GPS, battery, home, armed, landed) have arrived."""
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout_s
     while loop.time() < deadline:
         s = vehicle.state()
-        if all(math.isfinite(t) for t in (s.health_t_s, s.gps_t_s, s.battery_t_s)) and s.home_ned_m is not None:
+        slow = (s.health_t_s, s.gps_t_s, s.battery_t_s, s.armed_t_s, s.landed_t_s)
+        if all(math.isfinite(t) for t in slow) and s.home_ned_m is not None:
             return s
         await asyncio.sleep(0.1)
     return vehicle.state()

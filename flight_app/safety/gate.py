@@ -6,10 +6,19 @@ accepts, so no code path reaches the autopilot around the gate. An approved move
 :class:`SetpointRamp` that walks the straight segment at no more than the configured horizontal,
 vertical and yaw rates; every point of it was checked with the segment.
 
-Checks, in order: telemetry fresh (position and attitude), vehicle flying in offboard (for motion),
-value within the configured limit, target inside the altitude band (or closer to it when outside),
-the whole segment inside the fence shrunk by ``margin + v^2 / 2a + position uncertainty`` (a segment
-that starts closer to the boundary than that may only move inwards), step length.
+Stopping never needs permission: ``hover`` is approved whatever the telemetry says (it holds the
+last commanded point, which was itself approved, or the measured pose), and ``land`` / ``return``
+are always approved. Every motion is checked, in order: telemetry fresh (position and attitude),
+vehicle flying in offboard, value within the configured limit, then
+
+* vertical: the end point inside the altitude band, or (when the vehicle is outside it) strictly
+  closer to the band on the same side; a move may never jump across the band;
+* horizontal: the vehicle inside the altitude band, the whole segment inside the fence shrunk by
+  ``margin + v^2 / 2a + position uncertainty`` (a segment that starts closer to the boundary than
+  that may only move inwards), step length.
+
+Containment and clearance are judged from both the hold target (where the move starts) and the
+measured position, whichever is worse: a vehicle blown off its target is judged where it is.
 """
 
 from __future__ import annotations
@@ -163,6 +172,19 @@ class SafetyGate:
             raise ValueError("cannot hold without a position and attitude")
         return ApprovedSetpoint(_TOKEN, *self._base(state, base))
 
+    def _outside_band(self, down_m: float) -> int:
+        """-1 below the floor, +1 above the ceiling, 0 inside the band."""
+        alt = self.fence.altitude_m(down_m)
+        return -1 if alt < self.fence.floor_m else (1 if alt > self.fence.ceiling_m else 0)
+
+    def _vertical_ok(self, starts_d: tuple[float, ...], new_d: float) -> bool:
+        """The end inside the band, or strictly closer to it and on the same side as every start."""
+        side = self._outside_band(new_d)
+        if side == 0:
+            return True
+        after = self.fence.altitude_violation_m(new_d)
+        return all(self._outside_band(d) == side and after < self.fence.altitude_violation_m(d) for d in starts_d)
+
     # ---------------------------------------------------------------- the gate
     def evaluate(
         self,
@@ -175,16 +197,18 @@ class SafetyGate:
             return GateDecision(action, "land", "land is always allowed")
         if action.kind == "return":
             return GateDecision(action, "return", "return to launch is always allowed")
+        if action.kind == "hover":
+            return self._hover(action, state, now_s, base)
         stale = self._fresh(state, now_s)
         if stale is not None:
             return GateDecision(action, "rejected", stale)
         start = self._base(state, base)
-        if action.kind == "hover":
-            return GateDecision(action, "setpoints", "hover", SetpointRamp(start, start, now_s, 0.0, _TOKEN))
         if not state.armed or not state.in_air:
             return GateDecision(action, "rejected", "vehicle is not flying")
         if state.flight_mode != "OFFBOARD":
             return GateDecision(action, "rejected", f"vehicle is in {state.flight_mode}, not OFFBOARD")
+        assert state.position_ned_m is not None
+        measured = state.position_ned_m
         value = float(action.value or 0.0)
         lim = self.limits
         n, e, d, yaw = start
@@ -201,8 +225,7 @@ class SafetyGate:
                     action, "rejected", f"{action} m exceeds max_vertical_step_m {lim.max_vertical_step_m:g}"
                 )
             new_d = d - value if action.kind == "up" else d + value
-            before, after = self.fence.altitude_violation_m(d), self.fence.altitude_violation_m(new_d)
-            if after > 0 and after >= before:
+            if not self._vertical_ok((d, measured[2]), new_d):
                 alt = self.fence.altitude_m(new_d)
                 return GateDecision(
                     action,
@@ -220,16 +243,18 @@ class SafetyGate:
         assert action.kind in MOVES
         if value > lim.max_step_m:
             return GateDecision(action, "rejected", f"{action} m exceeds max_step_m {lim.max_step_m:g}")
-        if self.fence.altitude_violation_m(d) > 0:
+        if max(self.fence.altitude_violation_m(d), self.fence.altitude_violation_m(measured[2])) > 0:
             return GateDecision(action, "rejected", "outside the altitude band: only up / down moves are allowed")
         heading = {"forward": 0.0, "right": 90.0, "back": 180.0, "left": 270.0}[action.kind]
         rad = math.radians(yaw + heading)
         target = (n + value * math.cos(rad), e + value * math.sin(rad), d, yaw)
-        start_clear = self.fence.point_clearance((n, e))
+        # Judged from the hold target and from where the vehicle really is, whichever is worse.
+        starts = ((n, e), (measured[0], measured[1]))
+        start_clear = min(self.fence.point_clearance(p) for p in starts)
         if start_clear < 0:
             return GateDecision(action, "rejected", f"vehicle is {-start_clear:.1f} m outside the geofence")
         target_clear = self.fence.point_clearance(target[:2])
-        seg_clear = self.fence.segment_clearance((n, e), target[:2])
+        seg_clear = min(self.fence.segment_clearance(p, target[:2]) for p in starts)
         required = min(lim.fence_margin_m, start_clear)
         if target_clear < lim.fence_margin_m or seg_clear < required:
             return GateDecision(
@@ -240,3 +265,20 @@ class SafetyGate:
             )
         duration = value / lim.max_horizontal_speed_mps
         return GateDecision(action, "setpoints", "move", SetpointRamp(start, target, now_s, duration, _TOKEN))
+
+    def _hover(
+        self, action: Action, state: VehicleState, now_s: float, base: tuple[float, float, float, float] | None
+    ) -> GateDecision:
+        """Hover is always approved: at the hold target when the vehicle is on it (or when telemetry
+        is too old to say), else at the measured pose. Rejected only when neither is known."""
+        fresh = self._fresh(state, now_s) is None
+        if fresh:
+            start = self._base(state, base)
+        elif base is not None:
+            start = base
+        elif state.position_ned_m is not None and state.yaw_deg is not None:
+            start = (*state.position_ned_m, state.yaw_deg)
+        else:
+            return GateDecision(action, "rejected", "no position known to hover at (the autopilot must hold)")
+        reason = "hover" if fresh else "hover at the last commanded point (telemetry stale)"
+        return GateDecision(action, "setpoints", reason, SetpointRamp(start, start, now_s, 0.0, _TOKEN))

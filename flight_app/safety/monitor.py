@@ -11,9 +11,10 @@ vehicle, so PX4 and the pilot are in charge; latched until an operator re-author
 | mode changed away from OFFBOARD by someone else (pilot RC switch, PX4 failsafe) | observe, latched |
 | telemetry stale > telemetry_max_age_s | hover; land after telemetry_stale_land_after_s |
 | battery <= battery_land_pct / battery_return_pct | land / return |
-| GPS fix < 3-D or satellites < gps_min_satellites | gps_degraded_action |
+| GPS fix < 3-D or satellites < gps_min_satellites (while the rest of telemetry is fresh) | gps_degraded_action |
 | camera stale > camera_stale_s (when a camera is used) | hover; land after camera_stale_land_after_s |
-| planner failure / timeout / invalid answer | planner_failure_action; escalate after N or T |
+| planner failure / timeout / invalid answer | planner_failure_action; escalate after N answers or T |
+| planner_escalate_after_rejections gate rejections in a row | planner_escalate_action |
 | position outside the app geofence | geofence_breach_action (the runner hovers first) |
 | a move makes no progress or loses its track | hover |
 """
@@ -72,6 +73,7 @@ class Monitor:
         self.camera_required = camera_required
         self._planner_failures = 0
         self._planner_failing_since: float | None = None
+        self._rejections = 0
         self._last_frame_s: float | None = None
         self._stale_since: dict[str, float] = {}
         self._latched: Failsafe | None = None
@@ -85,6 +87,13 @@ class Monitor:
     def planner_ok(self) -> None:
         self._planner_failures = 0
         self._planner_failing_since = None
+
+    def action_rejected(self) -> None:
+        """The gate refused the source's action (the vehicle keeps holding)."""
+        self._rejections += 1
+
+    def action_accepted(self) -> None:
+        self._rejections = 0
 
     def camera_frame(self, now_s: float) -> None:
         self._last_frame_s = now_s
@@ -137,11 +146,10 @@ class Monitor:
                     "sending nothing until re-authorized",
                 )
             )
-        out.append(
-            self._stale(
-                "telemetry", now, s.age_s(now, "position"), self.telemetry_max_age_s, cfg.telemetry_stale_land_after_s
-            )
+        telemetry = self._stale(
+            "telemetry", now, s.age_s(now, "position"), self.telemetry_max_age_s, cfg.telemetry_stale_land_after_s
         )
+        out.append(telemetry)
         if s.battery_pct is not None and s.age_s(now, "battery") < 10.0:
             if s.battery_pct <= cfg.battery_land_pct:
                 out.append(Failsafe("land", "battery", f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %"))
@@ -150,7 +158,11 @@ class Monitor:
                     Failsafe("return", "battery", f"battery {s.battery_pct:.0f} % <= {cfg.battery_return_pct:g} %")
                 )
         gps_age = s.age_s(now, "gps")
-        if gps_age > 5.0 or s.gps_fix_type < 3 or s.gps_satellites < cfg.gps_min_satellites:
+        # A fresh GPS report of a bad fix is a GPS fault; GPS data that stopped together with the rest
+        # of the telemetry is the telemetry rule's case.
+        gps_stale = gps_age > 5.0
+        bad_fix = s.gps_fix_type < 3 or s.gps_satellites < cfg.gps_min_satellites
+        if (not gps_stale and bad_fix) or (gps_stale and telemetry is None):
             shown = "no GPS data" if math.isinf(gps_age) else f"fix {s.gps_fix_type}, {s.gps_satellites} satellites"
             out.append(Failsafe(cfg.gps_degraded_action, "gps", f"GPS degraded ({shown})"))
         if self.camera_required and self._last_frame_s is not None:
@@ -169,6 +181,14 @@ class Monitor:
                 )
             else:
                 out.append(Failsafe(cfg.planner_failure_action, "planner", "planner gave no valid action"))
+        if self._rejections >= cfg.planner_escalate_after_rejections:
+            out.append(
+                Failsafe(
+                    cfg.planner_escalate_action,
+                    "rejections",
+                    f"the safety gate rejected {self._rejections} actions in a row",
+                )
+            )
         if s.position_ned_m is not None and s.age_s(now, "position") <= self.telemetry_max_age_s:
             n, e, d = s.position_ned_m
             clearance = self.fence.point_clearance((n, e))

@@ -52,6 +52,7 @@ PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "COM_OF_LOSS_T": (1.0, FLOAT),
     "COM_OBL_RC_ACT": (0, INT32),
     "NAV_DLL_ACT": (0, INT32),
+    "COM_DL_LOSS_T": (10, INT32),
     "NAV_RCL_ACT": (2, INT32),
     "COM_LOW_BAT_ACT": (0, INT32),
     "COM_DISARM_PRFLT": (10.0, FLOAT),
@@ -181,6 +182,8 @@ class SimPx4:
         self._fence: list[FenceItem] = []
         self._fence_upload: tuple[int, list[FenceItem], tuple[int, int]] | None = None
         self._gcs: tuple[int, int] = (0, 0)
+        self._gcs_heartbeat_t = -math.inf  # the last HEARTBEAT of type GCS (QGroundControl), monotonic
+        self._gcs_lost_reported = False
         # Faults
         self.freeze_telemetry = False
         self.link_down = False
@@ -253,6 +256,7 @@ class SimPx4:
                 "altitude_m": -s.pos[2],
                 "battery_pct": s.battery_pct,
                 "fence_breached": s.fence_breached,
+                "setpoint_ned": s.sp_pos[:3] if s.sp_pos is not None else None,
             }
 
     @property
@@ -420,6 +424,8 @@ class SimPx4:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT":
             self._gcs = src
+            if msg.type == mavlink.MAV_TYPE_GCS:  # a companion computer's heartbeat does not count
+                self._gcs_heartbeat_t = now
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._command(msg, src, now)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
@@ -538,6 +544,9 @@ class SimPx4:
             force = math.isfinite(msg.param2) and round(msg.param2) == _FORCE_MAGIC
             if msg.param1 >= 0.5:
                 can = force or (s.landed and s.gps_ok and s.battery_pct > 10.0 and s.main != MAIN_OFFBOARD)
+                if not force and self._gcs_required_and_lost(now):
+                    can = False
+                    self._status("Preflight Fail: No connection to the GCS", mavlink.MAV_SEVERITY_CRITICAL)
                 if can:
                     s.armed, s.armed_at = True, now
                     self._status("Armed by external command")
@@ -693,6 +702,7 @@ class SimPx4:
             self._disarm("landed")
         self._check_fence()
         self._check_battery()
+        self._check_data_link(now)
 
     def _track(
         self, target: list[float], yaw_target: float | None, v_xy: float, v_up: float, v_dn: float, dt: float
@@ -718,6 +728,31 @@ class SimPx4:
             rate = math.radians(self._p("MPC_YAWRAUTO_MAX")) * dt
             diff = math.atan2(math.sin(yaw_target - s.yaw_rad), math.cos(yaw_target - s.yaw_rad))
             s.yaw_rad += max(-rate, min(rate, diff))
+
+    def _gcs_required_and_lost(self, now: float) -> bool:
+        """NAV_DLL_ACT > 0 needs a ground station: PX4 counts only MAV_TYPE_GCS heartbeats."""
+        return int(self._p("NAV_DLL_ACT")) > 0 and now - self._gcs_heartbeat_t > self._p("COM_DL_LOSS_T")
+
+    def _check_data_link(self, now: float) -> None:
+        """PX4's GCS connection loss failsafe: NAV_DLL_ACT 1 Hold, 2 Return, 3 Land (0 disabled)."""
+        s = self._s
+        lost = self._gcs_required_and_lost(now) and math.isfinite(self._gcs_heartbeat_t)
+        if not lost:
+            if self._gcs_lost_reported and now - self._gcs_heartbeat_t < 1.5:
+                self._gcs_lost_reported = False
+                self._status("Data link regained")
+            return
+        if self._gcs_lost_reported or not s.armed or s.landed:
+            return
+        self._gcs_lost_reported = True
+        self._status("Connection to ground station lost", mavlink.MAV_SEVERITY_CRITICAL)
+        action = int(self._p("NAV_DLL_ACT"))
+        if action == 1:
+            self._set_mode(MAIN_AUTO, SUB_LOITER, "data link lost")
+        elif action == 2:
+            self._set_mode(MAIN_AUTO, SUB_RTL, "data link lost")
+        elif action == 3:
+            self._set_mode(MAIN_AUTO, SUB_LAND, "data link lost")
 
     def _offboard_lost(self) -> None:
         action = int(self._p("COM_OBL_RC_ACT"))
@@ -768,3 +803,40 @@ class SimPx4:
             self._set_mode(MAIN_AUTO, SUB_LAND, "battery emergency")
         elif pct <= self._p("BAT_CRIT_THR") and s.main != MAIN_AUTO:
             self._set_mode(MAIN_AUTO, SUB_RTL, "battery critical")
+
+
+class GcsHeartbeat:
+    """A ground-station stand-in: HEARTBEAT type GCS (sysid 255, compid 190) at 1 Hz from its own UDP
+    socket to ``port`` on loopback (the simulated PX4's port, or PX4 SITL's payload link 14280).
+    What QGroundControl's heartbeat does for PX4's "connection to the GCS" checks, nothing more."""
+
+    def __init__(self, port: int, host: str = "127.0.0.1", *, rate_hz: float = 1.0) -> None:
+        self._addr = (host, port)
+        self._period_s = 1.0 / rate_hz
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="gcs-heartbeat", daemon=True)
+
+    def _run(self) -> None:
+        msg = self._mav.heartbeat_encode(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        while not self._stop.is_set():
+            with contextlib.suppress(OSError):
+                self._sock.sendto(msg.pack(self._mav), self._addr)
+            self._stop.wait(self._period_s)
+
+    def start(self) -> GcsHeartbeat:
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self._sock.close()
+
+    def __enter__(self) -> GcsHeartbeat:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

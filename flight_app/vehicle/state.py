@@ -70,3 +70,15 @@ class VehicleState:
     @property
     def on_ground(self) -> bool:
         return self.landed_state == "ON_GROUND" or (not self.in_air and self.landed_state == "UNKNOWN")
+
+    @property
+    def ground_state_known(self) -> bool:
+        """Armed and landed state have both arrived: before that, "disarmed on the ground" is only
+        the default of an empty snapshot, never a fact to act on."""
+        return math.isfinite(self.armed_t_s) and math.isfinite(self.landed_t_s)
+
+    @property
+    def landed_and_disarmed(self) -> bool:
+        """Down and safe. A disarmed PX4 is on the ground (it disarms in the air only when killed), and
+        the armed flag rides on the heartbeat, which keeps coming when the other streams freeze."""
+        return math.isfinite(self.armed_t_s) and not self.armed

@@ -7,23 +7,26 @@ from collections.abc import Callable, Iterator
 import pytest
 
 from flight_app.mission.sim import free_udp_port
-from flight_app.sim.px4 import SimPx4
+from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from tests.integration.helpers import FAST_PX4
 
 
 @pytest.fixture
 def sim_factory() -> Iterator[Callable[..., tuple[SimPx4, int]]]:
-    sims: list[SimPx4] = []
+    running: list[SimPx4 | GcsHeartbeat] = []
 
-    def make(**params: float) -> tuple[SimPx4, int]:
+    def make(*, gcs: bool = True, **params: float) -> tuple[SimPx4, int]:
+        """A simulated PX4 (fast airframe + ``params``) and, unless ``gcs=False``, a ground station."""
         port = free_udp_port()
         sim = SimPx4(f"udpout://127.0.0.1:{port}", params={**FAST_PX4, **params}).start()
-        sims.append(sim)
+        running.append(sim)
+        if gcs:
+            running.append(GcsHeartbeat(sim.port).start())
         return sim, port
 
     yield make
-    for sim in sims:
-        sim.stop()
+    for thing in reversed(running):
+        thing.stop()
 
 
 @pytest.fixture

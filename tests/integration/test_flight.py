@@ -6,6 +6,7 @@ Each scenario flies through the same bring-up path as `flight-app fly` and ends 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 
 import pytest
@@ -53,7 +54,9 @@ async def test_action_crossing_the_fence_is_rejected_while_the_vehicle_hovers(si
     first, second, land = summary.actions
     assert first.verdict == "accepted" and land.verdict == "accepted"
     assert second.verdict == "rejected" and "geofence" in second.reason and "margin 12.0 m" in second.reason
-    assert summary.outcome == "completed" and summary.landed
+    # Not "completed": one action was refused, and the summary says so.
+    assert summary.outcome == "incomplete" and summary.detail == "1 of 3 actions rejected"
+    assert summary.landed and not summary.ok
     assert max(p[0] for p in positions) < 11.5  # it never went on towards the fence
     assert summary.final_position_ned_m[0] == pytest.approx(10.0, abs=1.5)
 
@@ -98,38 +101,74 @@ async def test_gps_loss_lands(sim):
     await until(lambda: px4.snapshot()["landed"], 15)
 
 
-async def test_telemetry_freeze_hovers_then_lands(sim):
+async def test_telemetry_freeze_stops_the_move_at_once_then_lands(sim):
+    """Telemetry freezes in the middle of `forward 20`: the setpoints stop advancing as soon as the app
+    sees it (hover needs no permission), the reason is telemetry (not GPS), PX4 lands, and the
+    landing is seen from the heartbeat's armed flag while everything else stays frozen."""
     px4, port = sim
     cfg = flight_config(port, failsafe={"telemetry_stale_land_after_s": 1.5})
+    max_age_s = cfg.vehicle.telemetry_max_age_s
+    samples: list[tuple[float, tuple[float, float, float]]] = []
+    frozen_at: list[float] = []
 
     async def freeze(runner):
-        await until(flying(runner))
-        await asyncio.sleep(0.5)
+        await until(lambda: px4.snapshot()["position_ned"][0] > 4.0, 30)
+        frozen_at.append(asyncio.get_running_loop().time())
         px4.freeze_telemetry = True
-        await until(lambda: px4.snapshot()["mode"] == "LAND", 20)
-        px4.freeze_telemetry = False  # lets the runner see the landing
+        while True:
+            sp = px4.snapshot()["setpoint_ned"]
+            samples.append((asyncio.get_running_loop().time(), sp))
+            await asyncio.sleep(0.02)
 
-    summary = await fly(cfg, "forward 10; forward 10; land", during=freeze)
+    summary = await fly(cfg, "forward 20; land", during=freeze)
     causes = _causes(summary)
-    assert causes[0] == ("telemetry", "hover")
+    assert causes[0] == ("telemetry", "hover"), causes
     assert ("telemetry", "land") in causes
-    assert summary.landed
+    assert not any(cause == "gps" for cause, _ in causes), causes
+    t0 = frozen_at[0]
+    # The last time the setpoint moved, measured from the freeze: the staleness limit + 0.5 s at most.
+    moved = [t for (t, a), (_, b) in itertools.pairwise(samples) if a != b and t > t0]
+    assert moved and moved[-1] - t0 <= max_age_s + 0.5, moved[-1] - t0
+    at_freeze, final_sp = samples[0][1], samples[-1][1]
+    assert final_sp[0] - at_freeze[0] <= 8.0 * (max_age_s + 0.5)  # the ramp (8 m/s) stopped, not flown on blind
+    assert final_sp[0] < 19.0
+    assert px4.snapshot()["landed"] and not px4.snapshot()["armed"]
+    assert summary.landed and not summary.armed  # seen from the heartbeat while telemetry is frozen
 
 
-async def test_link_loss_sends_nothing_new_and_px4_failsafe_acts(sim):
-    px4, port = sim
+#: The approved profile's failsafe parameters (config.DEFAULT_PX4_PROFILE), with PX4's shortest
+#: data-link timeout so that the scenario takes seconds.
+PROFILE_FAILSAFES = {"COM_OBL_RC_ACT": 5, "NAV_DLL_ACT": 2, "NAV_RCL_ACT": 2, "COM_DL_LOSS_T": 5}
+
+
+async def test_link_loss_with_the_approved_profile_sends_nothing_new_and_px4_holds_then_returns(sim_factory):
+    px4, port = sim_factory(**PROFILE_FAILSAFES)
 
     async def cut(runner):
         await until(flying(runner))
         await asyncio.sleep(0.5)
-        px4.link_down = True
+        px4.link_down = True  # the radio carries the app and the ground station alike
 
     summary = await fly(flight_config(port), "forward 10; forward 10; forward 10; land", during=cut)
     assert summary.outcome == "failsafe"
     assert ("link_lost", "observe") in _causes(summary)
-    # PX4's own offboard-loss failsafe took over (no RC: falls back to Return).
-    assert px4.snapshot()["mode"] in ("RETURN", "LAND")
-    assert any("offboard signal lost" in t for t in px4.status_log)
+    # PX4's own failsafes with the approved profile: offboard loss -> Hold (COM_OBL_RC_ACT 5), then
+    # the ground-station link loss after COM_DL_LOSS_T -> Return (NAV_DLL_ACT 2), home, land.
+    await until(lambda: any("offboard signal lost" in t for t in px4.status_log), 10)
+    assert "Mode HOLD (offboard lost)" in px4.status_log
+    await until(lambda: px4.snapshot()["mode"] in ("RETURN", "HOLD") and not px4.snapshot()["armed"], 40)
+    assert "Connection to ground station lost" in px4.status_log
+    assert "Mode RETURN (data link lost)" in px4.status_log
+    n, e, _ = px4.snapshot()["position_ned"]
+    assert math.hypot(n, e) < 1.5
+
+
+async def test_without_a_ground_station_the_approved_profile_refuses_to_arm(sim_factory):
+    px4, port = sim_factory(gcs=False, **PROFILE_FAILSAFES)
+    summary = await fly(flight_config(port), "forward 10; land")
+    assert summary.outcome == "aborted" and "arm" in summary.detail
+    assert "Preflight Fail: No connection to the GCS" in px4.status_log
+    assert not px4.snapshot()["armed"]
 
 
 async def test_pilot_takeover_latches_and_nothing_more_is_sent(sim):

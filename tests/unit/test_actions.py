@@ -25,6 +25,11 @@ def test_script_parses():
         ({"kind": "forward", "value": 1e9}, "hard limit"),
         ({"kind": "up", "value": 11}, "hard limit"),
         ({"kind": "turn_left", "value": 181}, "hard limit"),
+        ({"kind": "forward", "value": 5e-324}, "below the minimum of 0.1 m"),  # a denormal is no command
+        ({"kind": "up", "value": 1e-300}, "below the minimum of 0.1 m"),
+        ({"kind": "turn_left", "value": 5e-324}, "below the minimum of 1 deg"),
+        ({"kind": "turn_right", "value": 0.5}, "below the minimum of 1 deg"),
+        ({"kind": "back", "value": 0.09}, "below the minimum"),
         ({"kind": "forward", "value": "5"}, "value"),  # strings are not numbers here
         ({"kind": "forward", "value": True}, "value"),
         ({"kind": "forward"}, "needs a value"),
@@ -44,11 +49,35 @@ def test_hostile_data_is_rejected_with_a_reason(data, match):
 
 
 @pytest.mark.parametrize(
-    "text", ["", "fly north", "forward -5", "forward nan", "forward inf", "forward 5 5", "land 3", "forward 60"]
+    "text",
+    [
+        "",
+        "fly north",
+        "forward -5",
+        "forward nan",
+        "forward inf",
+        "forward 5 5",
+        "land 3",
+        "forward 60",
+        "forward 5e-324",
+        "forward 5 deg",  # a unit that does not fit the action is an error, not ignored
+        "up 2 deg",
+        "turn_left 90 m",
+        "hover 0 m",
+    ],
 )
 def test_bad_text_is_rejected(text):
     with pytest.raises(ActionParseError):
         parse_actions(text) if not text else parse_action(text)
+
+
+def test_units_that_fit_are_accepted_and_named_in_the_error_otherwise():
+    assert parse_action("forward 0.1 m").value == 0.1
+    assert parse_action("turn_right 1 deg").value == 1.0
+    with pytest.raises(ActionParseError, match="forward takes m, not deg"):
+        parse_action("forward 5 deg")
+    with pytest.raises(ActionParseError, match="turn_left takes deg, not m"):
+        parse_action("turn_left 90 m")
 
 
 def test_actions_are_immutable():

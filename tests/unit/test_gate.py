@@ -133,7 +133,8 @@ def _action(draw):
     if kind == "hover":
         return Action(kind="hover")
     ceiling = {"up": 10.0, "down": 10.0, "turn_left": 180.0, "turn_right": 180.0}.get(kind, 50.0)
-    return Action(kind=kind, value=draw(st.floats(min_value=0.1, max_value=ceiling)))
+    floor = 1.0 if kind.startswith("turn") else 0.1
+    return Action(kind=kind, value=draw(st.floats(min_value=floor, max_value=ceiling)))
 
 
 @st.composite
@@ -181,8 +182,69 @@ def test_no_approved_setpoint_leaves_the_shrunk_fence_or_band_or_exceeds_limits(
             assert fence.point_clearance((sp.north_m, sp.east_m)) >= required
             viol = fence.altitude_violation_m(sp.down_m)
             assert viol <= fence.altitude_violation_m(ramp.start[2]) + 1e-9
+        # The band is never jumped: the end is inside it, or on the start's side and closer.
+        end_alt, start_alt = fence.altitude_m(ramp.target[2]), fence.altitude_m(ramp.start[2])
+        if fence.altitude_violation_m(ramp.target[2]) > 0 and ramp.target[2] != ramp.start[2]:
+            assert (end_alt < fence.floor_m) == (start_alt < fence.floor_m)
         # The vehicle follows, with some drift; the next action starts from there.
         end = ramp.target
         pos = (end[0] + drift[k][0], end[1] + drift[k][1], end[2])
         yaw = end[3] % 360.0
         base = end
+
+
+# ------------------------------------------------------------------------------ holes found by trying
+def test_hover_is_approved_on_stale_telemetry_at_the_commanded_point():
+    """Stopping never needs the gate's permission: with stale telemetry a hover holds the last
+    commanded point (it was approved when it was sent), not wherever stale telemetry says."""
+    g = _gate()
+    commanded = (12.0, 3.0, -10.0, 90.0)
+    d = g.evaluate(Action(kind="hover"), _state(pos=(8.0, 3.0, -10.0), age=5.0), NOW, commanded)
+    assert d.approved and d.ramp is not None
+    assert d.ramp.start == d.ramp.target == commanded and d.ramp.duration_s == 0.0
+    assert "telemetry stale" in d.reason
+    # Without a commanded point it holds the last measured pose, even if that is old.
+    d = g.evaluate(Action(kind="hover"), _state(pos=(8.0, 3.0, -10.0), age=5.0), NOW)
+    assert d.approved and d.ramp.target[:3] == (8.0, 3.0, -10.0)
+    # Only with no position at all is there nothing to hold at (PX4 holds by itself then).
+    empty = VehicleState(connected=True)
+    assert not g.evaluate(Action(kind="hover"), empty, NOW).approved
+    # Motion is still refused on stale telemetry.
+    assert not g.evaluate(Action(kind="forward", value=1), _state(age=5.0), NOW, commanded).approved
+
+
+def test_a_band_narrower_than_one_step_cannot_be_jumped():
+    g = _gate(floor_m=2.0, ceiling_m=4.0)
+    above = _state(pos=(0, 0, -6.5))  # 2.5 m above the 4 m ceiling
+    d = g.evaluate(Action(kind="down", value=4.9), above, NOW)  # would end at 1.6 m: below the floor
+    assert not d.approved and "outside the altitude band" in d.reason
+    assert g.evaluate(Action(kind="down", value=3.5), above, NOW).approved  # ends at 3.0 m, inside
+    assert g.evaluate(Action(kind="down", value=1.0), above, NOW).approved  # 5.5 m: closer, same side
+    below = _state(pos=(0, 0, -1.0))
+    assert not g.evaluate(Action(kind="up", value=3.5), below, NOW).approved  # 4.5 m: jumps over the band
+    assert g.evaluate(Action(kind="up", value=2.0), below, NOW).approved  # 3.0 m: inside
+    inside = _state(pos=(0, 0, -3.0))
+    assert not g.evaluate(Action(kind="down", value=1.5), inside, NOW).approved  # 1.5 m: leaves the band
+
+
+def test_the_band_is_judged_from_the_measured_altitude_too():
+    g = _gate(floor_m=2.0, ceiling_m=30.0)
+    target_on_floor = (0.0, 0.0, -2.5, 0.0)  # the hold target is inside the band ...
+    sunk = _state(pos=(0.0, 0.0, -1.0))  # ... the vehicle sank 1.5 m below it, under the floor
+    assert not g.evaluate(Action(kind="forward", value=5), sunk, NOW, target_on_floor).approved
+
+
+def test_containment_is_judged_from_the_measured_position_not_only_the_target():
+    """The vehicle is within the tracking tolerance of a target inside the fence but is itself
+    outside: moves are refused as 'outside the geofence', not approved from the target."""
+    g = _gate(max_distance_from_home_m=100.0)
+    target = (98.0, 0.0, -10.0, 0.0)  # 2 m inside
+    blown_out = _state(pos=(102.0, 0.0, -10.0))  # 2 m outside, 4 m from the target (< 5 m tolerance)
+    for action in (Action(kind="right", value=5), Action(kind="forward", value=1), Action(kind="back", value=5)):
+        d = g.evaluate(action, blown_out, NOW, target)
+        assert not d.approved and "outside the geofence" in d.reason, (action, d.reason)
+    # Inside but near the edge: the path from where the vehicle really is must stay clear too.
+    near = _state(pos=(0.0, 96.5, -10.0))  # 3.5 m from the edge
+    target = (0.0, 92.0, -10.0, 0.0)  # 8 m from it, 4.5 m away from the vehicle
+    d = g.evaluate(Action(kind="forward", value=20), near, NOW, target)  # along the edge, 3.5 m from it
+    assert not d.approved and "of the geofence" in d.reason

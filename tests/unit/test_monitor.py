@@ -133,3 +133,35 @@ def test_progress_timeout_and_tracking_error_hover():
 def test_most_severe_wins():
     f = _monitor().evaluate(NOW, _ok_state(battery_pct=10.0, flight_mode="POSCTL"), expecting_offboard=True)
     assert f.action == "observe"
+
+
+def test_all_telemetry_frozen_is_the_telemetry_rule_not_a_gps_fault():
+    """Position and GPS stopped together (a frozen link): hover, then land, for *telemetry*; a
+    fresh GPS report of a bad fix stays a GPS fault."""
+    m = _monitor(telemetry_stale_land_after_s=5.0)
+    frozen = _ok_state(t=NOW - 6.0)  # every stream 6 s old (GPS beyond its 5 s too)
+    f = m.evaluate(NOW, frozen, expecting_offboard=False)
+    assert (f.cause, f.action) == ("telemetry", "hover")
+    f = m.evaluate(NOW + 5.0, frozen, expecting_offboard=False)
+    assert (f.cause, f.action) == ("telemetry", "land")
+    no_fix = _ok_state(gps_fix_type=0, gps_satellites=0)
+    f = _monitor().evaluate(NOW, no_fix, expecting_offboard=True)
+    assert (f.cause, f.action) == ("gps", "land")
+    gps_only_stale = _ok_state(gps_t_s=NOW - 6.0)  # position fresh, GPS stream gone
+    f = _monitor().evaluate(NOW, gps_only_stale, expecting_offboard=True)
+    assert (f.cause, f.action) == ("gps", "land")
+
+
+def test_consecutive_rejections_escalate_like_planner_failures():
+    m = _monitor(planner_escalate_after_rejections=3, planner_escalate_action="return")
+    state = _ok_state()
+    m.action_rejected()
+    m.action_rejected()
+    assert m.evaluate(NOW, state, expecting_offboard=True) is None  # the vehicle holds meanwhile
+    m.action_accepted()  # an accepted action resets the count
+    for _ in range(2):
+        m.action_rejected()
+    assert m.evaluate(NOW, state, expecting_offboard=True) is None
+    m.action_rejected()
+    f = m.evaluate(NOW, state, expecting_offboard=True)
+    assert (f.cause, f.action) == ("rejections", "return") and "3 actions in a row" in f.reason
