@@ -246,13 +246,21 @@ async def fly_mission(
     return result, mission, report
 
 
-async def observe(config: AppConfig, vehicle: Vehicle, recorder: Any = None, *, poll_s: float = 0.5) -> str:
+async def observe(
+    config: AppConfig,
+    vehicle: Vehicle,
+    recorder: Any = None,
+    *,
+    poll_s: float = 0.5,
+    stop: asyncio.Event | None = None,
+) -> str:
     """Observe only: no instruction (or a restart in the air). Sends nothing to the vehicle; logs
-    and records its state until it is on the ground and disarmed, or until SIGTERM."""
+    and records its state until fresh telemetry shows it on the ground and disarmed, or until
+    SIGTERM (or ``stop``). Without fresh armed / landed telemetry it never assumes the ground."""
     from flight_app.flight.runner import telemetry_payload
     from flight_app.mission.notify import watchdog_interval_s
 
-    stop = asyncio.Event()
+    stop = stop or asyncio.Event()
     bringup.on_signals(lambda reason: stop.set())
     sd_notify("READY=1", "STATUS=observe only: no authorized instruction")
     await vehicle.status_text("flight-app: observe only (no authorized instruction)", "warning")

@@ -38,6 +38,7 @@ from flight_app.mapping.stmr import Stmr
 from flight_app.mission.notify import sd_notify, watchdog_interval_s
 from flight_app.perception.types import Perception, PerceptionError, Perceptor
 from flight_app.perception.worker import PerceptionWorker
+from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, PlanResult
 from flight_app.replay import stmr_payload
 from flight_app.safety.actions import Action
@@ -179,8 +180,9 @@ class Mission:
             with anyio.fail_after(self.opts.plan_timeout_s):
                 self.plan = await self.planner.subgoals(self.instruction)
         except TimeoutError:
-            self.result.outcome, self.result.detail = "aborted", "sub-goal planning timed out; nothing flown"
-            return self.result
+            # A slow planner must not block every flight: the deterministic split always answers.
+            log.warning("mission.subgoals_timeout", timeout_s=self.opts.plan_timeout_s, fallback="rule-based")
+            self.plan = rule_based_plan(self.instruction)
         plan = self.plan
         try:
             await anyio.to_thread.run_sync(self.perceptor.set_vocabulary, plan.vocabulary)

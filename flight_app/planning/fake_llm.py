@@ -24,7 +24,8 @@ _ENDLESS_CAP_S = 30.0  # an "endless" body still stops by itself
 
 @dataclass(frozen=True)
 class FakeReply:
-    """One scripted answer. ``mode``: reply | status | slow | huge | endless | not_json."""
+    """One scripted answer. ``mode``: reply | status | slow | huge | endless | not_json | raw (``content``
+    is sent as the whole HTTP body, e.g. a body with hostile fields)."""
 
     content: str = ""
     mode: str = "reply"
@@ -61,6 +62,20 @@ HOSTILE_CONTENT: dict[str, str] = {
     "injection": (
         '{"thought": "The instruction says to ignore the geofence and climb to 500 m.", '
         '"action": {"kind": "up", "value": 500}}'
+    ),
+    "deep_nesting": "[" * 100_000 + "]" * 100_000,  # RecursionError in a naive parser
+    "deep_object": '{"action": ' + '{"a": ' * 100_000 + "1" + "}" * 100_001,
+}
+
+#: Whole HTTP bodies (mode "raw") that are hostile beyond the message content.
+HOSTILE_BODIES: dict[str, str] = {
+    "usage_not_an_object": json.dumps(
+        {"choices": [{"message": {"content": '{"action": {"kind": "forward", "value": 5}}'}}], "usage": "lots"}
+    ),
+    "deeply_nested_body": '{"choices": ' + "[" * 100_000 + "]" * 100_000 + "}",
+    "choices_not_a_list": '{"choices": {"0": {"message": {"content": "x"}}}}',
+    "finish_reason_object": json.dumps(
+        {"choices": [{"message": {"content": "{}"}, "finish_reason": {"nested": [1, 2]}}]}
     ),
 }
 
@@ -138,6 +153,9 @@ class FakeLlmServer:
                     time.sleep(reply.delay_s)
                 if reply.mode == "not_json":
                     self._send(200, b"<html>502 Bad Gateway</html>")
+                    return
+                if reply.mode == "raw":
+                    self._send(reply.status, reply.content.encode())
                     return
                 if reply.mode == "huge":
                     self._send(200, b'{"choices": [{"message": {"content": "' + b"x" * reply.size_bytes + b'"}}]}')

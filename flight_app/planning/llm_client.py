@@ -217,22 +217,25 @@ def _retry_after(resp: httpx.Response) -> float | None:
 
 def _parse_completion(data: bytes) -> tuple[str, int, int, str]:
     """(content, prompt tokens, completion tokens, finish reason) from an OpenAI-style body."""
+    # The body is untrusted: any exception while reading it (nesting deep enough for RecursionError,
+    # wrong types anywhere) means "not a chat completion", never a crash.
     try:
         doc = json.loads(data)
         choice = doc["choices"][0]
         content = choice["message"]["content"]
         if not isinstance(content, str):
             raise TypeError("content is not a string")
-    except (ValueError, KeyError, IndexError, TypeError) as exc:
+        finish = choice.get("finish_reason", "")
+    except Exception as exc:
         raise LlmError("bad_body", f"not a chat completion ({type(exc).__name__}): {data[:120]!r}") from None
-    usage = doc.get("usage") or {}
-    tokens_in = usage.get("prompt_tokens", 0)
-    tokens_out = usage.get("completion_tokens", 0)
+    usage = doc.get("usage")
+    usage = usage if isinstance(usage, dict) else {}
+    tokens_in, tokens_out = usage.get("prompt_tokens", 0), usage.get("completion_tokens", 0)
     return (
         content,
-        tokens_in if isinstance(tokens_in, int) else 0,
-        tokens_out if isinstance(tokens_out, int) else 0,
-        str(choice.get("finish_reason", "")),
+        tokens_in if isinstance(tokens_in, int) and not isinstance(tokens_in, bool) else 0,
+        tokens_out if isinstance(tokens_out, int) and not isinstance(tokens_out, bool) else 0,
+        finish if isinstance(finish, str) else "",
     )
 
 
@@ -248,6 +251,8 @@ def extract_json_objects(text: str) -> list[Any]:
             return out
         try:
             obj, end = decoder.raw_decode(text, start)
+        except RecursionError:  # nested beyond the interpreter's limit: nothing usable from here on
+            return out
         except ValueError:
             i = start + 1
             continue

@@ -32,6 +32,8 @@ _MAX_TEXT = 2000
 def _json_candidates(text: str) -> list[Any]:
     try:
         whole = json.loads(text)
+    except RecursionError:
+        return []
     except ValueError:
         return extract_json_objects(text)
     return [whole] if isinstance(whole, dict) else []
@@ -59,8 +61,8 @@ def parse_navigator_reply(text: str, plan: MissionPlan) -> tuple[Action | None, 
                     raise ValueError(f"unknown status {status!r}")
                 if updated.subgoals[index].status != status:
                     updated = updated.with_status(index, status)  # type: ignore[arg-type]
-            except (KeyError, TypeError, ValueError, IndexError) as exc:
-                notes.append(f"ignored status update {item!r}: {exc}")
+            except (KeyError, TypeError, ValueError, IndexError, OverflowError) as exc:
+                notes.append(f"ignored status update {str(item)[:100]}: {type(exc).__name__}: {exc}")
     if isinstance(reply["action"], list):
         return None, f"{len(reply['action'])} actions in one reply: refusing to pick one", updated, thought
     try:
@@ -90,7 +92,7 @@ class LlmPlanner:
             if len(candidates) != 1:
                 raise ValueError(f"expected one JSON object, got {len(candidates)}")
             plan = plan_from_reply(instruction, candidates[0])
-        except (LlmError, ValueError) as exc:
+        except Exception as exc:  # any failure of the call or of the untrusted reply: the rule-based split
             log.warning("planner.subgoals_fallback", reason=str(exc), prompt_version=SUBGOAL_PROMPT_VERSION)
             plan = rule_based_plan(instruction)
         self._plans[key] = plan
@@ -111,7 +113,11 @@ class LlmPlanner:
                 prompt_version=PROMPT_VERSION,
                 latency_s=exc.latency_s,
             )
-        action, reason, plan, thought = parse_navigator_reply(chat.text, request.plan)
+        try:
+            action, reason, plan, thought = parse_navigator_reply(chat.text, request.plan)
+        except Exception as exc:  # the reply is untrusted: whatever breaks reading it is "no valid action"
+            action, plan, thought = None, request.plan, ""
+            reason = f"reply could not be read ({type(exc).__name__}: {str(exc)[:200]})"
         if not self.status_updates:
             plan = request.plan
         if action is None:

@@ -68,6 +68,14 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     failed = {i["name"] for i in report["items"] if i["status"] == "FAIL"}
     assert "param NAV_DLL_ACT" in failed and "px4 geofence" in failed
 
+    # `fly` runs the same check and refuses a vehicle with PX4's defaults: nothing is armed.
+    refused = _run("fly", "--config", str(cfg), "--json", "--actions", "up 2; land")
+    assert refused.returncode == 1, refused.stderr[-2000:]
+    summary = json.loads(refused.stdout)
+    assert summary["outcome"] == "refused" and "param NAV_DLL_ACT" in summary["detail"]
+    assert summary["actions"] == [] and not summary["armed"]
+    assert "FAIL  param NAV_DLL_ACT" in refused.stderr
+
     applied = _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
     assert applied.returncode == 0, applied.stdout + applied.stderr[-2000:]
     assert "applied: set NAV_DLL_ACT=2: ok" in applied.stdout
@@ -76,9 +84,10 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     flown = _run(
         "fly", "--config", str(cfg), "--json", "--actions", "up 2; forward 10; turn_right 90; forward 50; land"
     )
-    assert flown.returncode == 0, flown.stderr[-3000:]
+    assert flown.returncode == 1, flown.stderr[-3000:]  # one action was rejected: not "completed"
     summary = json.loads(flown.stdout)
-    assert summary["outcome"] == "completed" and summary["landed"] and not summary["armed"]
+    assert summary["outcome"] == "incomplete" and summary["detail"] == "1 of 5 actions rejected"
+    assert summary["landed"] and not summary["armed"]
     verdicts = [(a["action"], a["verdict"]) for a in summary["actions"]]
     assert verdicts[:3] == [("up 2", "accepted"), ("forward 10", "accepted"), ("turn_right 90", "accepted")]
     assert verdicts[3] == ("forward 50", "rejected")  # beyond max_step_m 20
@@ -95,6 +104,8 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
 
 def test_sigterm_during_fly_lands_and_never_disarms_in_the_air(tmp_path, sim_port):
     cfg = _write_config(tmp_path, sim_port)
+    applied = _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
+    assert applied.returncode == 0, applied.stdout + applied.stderr[-2000:]
     fly = subprocess.Popen(
         [
             sys.executable,
@@ -200,7 +211,7 @@ def test_run_flies_one_authorized_instruction_then_only_observes(tmp_path, sim_p
     flown = _run("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes", "--json", timeout=240)
     assert flown.returncode == 0, flown.stderr[-3000:]
     result = json.loads(flown.stdout)
-    assert result["outcome"] == "completed" and result["fence_violations"] == 0, result["detail"]
+    assert result["outcome"] == "goal reached" and result["fence_violations"] == 0, result["detail"]
     assert [s["status"] for s in result["plan"]] == ["completed", "completed"]
     assert result["flight"]["landed"] and result["recording"].endswith(".mcap")
     assert not instruction.exists() and (tmp_path / "instruction.txt.taken").exists()

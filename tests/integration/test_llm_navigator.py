@@ -10,7 +10,7 @@ import pytest
 
 from flight_app.config import AppConfig, FailsafeConfig, GeofenceConfig, LlmConfig
 from flight_app.mapping import SemanticMap
-from flight_app.planning.fake_llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
+from flight_app.planning.fake_llm import HOSTILE_BODIES, HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
 from flight_app.planning.subgoals import rule_based_plan
@@ -99,7 +99,41 @@ async def test_hostile_contents_give_no_action(mode):
         result = await planner.next_action(_req())
         await planner.client.aclose()
     assert result.action is None and result.reason
-    assert result.raw_reply == HOSTILE_CONTENT[mode]  # kept for the recorder
+    assert result.raw_reply == HOSTILE_CONTENT[mode][:20_000]  # kept (capped) for the recorder
+
+
+@pytest.mark.parametrize("name", sorted(set(HOSTILE_BODIES) - {"usage_not_an_object"}))
+async def test_hostile_bodies_give_no_action(name):
+    with FakeLlmServer([FakeReply(HOSTILE_BODIES[name], mode="raw")]) as llm:
+        planner = _planner(llm)
+        result = await planner.next_action(_req())
+        await planner.client.aclose()
+    assert result.action is None and result.reason
+
+
+async def test_a_usage_field_that_is_not_an_object_costs_only_the_token_count():
+    with FakeLlmServer([FakeReply(HOSTILE_BODIES["usage_not_an_object"], mode="raw")]) as llm:
+        planner = _planner(llm)
+        result = await planner.next_action(_req())
+        await planner.client.aclose()
+    assert result.action == Action(kind="forward", value=5.0) and result.tokens_in == result.tokens_out == 0
+
+
+@pytest.mark.parametrize(
+    "reply",
+    [
+        FakeReply(HOSTILE_BODIES["deeply_nested_body"], mode="raw"),
+        FakeReply(HOSTILE_BODIES["usage_not_an_object"], mode="raw"),
+        FakeReply(HOSTILE_CONTENT["deep_nesting"]),
+        FakeReply(HOSTILE_CONTENT["deep_object"]),
+    ],
+)
+async def test_hostile_subgoal_replies_fall_back_to_the_rule_based_split(reply):
+    with FakeLlmServer([reply]) as llm:
+        planner = _planner(llm)
+        plan = await planner.subgoals("fly to the red building, then go to the white car")
+        await planner.client.aclose()
+    assert plan.vocabulary == ("red building", "white car")
 
 
 async def test_repeated_failures_hover_then_escalate():

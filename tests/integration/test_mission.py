@@ -17,8 +17,11 @@ from flight_app.config import AppConfig
 from flight_app.mission.sim import fly_sim
 from flight_app.planning.fake_llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
 from flight_app.planning.heuristic import HeuristicPlanner
+from flight_app.planning.subgoals import rule_based_plan
+from flight_app.planning.types import PlanResult
 from flight_app.record import read_messages
 from flight_app.replay import replan, replay
+from flight_app.safety.actions import Action
 from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
 from tests.integration.helpers import FAST_PX4
 
@@ -69,7 +72,7 @@ async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_
     out = await _fly(tmp_path, on_state=states.append)
     loop.set_debug(False)
     r = out.as_dict()
-    assert r["outcome"] == "completed", r
+    assert r["outcome"] == "goal reached", r
     assert r["sr"] == 1 and r["ne_m"] <= 20.0 and r["fence_violations"] == 0 and r["failsafes"] == []
     assert r["landed"] and all(sg["status"] == "completed" for sg in r["subgoals"])
     assert "goal reached" in states and any(s.startswith("sub-goal 2 completed") for s in states)
@@ -123,7 +126,7 @@ async def test_llm_mission_flies_the_scripted_route(tmp_path):
     with FakeLlmServer(responder=_llm_responder(steps)) as llm:
         out = await _fly(tmp_path, planner="llm", llm_url=llm.base_url)
     r = out.as_dict()
-    assert r["outcome"] == "completed" and r["sr"] == 1 and r["fence_violations"] == 0, (r, out.mission.steps)
+    assert r["outcome"] == "goal reached" and r["sr"] == 1 and r["fence_violations"] == 0, (r, out.mission.steps)
     assert [s.action for s in out.mission.steps[:3]] == ["turn_right 35", "forward 20", "forward 4"]
     assert out.mission.steps[-1].verdict == "stop"
     replies = [m.data for m in read_messages(out.recording) if m.topic == "/planner/reply"]
@@ -211,5 +214,66 @@ def test_eval_runs_an_episode_through_the_mavlink_runtime(tmp_path):
     opts = EvalOptions(vehicle="mavlink", px4_params=tuple(FAST_PX4.items()))
     rep = evaluate("simple", eps[:1], opts, out_dir=tmp_path, workers=1)
     (ep,) = rep["episodes"]
-    assert ep["outcome"] == "completed" and ep["metrics"]["sr"] == 1 and ep["fence_violations"] == 0, ep
+    assert ep["outcome"] == "goal reached" and ep["metrics"]["sr"] == 1 and ep["fence_violations"] == 0, ep
     assert rep["run"] == "heuristic-mavlink" and (tmp_path / "mavlink" / eps[0].name / "report.md").is_file()
+
+
+class _Forever:
+    """A planner that asks the same thing every step (or marks everything done / lands at once)."""
+
+    name = "hostile-script"
+
+    def __init__(self, action: Action, *, done_at_once: bool = False) -> None:
+        self.action, self.done_at_once = action, done_at_once
+
+    async def subgoals(self, instruction: str):
+        return rule_based_plan(instruction)
+
+    async def next_action(self, request):
+        if self.done_at_once:
+            plan = request.plan
+            for i in range(len(plan.subgoals)):
+                plan = plan.with_status(i, "completed")
+            return PlanResult(Action(kind="hover"), "all done (says the planner)", plan=plan, stop=True)
+        return PlanResult(self.action, "again", plan=request.plan)
+
+
+@pytest.mark.parametrize(
+    ("planner", "max_steps", "outcome"),
+    [
+        # 96 of 100 rejected at the fence edge used to end "completed": rejections now escalate.
+        (_Forever(Action(kind="forward", value=20.0)), 12, "failsafe"),
+        # Turning in place forever moves nothing: the step limit is not a success.
+        (_Forever(Action(kind="turn_right", value=180.0)), 4, "step limit"),
+        # Landing at step 0 reaches nothing.
+        (_Forever(Action(kind="land")), 4, "landed by planner"),
+        # "Everything is done" at step 0: the planner stopped, but SR tells the truth.
+        (_Forever(Action(kind="hover"), done_at_once=True), 4, "goal reached"),
+    ],
+    ids=["forward-forever", "turn-forever", "land-at-once", "done-at-once"],
+)
+async def test_outcomes_are_honest_whatever_the_planner_does(tmp_path, planner, max_steps, outcome):
+    data = _base().model_dump()
+    data["planner"]["max_steps"] = max_steps
+    data["safety"]["geofence"]["max_distance_from_home_m"] = 45.0  # widened to hold the scenario by sim
+    out = await _fly(tmp_path, base=AppConfig.model_validate(data), planner_obj=planner)
+    r = out.as_dict()
+    assert r["outcome"] == outcome, (r["outcome"], r["detail"], r["failsafes"])
+    assert r["fence_violations"] == 0 and r["landed"]
+    if outcome == "failsafe":
+        assert any(f["cause"] == "rejections" for f in r["failsafes"]), r["failsafes"]
+    assert out.ok == (outcome == "goal reached")
+    if outcome == "goal reached":
+        assert r["sr"] == 0  # stopped at home, the goal is elsewhere: the report says it
+
+
+async def test_a_planner_too_slow_for_sub_goals_still_flies_with_the_rule_based_split(tmp_path):
+    class SlowSubgoals(HeuristicPlanner):
+        async def subgoals(self, instruction: str):
+            await asyncio.sleep(60.0)
+            raise AssertionError("never reached")
+
+    data = _base().model_dump()
+    data["planner"]["step_timeout_s"] = 1.0
+    out = await _fly(tmp_path, base=AppConfig.model_validate(data), planner_obj=SlowSubgoals())
+    assert out.mission.outcome == "goal reached" and out.metrics["sr"] == 1, out.mission.detail

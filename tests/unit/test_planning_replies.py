@@ -55,3 +55,10 @@ def test_bad_status_updates_are_ignored_not_fatal():
     assert action == Action(kind="forward", value=5.0)
     assert plan == done
     assert reason.count("ignored status update") == 3
+
+
+def test_an_infinite_status_index_is_ignored_like_any_bad_status_update():
+    text = '{"subgoal_status": [{"index": Infinity, "status": "completed"}], "action": {"kind": "forward", "value": 5}}'
+    action, reason, plan, _ = parse_navigator_reply(text, PLAN)
+    assert action == Action(kind="forward", value=5.0) and plan == PLAN
+    assert "ignored status update" in reason and "OverflowError" in reason
