@@ -15,6 +15,8 @@ No default here needs hardware to validate: without a file the app connects to
 from __future__ import annotations
 
 import math
+import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
@@ -28,7 +30,9 @@ from pydantic import (
     field_validator,
     model_validator,
 )
-from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, SettingsError
+
+from flight_app.geo import latlon_to_ne, polygon_problem
 
 ENV_PREFIX = "FLIGHT_APP_"
 
@@ -41,6 +45,7 @@ HARD_MAX_VERTICAL_SPEED_MPS = 3.0
 HARD_MAX_CEILING_M = 120.0  # the common legal ceiling for small UAS (EU open category, FAA part 107)
 HARD_MAX_DISTANCE_FROM_HOME_M = 5000.0
 HARD_MIN_SETPOINT_RATE_HZ = 10.0  # below ~2 Hz PX4 leaves offboard; 10 Hz keeps ramps smooth
+HARD_MAX_FENCE_COORD_M = 2 * HARD_MAX_DISTANCE_FROM_HOME_M  # a fence vertex farther than this is a typo
 
 
 class ConfigError(Exception):
@@ -212,10 +217,23 @@ class GeofenceConfig(_Section):
                 raise ValueError(f"{name} needs at least 3 vertices, got {len(poly)}")
             if not all(math.isfinite(c) for vertex in poly for c in vertex):
                 raise ValueError(f"{name} has a non-finite coordinate")
+        local = self.polygon_ned_m
         if self.polygon_latlon_deg is not None:
             for lat, lon in self.polygon_latlon_deg:
                 if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
                     raise ValueError(f"polygon_latlon_deg vertex ({lat}, {lon}) is not a valid lat/lon")
+            lat0, lon0 = self.polygon_latlon_deg[0]
+            local = tuple(latlon_to_ne(lat, lon, lat0, lon0) for lat, lon in self.polygon_latlon_deg)
+        if local is not None:
+            name = "polygon_ned_m" if self.polygon_ned_m is not None else "polygon_latlon_deg"
+            far = max(max(abs(n), abs(e)) for n, e in local) if self.polygon_ned_m is not None else 0.0
+            if self.polygon_latlon_deg is not None:
+                far = max(math.dist(local[0], p) for p in local)
+            if far > HARD_MAX_FENCE_COORD_M:
+                raise ValueError(f"{name} reaches {far:,.0f} m (at most {HARD_MAX_FENCE_COORD_M:,.0f} m)")
+            problem = polygon_problem(local)
+            if problem is not None:
+                raise ValueError(f"{name} {problem}")
         return self
 
 
@@ -279,7 +297,36 @@ DEFAULT_PX4_PROFILE: dict[str, int | float] = {
 }
 
 
+#: PX4's failsafe parameters and what the app lets a config choose for each (like the HARD_*
+#: ceilings): enumerations list the allowed values with their meaning; floats give (low, high]. A
+#: config may make a failsafe stricter, never switch it off.
+PX4_FAILSAFE_FLOORS: dict[str, dict[int, str] | tuple[float, float]] = {
+    "COM_OF_LOSS_T": (0.0, 2.0),  # offboard loss noticed within 2 s at most
+    "COM_OBL_RC_ACT": {3: "Return", 4: "Land", 5: "Hold"},  # not Position / Altitude / Manual (need RC)
+    "NAV_DLL_ACT": {1: "Hold", 2: "Return", 3: "Land"},  # not 0 (disabled)
+    "NAV_RCL_ACT": {1: "Hold", 2: "Return", 3: "Land"},  # not 0 (disabled)
+    "COM_LOW_BAT_ACT": {1: "Return", 2: "Land", 3: "Return at critical, land at emergency"},  # not 0 (warning)
+    "GF_ACTION": {2: "Hold", 3: "Return", 5: "Land"},  # not 0 (none) or 1 (warning)
+    "GF_MAX_HOR_DIST": (0.0, 10_000.0),  # 0 switches PX4's cylinder off
+    "GF_MAX_VER_DIST": (0.0, 10_000.0),
+}
+
+
+def px4_value_meaning(name: str, value: float) -> str:
+    """``GF_ACTION 3 (Return)`` for the enumerated failsafe parameters, else the value alone."""
+    allowed = PX4_FAILSAFE_FLOORS.get(name)
+    shown = f"{value:g}" if isinstance(value, float) else str(value)
+    if isinstance(allowed, dict):
+        meaning = allowed.get(int(value)) if float(value).is_integer() else None
+        return f"{shown} ({meaning or 'not allowed'})"
+    return shown
+
+
 class Px4ProfileConfig(_Section):
+    """The approved PX4 parameters. A config's ``params`` are merged over ``DEFAULT_PX4_PROFILE`` (it
+    may change values and add parameters, never drop one), and the failsafe parameters must stay
+    inside ``PX4_FAILSAFE_FLOORS``."""
+
     params: dict[str, int | float] = Field(default_factory=lambda: dict(DEFAULT_PX4_PROFILE))
     float_tolerance: float = Field(1e-3, ge=0.0, le=1.0)
 
@@ -291,7 +338,22 @@ class Px4ProfileConfig(_Section):
                 raise ValueError(f"{name!r} is not a PX4 parameter name (upper case, <= 16 characters)")
             if isinstance(value, float) and not math.isfinite(value):
                 raise ValueError(f"{name} must be finite, got {value}")
-        return v
+        merged = {**DEFAULT_PX4_PROFILE, **v}
+        for name, allowed in PX4_FAILSAFE_FLOORS.items():
+            value = merged[name]
+            if isinstance(allowed, dict):
+                if not isinstance(value, int) or isinstance(value, bool):
+                    raise ValueError(f"{name} is an INT32 parameter: write an integer, got {value!r}")
+                if value not in allowed:
+                    choices = ", ".join(f"{k} ({m})" for k, m in allowed.items())
+                    raise ValueError(f"{name} = {value} weakens a PX4 failsafe; allowed: {choices}")
+            else:
+                low, high = allowed
+                if not isinstance(value, float):
+                    raise ValueError(f"{name} is a FLOAT parameter: write a decimal point, got {value!r}")
+                if not low < value <= high:
+                    raise ValueError(f"{name} = {value:g} weakens a PX4 failsafe; allowed: > {low:g} and <= {high:g}")
+        return merged
 
 
 class RecorderConfig(_Section):
@@ -326,6 +388,16 @@ class AppConfig(BaseSettings):
     recorder: RecorderConfig = RecorderConfig()
     logging: LoggingConfig = LoggingConfig()
 
+    @model_validator(mode="after")
+    def _cross_checks(self) -> AppConfig:
+        gf, takeoff = self.safety.geofence, self.vehicle.takeoff_altitude_m
+        if not gf.floor_m <= takeoff <= gf.ceiling_m:
+            raise ValueError(
+                f"vehicle.takeoff_altitude_m ({takeoff:g} m) must lie inside the altitude band "
+                f"safety.geofence.floor_m..ceiling_m ({gf.floor_m:g}..{gf.ceiling_m:g} m)"
+            )
+        return self
+
     @classmethod
     def settings_customise_sources(
         cls,
@@ -355,10 +427,55 @@ def load_config(path: Path | str | None = None) -> AppConfig:
             data = tomli.loads(text)
         except tomli.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
+    source = str(path) if path else "defaults"
+    unknown = unknown_env_variables()
+    if unknown:
+        raise ConfigError(
+            f"invalid configuration ({source}):\n"
+            + "\n".join(
+                f"  {name}: unknown FLIGHT_APP_ variable (check the spelling; sections and keys are "
+                "joined with __, e.g. FLIGHT_APP_SAFETY__GEOFENCE__CEILING_M)"
+                for name in unknown
+            )
+        )
     try:
         return AppConfig(**data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, source=str(path) if path else "defaults")) from None
+        raise ConfigError(format_validation_error(exc, source=source)) from None
+    except SettingsError as exc:  # e.g. FLIGHT_APP_SAFETY='{not json'
+        raise ConfigError(f"invalid configuration ({source}): environment: {exc}") from None
+
+
+#: FLIGHT_APP_* variables that are not configuration keys.
+NON_CONFIG_ENV = frozenset({"FLIGHT_APP_CONFIG"})
+
+
+def unknown_env_variables(environ: Mapping[str, str] | None = None) -> list[str]:
+    """``FLIGHT_APP_*`` variables that name no configuration key: a typo in a safety limit must be an
+    error, not a silently ignored override."""
+    env = os.environ if environ is None else environ
+    out = []
+    for name in sorted(env):
+        upper = name.upper()
+        if not upper.startswith(ENV_PREFIX) or upper in NON_CONFIG_ENV:
+            continue
+        path = upper[len(ENV_PREFIX) :].lower().split("__")
+        if not _names_a_key(AppConfig, path):
+            out.append(name)
+    return out
+
+
+def _names_a_key(model: type[BaseModel], path: list[str]) -> bool:
+    """True when ``path`` (lower-case names) leads to a field, or into a dict-valued field."""
+    field = model.model_fields.get(path[0])
+    if field is None:
+        return False
+    if len(path) == 1:
+        return True
+    inner = field.annotation
+    if isinstance(inner, type) and issubclass(inner, BaseModel):
+        return _names_a_key(inner, path[1:])
+    return getattr(inner, "__origin__", None) is dict
 
 
 _SECRET_KEYS = ("api_key", "token", "password", "secret")

@@ -117,3 +117,26 @@ def polygon_is_simple(polygon: Sequence[Point]) -> bool:
             if segments_intersect(a, b, polygon[j], polygon[(j + 1) % k]):
                 return False
     return True
+
+
+def polygon_problem(polygon: Sequence[Point], *, min_edge_m: float = 0.5, min_area_m2: float = 1.0) -> str | None:
+    """Why ``polygon`` cannot be a fence (None when it can): repeated vertices, three in a line, edges
+    that cross, a zero area."""
+    k = len(polygon)
+    if k < 3:
+        return f"needs at least 3 vertices, got {k}"
+    for i in range(k):
+        if math.dist(polygon[i - 1], polygon[i]) < min_edge_m:
+            return f"vertices {(i - 1) % k} and {i} are the same point (closer than {min_edge_m:g} m)"
+    for i in range(k):
+        a, b, c = polygon[i - 1], polygon[i], polygon[(i + 1) % k]
+        if point_segment_distance(b, a, c) < 0.01:  # the middle vertex is on the line between its neighbours
+            return f"vertex {i} lies on the line through its neighbours"
+    if not polygon_is_simple(polygon):
+        return "crosses itself"
+    twice_area = sum(
+        polygon[i][0] * polygon[(i + 1) % k][1] - polygon[(i + 1) % k][0] * polygon[i][1] for i in range(k)
+    )
+    if abs(twice_area) / 2.0 < min_area_m2:
+        return f"encloses {abs(twice_area) / 2.0:.2f} m^2 (nothing)"
+    return None

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Literal
 from urllib.parse import urlsplit
 
-from flight_app.config import AppConfig
+from flight_app.config import AppConfig, px4_value_meaning
 from flight_app.geo import latlon_to_ne, point_in_polygon, point_segment_distance
 from flight_app.safety.geofence import AppFence, FenceError
 from flight_app.vehicle.base import FenceCircle, Px4Fence, Vehicle, VehicleError
@@ -98,11 +98,12 @@ async def _param_items(config: AppConfig, vehicle: Vehicle) -> tuple[list[CheckI
             continue
         values[name] = have
         same = _matches(have, want, tol)
+        shown, approved = px4_value_meaning(name, have), px4_value_meaning(name, want)
         items.append(
             CheckItem(
                 f"param {name}",
                 "PASS" if same else "FAIL",
-                f"{have} (approved {want})" if same else f"{have}, approved profile says {want}",
+                f"{shown} (approved {approved})" if same else f"{shown}, approved profile says {approved}",
             )
         )
     return items, values

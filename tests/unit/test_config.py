@@ -5,7 +5,15 @@ from pathlib import Path
 import pydantic
 import pytest
 
-from flight_app.config import HARD_MAX_STEP_M, AppConfig, ConfigError, config_to_toml_dict, load_config
+from flight_app.config import (
+    HARD_MAX_STEP_M,
+    AppConfig,
+    ConfigError,
+    config_to_toml_dict,
+    load_config,
+    px4_value_meaning,
+    unknown_env_variables,
+)
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "flight-app.example.toml"
 
@@ -80,6 +88,17 @@ def test_hard_ceilings_cannot_be_loosened(tmp_path):
         ('[perception]\nbackend = "remote"\n', "remote_url"),
         ("[px4_profile.params]\ngf_action = 3\n", "not a PX4 parameter name"),
         ("[camera]\nwidth_px = nan\n", "width_px"),
+        # Take-off above the ceiling (it flew to 37.9 m under a 30 m ceiling) or below the floor.
+        ("[vehicle]\ntakeoff_altitude_m = 40\n", "takeoff_altitude_m .* inside the altitude band"),
+        ("[vehicle]\ntakeoff_altitude_m = 1.5\n", "takeoff_altitude_m .* inside the altitude band"),
+        # Fences that are "valid" only on paper.
+        ("[safety.geofence]\npolygon_ned_m = [[0, 0], [10, 10], [0, 10], [10, 0]]\n", "crosses itself"),
+        ("[safety.geofence]\npolygon_ned_m = [[-50, -50], [1e308, 0], [50, 50]]\n", "reaches"),
+        ("[safety.geofence]\npolygon_ned_m = [[-50, -50], [-50, -50], [50, 50], [50, -50]]\n", "same point"),
+        ("[safety.geofence]\npolygon_ned_m = [[-50, -50], [0, 0], [50, 50], [50, -50]]\n", "on the line"),
+        ("[safety.geofence]\npolygon_ned_m = [[-50, 0], [0, 0], [50, 0]]\n", "on the line"),
+        ("[safety.geofence]\npolygon_latlon_deg = [[47.0, 8.0], [47.0, 8.0], [47.001, 8.001]]\n", "same point"),
+        ("[safety.geofence]\npolygon_latlon_deg = [[47.0, 8.0], [47.5, 8.0], [47.5, 8.5]]\n", "reaches"),
     ],
 )
 def test_cross_field_checks(tmp_path, text, match):
@@ -125,3 +144,52 @@ def test_defaults_round_trip_through_toml(tmp_path):
     data = config_to_toml_dict(AppConfig())
     p = _write(tmp_path, tomli_w.dumps(data))
     assert load_config(p) == AppConfig()
+
+
+@pytest.mark.parametrize(
+    ("params", "match"),
+    [
+        ("GF_ACTION = 0", "GF_ACTION = 0 weakens a PX4 failsafe"),
+        ("GF_ACTION = 1", "weakens"),
+        ("NAV_DLL_ACT = 0", "NAV_DLL_ACT = 0 weakens"),
+        ("COM_OBL_RC_ACT = 0", "COM_OBL_RC_ACT = 0 weakens"),
+        ("NAV_RCL_ACT = 0", "weakens"),
+        ("COM_LOW_BAT_ACT = 0", "weakens"),
+        ("GF_MAX_HOR_DIST = 0.0", "GF_MAX_HOR_DIST = 0 weakens"),
+        ("COM_OF_LOSS_T = 30.0", "COM_OF_LOSS_T = 30 weakens"),
+        ("NAV_DLL_ACT = 2.0", "INT32 parameter"),
+        ("GF_MAX_HOR_DIST = 120", "FLOAT parameter"),
+    ],
+)
+def test_the_profile_may_not_switch_a_px4_failsafe_off(tmp_path, params, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(_write(tmp_path, f"[px4_profile.params]\n{params}\n"))
+
+
+def test_the_profile_merges_over_the_approved_one_and_may_be_stricter(tmp_path):
+    # An empty table used to replace the profile and check nothing.
+    empty = load_config(_write(tmp_path, "[px4_profile]\nparams = {}\n"))
+    assert empty.px4_profile.params == AppConfig().px4_profile.params
+    stricter = load_config(_write(tmp_path, "[px4_profile.params]\nNAV_DLL_ACT = 3\nCOM_OF_LOSS_T = 0.5\n"))
+    assert stricter.px4_profile.params["NAV_DLL_ACT"] == 3 and stricter.px4_profile.params["GF_ACTION"] == 3
+
+
+def test_environment_typos_and_bad_json_are_errors(tmp_path, monkeypatch):
+    monkeypatch.setenv("FLIGHT_APP_SAFETY_GEOFENCE__CEILING_M", "500")  # one "_" short: used to be ignored
+    monkeypatch.setenv("FLIGHT_APP_FOO", "1")
+    msg = _error(None)
+    assert "FLIGHT_APP_SAFETY_GEOFENCE__CEILING_M: unknown FLIGHT_APP_ variable" in msg and "FLIGHT_APP_FOO" in msg
+    monkeypatch.delenv("FLIGHT_APP_SAFETY_GEOFENCE__CEILING_M")
+    monkeypatch.delenv("FLIGHT_APP_FOO")
+    monkeypatch.setenv("FLIGHT_APP_SAFETY", "{not json")
+    assert "environment" in _error(None)
+    monkeypatch.delenv("FLIGHT_APP_SAFETY")
+    monkeypatch.setenv("FLIGHT_APP_PX4_PROFILE__PARAMS__GF_ACTION", "3")  # a dict key: allowed
+    monkeypatch.setenv("FLIGHT_APP_CONFIG", "/etc/flight-app/flight-app.toml")  # not a config key
+    assert unknown_env_variables() == []
+
+
+def test_px4_values_are_shown_with_their_meaning():
+    assert px4_value_meaning("GF_ACTION", 3) == "3 (Return)"
+    assert px4_value_meaning("NAV_DLL_ACT", 0) == "0 (not allowed)"
+    assert px4_value_meaning("MPC_XY_VEL_MAX", 5.0) == "5"
