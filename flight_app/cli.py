@@ -16,9 +16,10 @@ from typing import Any
 
 import structlog
 import tomli_w
+from pydantic import ValidationError
 
 from flight_app import __version__
-from flight_app.config import AppConfig, ConfigError, config_to_toml_dict, load_config
+from flight_app.config import AppConfig, ConfigError, config_to_toml_dict, format_validation_error, load_config
 from flight_app.logs import configure_logging, get_logger
 
 EXIT_OK = 0
@@ -63,9 +64,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """A benchmark from ``_BENCHMARKS``: run it, print its table or one JSON document."""
     import importlib
 
+    from flight_app.perception.types import PerceptionError
+
     module, run, formatter = _BENCHMARKS[args.bench_command]
     mod = importlib.import_module(f"flight_app.bench.{module}")
-    results = run(mod, args)
+    try:
+        results = run(mod, args)
+    except PerceptionError as exc:  # a bad --manifest (ManifestError) or models that cannot run
+        _err(f"flight-app: {exc}")
+        return EXIT_USAGE
     _out(json.dumps(results, indent=2) if args.json else getattr(mod, formatter)(results))
     return EXIT_OK
 
@@ -414,7 +421,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
         data: dict[str, Any] = {"planner": {"kind": args.planner}}
         if args.llm_url:
             data["planner"]["llm"] = {"base_url": args.llm_url}
-        planner, close = build_planner(AppConfig.model_validate(data))
+        try:
+            replay_config = AppConfig.model_validate(data)
+        except ValidationError as exc:
+            _err(f"flight-app: {format_validation_error(exc, source='command line')}")
+            return EXIT_USAGE
+        planner, close = build_planner(replay_config)
     perceptor = None
     if args.manifest:
         from flight_app.perception.manifest import ManifestError
@@ -450,8 +462,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
             _out(f"  {report.decisions_identical}/{report.decisions_compared} decisions identical ({args.planner})")
             for d in report.decision_differences[:20]:
                 _out(f"  step {d['step']}: flown {d['flown']}, replayed {d['replayed']} ({d['reason']})")
-        if report.error:
-            _out(f"  stopped early: {report.error}")
+        for d in report.damage[:20]:
+            _out(f"  damaged: {d['error']}")
+        if len(report.damage) > 20:
+            _out(f"  ... {len(report.damage) - 20} more damaged messages")
     return EXIT_OK if report.reproduced else EXIT_CHECK_FAILED
 
 

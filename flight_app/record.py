@@ -406,13 +406,16 @@ class RecordedMessage:
     topic: str
     log_time_ns: int
     data: dict[str, Any]
+    offset: int = 0  # about where in the file (bytes) the message was read
 
 
 def read_messages(path: Path | str, errors: list[RecordingError] | None = None) -> Iterator[RecordedMessage]:
-    """Every message in file order. A corrupt or truncated file yields everything before the damage;
-    the damage is appended to ``errors`` (or raised at the end when ``errors`` is None)."""
+    """Every message in file order. A message whose payload is not a JSON object is skipped and
+    reported (channel and offset); a corrupt or truncated file yields everything before the damage.
+    Damage is appended to ``errors`` (or raised at the end when ``errors`` is None)."""
     channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
+    found: list[RecordingError] = []
     with open(path, "rb") as f:
         reader = StreamReader(f, record_size_limit=256 * 2**20)
         try:
@@ -425,12 +428,20 @@ def read_messages(path: Path | str, errors: list[RecordingError] | None = None) 
                     ch = channels.get(record.channel_id)
                     if ch is None:
                         continue
-                    yield RecordedMessage(ch.topic, record.log_time, json.loads(record.data))
-        except Exception as exc:  # any damage: report where, keep what was read
-            err = RecordingError(f"{Path(path).name}: {type(exc).__name__}: {exc}", f.tell())
-            if errors is None:
-                raise err from None
-            errors.append(err)
+                    try:
+                        data = json.loads(record.data)
+                        if not isinstance(data, dict):
+                            raise ValueError(f"payload is a JSON {type(data).__name__}, not an object")
+                    except (ValueError, RecursionError) as exc:  # one bad payload: skip it, read on
+                        found.append(RecordingError(f"{ch.topic}: {type(exc).__name__}: {exc}", f.tell()))
+                        continue
+                    yield RecordedMessage(ch.topic, record.log_time, data, f.tell())
+        except Exception as exc:  # the framing itself is damaged: report where, keep what was read
+            found.append(RecordingError(f"{Path(path).name}: {type(exc).__name__}: {exc}", f.tell()))
+    if errors is not None:
+        errors.extend(found)
+    elif found:
+        raise found[0]
 
 
 def decode_image(payload: dict[str, Any]) -> np.ndarray:

@@ -3,8 +3,9 @@
 The recording holds each frame's depth (16-bit PNG), perception labels, intrinsics and pose, the
 mapping parameters (``/mission``) and every STMR the planner saw (``/stmr``). Replay feeds the same
 frames through the same :class:`MappingPipeline`, recomputes each STMR with the recorded window
-parameters, and reports where they differ. A damaged file is replayed up to the damage, whose byte
-offset is reported.
+parameters, and reports where they differ. The file is untrusted: a message that cannot be used
+(bad JSON, missing fields, an undecodable image) is reported with its channel and offset and replay
+goes on; a file whose framing is damaged is replayed up to the damage.
 
 With a ``planner`` (the heuristic, or an LLM through its client), every recorded decision is asked
 again, in order, with the recomputed STMR and the recorded sub-goal statuses, pose and history
@@ -25,7 +26,7 @@ from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.mapping.stmr import Stmr
 from flight_app.perception.types import Perceptor
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, Subgoal
-from flight_app.record import RecordingError, decode_image, read_messages
+from flight_app.record import RecordedMessage, RecordingError, decode_image, read_messages
 from flight_app.sources.frames import Frame, depth_from_mm
 
 
@@ -42,8 +43,9 @@ class ReplayReport:
     decisions_compared: int = 0
     decisions_identical: int = 0
     decision_differences: list[dict[str, Any]] = field(default_factory=list)
-    error: str | None = None
+    error: str | None = None  # the first damage
     error_offset: int | None = None
+    damage: list[dict[str, Any]] = field(default_factory=list)  # every message that could not be used
     #: (request, flown action) per recorded decision, for :func:`replan` (not part of the report)
     requests: list[tuple[PlanRequest, str | None]] = field(default_factory=list, repr=False)
 
@@ -77,9 +79,14 @@ def replay(path: Path | str, perceptor: Perceptor | None = None) -> ReplayReport
     frame: dict[str, Any] = {}
 
     def flush_frame() -> None:
+        try:
+            _map_frame()
+        finally:
+            frame.clear()  # a frame that failed is dropped whole, never half-mapped later
+
+    def _map_frame() -> None:
         nonlocal pipeline
         if frame.get("depth_mm") is None or "intr" not in frame:
-            frame.clear()
             return
         report.frames += 1
         pose = frame.get("pose")
@@ -96,20 +103,25 @@ def replay(path: Path | str, perceptor: Perceptor | None = None) -> ReplayReport
                 labels = perceptor.perceive(f).label_image(intr.height, intr.width)
                 report.frames_perceived += 1
             pipeline.add_frame(depth, frame["intr"], pose, labels)
-        frame.clear()
 
-    for msg in read_messages(path, errors):
+    def handle(msg: RecordedMessage) -> None:
+        nonlocal mission, params, label_names, mount, pipeline, last_stmr
         d = msg.data
         if msg.topic == "/mission":
             mission = d
+            base = MappingParams()
             params = MappingParams(
-                **{k: d[k] for k in ("voxel_m", "min_range_m", "max_range_m", "decimation") if k in d}
+                float(d.get("voxel_m", base.voxel_m)),
+                float(d.get("min_range_m", base.min_range_m)),
+                float(d.get("max_range_m", base.max_range_m)),
+                int(d.get("decimation", base.decimation)),
             )
-            label_names = {int(k): v for k, v in d.get("label_names", {}).items()}
+            label_names = {int(k): str(v) for k, v in d.get("label_names", {}).items()}
             if perceptor is not None:
                 perceptor.set_vocabulary([label_names[k] for k in sorted(label_names)])
         elif msg.topic == "/camera/mount":
-            mount = CameraMount(tuple(d["offset_frd_m"]), d["yaw_deg"], d["pitch_deg"], d["roll_deg"])
+            fwd, right, down = (float(v) for v in d["offset_frd_m"])
+            mount = CameraMount((fwd, right, down), float(d["yaw_deg"]), float(d["pitch_deg"]), float(d["roll_deg"]))
         elif msg.topic == "/camera/frame":
             flush_frame()
             frame["seq"] = d["seq"]
@@ -134,7 +146,19 @@ def replay(path: Path | str, perceptor: Perceptor | None = None) -> ReplayReport
             last_stmr = _compare(pipeline, d, report)
         elif msg.topic == "/planner/reply" and last_stmr is not None and "request" in d:
             report.requests.append((_request(mission, d, last_stmr), d.get("action")))
-    flush_frame()
+
+    for msg in read_messages(path, errors):
+        try:
+            handle(msg)
+        except Exception as exc:  # the file is untrusted: a bad message is reported and replay reads on
+            errors.append(RecordingError(f"{msg.topic}: {type(exc).__name__}: {str(exc)[:200]}", msg.offset))
+            if msg.topic.startswith(("/camera", "/perception")):
+                frame.clear()  # a frame with a bad part is not mapped at all
+    try:
+        flush_frame()
+    except Exception as exc:
+        errors.append(RecordingError(f"last frame: {type(exc).__name__}: {str(exc)[:200]}", -1))
+    report.damage = [{"error": str(e), "offset": e.offset} for e in errors]
     if errors:
         report.error, report.error_offset = str(errors[0]), errors[0].offset
     return report

@@ -20,6 +20,7 @@ from typing import Any
 from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.perception.ground_truth import GroundTruthPerceptor
+from flight_app.perception.manifest import ManifestError
 from flight_app.perception.onnx_models import OnnxPerceptor
 from flight_app.perception.types import Perception, Perceptor
 from flight_app.sim.world import CLASSES, generate_world, render
@@ -69,6 +70,8 @@ def _time(p: Perceptor, frames: list[Frame], mount: CameraMount) -> dict[str, An
 
 
 def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
+    if manifest is not None and not manifest.is_file():
+        raise ManifestError(f"{manifest}: no manifest file there (a TOML file; see models/README.md)")
     fs = _frames(frames + 1)
     mount = CameraMount(pitch_deg=-30.0)
     world = generate_world(0)
@@ -76,7 +79,7 @@ def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
     gt = GroundTruthPerceptor({i: CLASSES[c] for i, c in world.instance_class.items()})
     out["ground_truth"] = _time(gt, fs, mount)
     with tempfile.TemporaryDirectory() as tmp:
-        if manifest is not None and manifest.is_file():
+        if manifest is not None:
             path, models = manifest, "manifest"
         else:
             from flight_app.perception.tiny_models import write_tiny_models

@@ -12,11 +12,12 @@ Shapes: a positive number must match the model; ``-1`` accepts any size (a dynam
 from __future__ import annotations
 
 import hashlib
+import math
 from pathlib import Path
 from typing import Any, Literal
 
 import tomli
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from flight_app.perception.types import PerceptionError
 
@@ -84,11 +85,26 @@ class SegmenterSpec(_Strict):
     decoder_outputs: dict[str, TensorSpec]
 
 
+def _check_normalisation(mean: tuple[float, float, float], std: tuple[float, float, float]) -> None:
+    """A zero, negative or non-finite std (or a non-finite mean) makes every input NaN or inf."""
+    if not all(math.isfinite(v) for v in (*mean, *std)):
+        raise ValueError(f"mean {mean} / std {std} must be finite")
+    if not all(v > 0 for v in std):
+        raise ValueError(f"std {std} must be positive (dividing by it normalises the image)")
+
+
 class Manifest(_Strict):
     version: int = Field(1, ge=1, le=1)
     description: str = ""
     detector: DetectorSpec
     segmenter: SegmenterSpec | None = None
+
+    @model_validator(mode="after")
+    def _normalisation(self) -> Manifest:
+        _check_normalisation(self.detector.mean, self.detector.std)
+        if self.segmenter is not None:
+            _check_normalisation(self.segmenter.mean, self.segmenter.std)
+        return self
 
 
 #: Logical tensors each section must name. Grounding DINO exports differ: NVIDIA TAO's takes

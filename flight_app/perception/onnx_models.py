@@ -177,11 +177,16 @@ class OnnxPerceptor:
         )
 
     def _warm_up(self) -> float:
+        """One inference on a grey frame: its time, and proof that the models give numbers (a bad
+        normalisation or broken weights give NaN for every frame, which must fail here, not in flight)."""
         h, w = self.input_hw
-        frame_rgb = np.zeros((h, w, 3), np.uint8)
+        frame_rgb = np.full((h, w, 3), 128, np.uint8)
         self.set_vocabulary(["object"])
         t0 = time.perf_counter()
-        self._detect(frame_rgb)
+        with np.errstate(all="ignore"):  # an overflowing normalisation is reported below, not warned
+            logits, boxes = self._detect(frame_rgb)
+        if not (np.isfinite(logits).all() and np.isfinite(boxes).all()):
+            raise ManifestError(f"{self.manifest_path}: the detector gives non-finite outputs on the warm-up frame")
         if self.enc is not None:
             self._segment(frame_rgb, [(0.0, 0.0, w / 2, h / 2)])
         ms = round((time.perf_counter() - t0) * 1000.0, 1)

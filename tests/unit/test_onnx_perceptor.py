@@ -135,6 +135,11 @@ def _set(path: str, value):
         (_set("version", 2), "version"),
         (_set("detector.box_threshold", 3.5), "box_threshold"),
         (_set("detector.surprise", 1), "surprise"),
+        # A zero std passed every check before and made every inference NaN.
+        (_set("detector.std", [0.0, 0.0, 0.0]), "must be positive"),
+        (_set("segmenter.std", [58.0, -1.0, 57.0]), "must be positive"),
+        # Finite normalisation that still overflows float32: the warm-up sees the non-finite output.
+        (_set("detector.mean", [1e38, 1e38, 1e38]), "non-finite outputs on the warm-up frame"),
     ],
 )
 def test_manifest_that_does_not_match_the_model_is_refused(models, tmp_path, mutate, message):
@@ -262,3 +267,22 @@ def test_owlvit_manifest_needs_its_text_encoder_and_merges(tmp_path):
     m.write_text(tomli_w.dumps(data))
     with pytest.raises(ManifestError, match="text_inputs lacks attention_mask"):
         load_manifest(m)
+
+
+@pytest.mark.parametrize("kind", ["missing", "directory", "bad"])
+def test_bench_perception_with_a_bad_manifest_is_a_clear_error(models, tmp_path, kind):
+    import subprocess
+    import sys
+
+    target = {"missing": tmp_path / "none.toml", "directory": tmp_path}.get(kind)
+    if kind == "bad":
+        target = _copy(models, tmp_path)
+        target.write_text(target.read_text().replace('name = "pred_boxes"', 'name = "boxes_renamed"'))
+    out = subprocess.run(
+        [sys.executable, "-m", "flight_app", "bench", "perception", "--frames", "1", "--manifest", str(target)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-2000:]
+    assert ("boxes_renamed" if kind == "bad" else str(target)) in out.stderr

@@ -169,3 +169,85 @@ def test_replay_runs_perception_again_with_another_model(tmp_path):
     again = replay(path, OnnxPerceptor(write_tiny_models(tmp_path / "m"), providers=("cpu",)))
     assert again.frames_perceived == 1 and again.stmr_compared == 1
     assert not again.reproduced and again.differences[0]["cells_differing"] > 0
+
+
+def _rewrite(src, dst, change):
+    """Copy an MCAP message by message; ``change(topic, data_bytes, k)`` returns new bytes (or the same)."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    counts: dict[str, int] = {}
+    with open(src, "rb") as fin, open(dst, "wb") as fout:
+        w = Writer(fout)
+        w.start()
+        ids: dict[str, int] = {}
+        for schema, channel, message in make_reader(fin).iter_messages():
+            if channel.topic not in ids:
+                sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.topic] = w.register_channel(channel.topic, channel.message_encoding, sid)
+            k = counts[channel.topic] = counts.get(channel.topic, -1) + 1
+            data = change(channel.topic, message.data, k)
+            w.add_message(ids[channel.topic], message.log_time, data, message.publish_time)
+        w.finish()
+
+
+def _on(topic, k, new):
+    return lambda t, data, i: new(data) if (t == topic and i == k) else data
+
+
+def _json_edit(edit):
+    def change(data):
+        d = json.loads(data)
+        edit(d)
+        return json.dumps(d).encode()
+
+    return change
+
+
+HOSTILE_RECORDINGS = {
+    "bit-flipped depth image": _on("/camera/depth", 2, _json_edit(lambda d: d.update(data="AAAA" + d["data"][40:]))),
+    "labels undecodable": _on("/perception/labels", 3, _json_edit(lambda d: d.update(data="aGVsbG8="))),
+    "stmr matrix is text": _on("/stmr", 4, _json_edit(lambda d: d.update(matrix="lots"))),
+    "stmr cells negative": _on("/stmr", 1, _json_edit(lambda d: d.update(cells=-5))),
+    "mission label names a list": _on("/mission", 0, _json_edit(lambda d: d.update(label_names=["a", "b"]))),
+    "mission voxel a string": _on("/mission", 0, _json_edit(lambda d: d.update(voxel_m="big"))),
+    "calibration without K": _on("/camera/calibration", 2, _json_edit(lambda d: d.pop("K"))),
+    "pose with strings": _on("/camera/pose", 5, _json_edit(lambda d: d["pose"].update(position="north"))),
+    "mount with nulls": _on("/camera/mount", 0, _json_edit(lambda d: d.update(pitch_deg=None))),
+    "payload is a list": _on("/stmr", 2, lambda data: b"[1, 2, 3]"),
+    "payload is not JSON": _on("/camera/frame", 3, lambda data: b"\xff\xfe not json"),
+    "payload nested 100000 deep": _on("/stmr", 3, lambda data: b"[" * 100_000 + b"]" * 100_000),
+}
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE_RECORDINGS))
+def test_hostile_recordings_are_reported_and_replayed_where_possible(tmp_path, name):
+    """A recording is untrusted input: every bad message is reported with its channel and offset,
+    never a traceback, and the rest of the file is still replayed."""
+    good = tmp_path / "good.mcap"
+    _simulated_flight(good)
+    bad = tmp_path / "bad.mcap"
+    _rewrite(good, bad, HOSTILE_RECORDINGS[name])
+    report = replay(bad)
+    assert report.damage and report.error is not None and not report.reproduced
+    assert all(d["offset"] >= 0 for d in report.damage) and all(": " in d["error"] for d in report.damage)
+    assert report.stmr_compared >= 4  # it went on past the damage
+
+
+def test_the_replay_command_names_the_damage_instead_of_a_traceback(tmp_path):
+    good = tmp_path / "good.mcap"
+    _simulated_flight(good)
+    bad = tmp_path / "bad.mcap"
+    _rewrite(good, bad, HOSTILE_RECORDINGS["bit-flipped depth image"])
+    out = subprocess.run(
+        [sys.executable, "-m", "flight_app", "replay", str(bad)], capture_output=True, text=True, check=False
+    )
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert "/camera/depth: ValueError: undecodable image" in out.stdout
+    bad_url = subprocess.run(
+        [sys.executable, "-m", "flight_app", "replay", str(good), "--planner", "llm", "--llm-url", "ftp://x"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert bad_url.returncode == 2 and "Traceback" not in bad_url.stderr and "http://" in bad_url.stderr
