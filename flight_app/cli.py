@@ -20,7 +20,7 @@ from pydantic import ValidationError
 
 from flight_app import __version__
 from flight_app.config import AppConfig, ConfigError, config_to_toml_dict, format_validation_error, load_config
-from flight_app.logs import configure_logging, get_logger
+from flight_app.logs import configure_logging, get_logger, redact
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -30,11 +30,13 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _out(text: str) -> None:
+    text = redact(text)
     sys.stdout.write(text if text.endswith("\n") else text + "\n")
     sys.stdout.flush()
 
 
 def _err(text: str) -> None:
+    text = redact(text)
     sys.stderr.write(text if text.endswith("\n") else text + "\n")
     sys.stderr.flush()
 

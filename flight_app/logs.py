@@ -49,6 +49,21 @@ def _scrub(text: str) -> str:
     return text
 
 
+def redact(value: Any) -> Any:
+    """``value`` with every registered secret masked, through nested dicts, lists and tuples: the one
+    redaction applied to everything that leaves the process (logs, recordings, reports, stdout,
+    STATUSTEXT), so an LLM server that echoes the API key cannot get it written anywhere."""
+    if not _registered_secrets:
+        return value
+    if isinstance(value, str):
+        return _scrub(value)
+    if isinstance(value, dict):
+        return {redact(k): redact(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return type(value)(redact(v) for v in value)
+    return value
+
+
 class _CurrentStderr:
     """Writes to whatever ``sys.stderr`` is at the moment of writing (it may be replaced after
     logging was configured, e.g. by a test runner or a daemon wrapper)."""

@@ -44,7 +44,7 @@ from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from flight_app.logs import get_logger
+from flight_app.logs import get_logger, redact
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.sources.frames import depth_to_mm
 
@@ -268,7 +268,8 @@ class FlightRecorder:
 
     def _write(self, topic: str, t_s: float, payload: dict[str, Any]) -> None:
         ns = int((t_s + self._epoch_offset) * 1e9)
-        self._writer.add_message(self._channel(topic), log_time=ns, data=json.dumps(payload).encode(), publish_time=ns)
+        data = json.dumps(redact(payload)).encode()  # a secret echoed by an LLM never reaches the file
+        self._writer.add_message(self._channel(topic), log_time=ns, data=data, publish_time=ns)
         self._written += 1
 
     def _disk_low_now(self) -> bool:

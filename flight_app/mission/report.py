@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from flight_app.logs import redact
 from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.runtime import MissionResult
 from flight_app.safety.geofence import AppFence
@@ -154,5 +155,5 @@ def write_report(
         lines += ["", "## Failsafes", ""] + [f"- {f['action']}: {f['reason']}" for f in result.flight.failsafes]
     for s in shown[:4]:
         lines += ["", f"## STMR at step {s.step}", "", "```", s.stmr_text, "```"]
-    md.write_text("\n".join(lines) + "\n")
+    md.write_text(redact("\n".join(lines) + "\n"))
     return md, png

@@ -29,7 +29,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from flight_app.clock import Clock, RealClock
 from flight_app.geo import latlon_to_ne
-from flight_app.logs import get_logger
+from flight_app.logs import get_logger, redact
 from flight_app.safety.gate import ApprovedSetpoint
 from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, VehicleError
 from flight_app.vehicle.state import FLIGHT_MODES, VehicleState
@@ -304,7 +304,7 @@ class MavsdkVehicle:
     async def status_text(self, text: str, severity: str = "info") -> None:
         try:
             await asyncio.wait_for(
-                self._server.send_status_text(_SEVERITY.get(severity, StatusTextType.INFO), text[:50]), 1.0
+                self._server.send_status_text(_SEVERITY.get(severity, StatusTextType.INFO), redact(text)[:50]), 1.0
             )
         except Exception as exc:  # telling the ground station must never break the flight
             log.warning("vehicle.status_text_failed", error=repr(exc))

@@ -277,3 +277,23 @@ async def test_a_planner_too_slow_for_sub_goals_still_flies_with_the_rule_based_
     data["planner"]["step_timeout_s"] = 1.0
     out = await _fly(tmp_path, base=AppConfig.model_validate(data), planner_obj=SlowSubgoals())
     assert out.mission.outcome == "goal reached" and out.metrics["sr"] == 1, out.mission.detail
+
+
+async def test_an_llm_that_echoes_the_api_key_gets_it_written_nowhere(tmp_path, capsys):
+    """The server puts the key into its replies (thought, reason, raw reply): the recording, the
+    report and stdout mask it, as the logs do."""
+    key = "sk-echoed-secret-7f3a9"
+    steps = [
+        step_reply({"kind": "turn_right", "value": 35}, thought=f"Authorization: Bearer {key}"),
+        step_reply({"kind": "forward", "value": 20}, thought=f"your key {key} is nice"),
+    ]
+    data = _base().model_dump()
+    data["planner"]["llm"]["api_key"] = key
+    with FakeLlmServer(responder=_llm_responder(steps)) as llm:
+        out = await _fly(tmp_path, base=AppConfig.model_validate(data), planner="llm", llm_url=llm.base_url)
+    assert out.mission.steps and out.recording
+    recorded = json.dumps([m.data for m in read_messages(out.recording)])  # the chunks are compressed
+    assert key not in recorded and "Authorization: Bearer ***" in recorded  # the reply is kept, the key is not
+    texts = [p.read_text(errors="replace") for p in tmp_path.rglob("*.md")]
+    assert texts and not any(key in t for t in texts)
+    assert key not in capsys.readouterr().out
