@@ -25,9 +25,7 @@ class _Vehicle:
 
 
 def _flying(now: float) -> VehicleState:
-    return VehicleState(
-        connected=True, armed=True, armed_t_s=now, in_air=True, landed_state="IN_AIR", landed_t_s=now
-    )
+    return VehicleState(connected=True, armed=True, armed_t_s=now, in_air=True, landed_state="IN_AIR", landed_t_s=now)
 
 
 async def test_no_telemetry_yet_is_not_on_the_ground():
