@@ -185,6 +185,9 @@ class LimitsConfig(_Section):
     max_yaw_rate_deg_s: float = Field(45.0, gt=0.0, le=180.0)
     braking_accel_mps2: float = Field(2.0, gt=0.0, le=10.0, description="for the stopping distance v^2/2a")
     position_uncertainty_m: float = Field(1.0, ge=0.0, le=20.0)
+    vertical_margin_m: float = Field(
+        1.0, ge=0.0, le=10.0, description="vertical targets stay this far inside floor..ceiling (PX4 overshoots)"
+    )
     setpoint_rate_hz: float = Field(20.0, ge=HARD_MIN_SETPOINT_RATE_HZ, le=50.0)
 
 
@@ -197,7 +200,13 @@ class GeofenceConfig(_Section):
     polygon_latlon_deg: tuple[tuple[float, float], ...] | None = Field(
         None, description="(lat, lon) vertices, converted at the home position"
     )
-    max_distance_from_home_m: float = Field(100.0, gt=0.0, le=HARD_MAX_DISTANCE_FROM_HOME_M)
+    max_distance_from_home_m: float = Field(
+        100.0,
+        gt=0.0,
+        le=HARD_MAX_DISTANCE_FROM_HOME_M,
+        description="radius around PX4's local origin (the first home after PX4 started; fixed while "
+        "PX4 moves home to each landing spot)",
+    )
     floor_m: float = Field(2.0, ge=0.0, le=50.0, description="lowest altitude above home in flight")
     ceiling_m: float = Field(30.0, gt=0.0, le=HARD_MAX_CEILING_M)
     margin_m: float = Field(3.0, ge=0.0, le=100.0, description="added to stopping distance + uncertainty")
@@ -288,7 +297,9 @@ DEFAULT_PX4_PROFILE: dict[str, int | float] = {
     "NAV_RCL_ACT": 2,  # RC lost -> Return
     "COM_LOW_BAT_ACT": 3,  # return at critical, land at emergency battery
     "GF_ACTION": 3,  # PX4 fence breach -> Return
-    "GF_MAX_HOR_DIST": 120.0,  # PX4's cylinder, outside the app's 100 m with margin
+    # PX4's cylinder is around home, which PX4 moves to each landing spot: 250 m holds the app's
+    # 100 m fence (around the fixed local origin) plus its margin from anywhere inside that fence.
+    "GF_MAX_HOR_DIST": 250.0,
     "GF_MAX_VER_DIST": 40.0,
     "MPC_XY_VEL_MAX": 5.0,
     "MPC_Z_VEL_MAX_UP": 2.0,
@@ -391,6 +402,12 @@ class AppConfig(BaseSettings):
     @model_validator(mode="after")
     def _cross_checks(self) -> AppConfig:
         gf, takeoff = self.safety.geofence, self.vehicle.takeoff_altitude_m
+        margin = self.safety.limits.vertical_margin_m
+        if gf.ceiling_m - gf.floor_m <= 2 * margin:
+            raise ValueError(
+                f"the altitude band {gf.floor_m:g}..{gf.ceiling_m:g} m leaves nothing inside "
+                f"safety.limits.vertical_margin_m ({margin:g} m) on both sides"
+            )
         if not gf.floor_m <= takeoff <= gf.ceiling_m:
             raise ValueError(
                 f"vehicle.takeoff_altitude_m ({takeoff:g} m) must lie inside the altitude band "

@@ -265,6 +265,11 @@ class FlightRunner:
         if state.armed or state.in_air:
             self.summary.outcome = "observe_only"
             raise MissionEnded("vehicle already armed or in the air: observe only, nothing sent")
+        if state.flight_mode == "OFFBOARD":
+            # Left there by the last flight (PX4 returns to the last user mode after landing), PX4
+            # refuses to arm until another mode is selected.
+            self._event(f"on the ground in OFFBOARD: {await self.vehicle.hold()}")
+            await self._wait_for("Hold", lambda s: s.flight_mode == "HOLD", 3.0)
         result = await self.vehicle.arm()
         self._require(result)
         await self._say("armed")

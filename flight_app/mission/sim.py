@@ -89,22 +89,25 @@ def sim_config(
     planner: str | None = None,
     llm_url: str | None = None,
     out_dir: Path,
+    widen: bool = True,
 ) -> AppConfig:
     """``base`` with what the simulated mission needs: simulated camera and ground truth, the
-    scenario's altitude, a fence that holds the scenario, recordings in ``out_dir``."""
+    scenario's altitude, recordings in ``out_dir`` and, with ``widen`` (the built-in simulated PX4
+    only: nothing widened is ever written to an external vehicle), a fence that holds the scenario."""
     data = base.model_dump()
     data["vehicle"].update(url=vehicle_url, takeoff_altitude_m=scenario.altitude_m)
     # The simulated camera renders at 320 x 240 (14 ms a frame) and sees depth to 60 m.
     data["camera"].update(source="sim", width_px=320, height_px=240, depth_max_m=60.0)
     data["perception"].update(backend="ground_truth")
     gf = data["safety"]["geofence"]
-    widen_fence(gf, scenario)
-    # PX4's own cylinder stays outside the app fence by the configured margin (the profile says so).
-    params = data["px4_profile"]["params"]
-    params["GF_MAX_HOR_DIST"] = max(
-        float(params.get("GF_MAX_HOR_DIST", 0.0)), gf["max_distance_from_home_m"] + gf["px4_fence_margin_m"] + 10.0
-    )
-    params["GF_MAX_VER_DIST"] = max(float(params.get("GF_MAX_VER_DIST", 0.0)), gf["ceiling_m"] + 10.0)
+    if widen:
+        widen_fence(gf, scenario)
+        # PX4's own cylinder stays outside the app fence by the configured margin (the profile says so).
+        params = data["px4_profile"]["params"]
+        params["GF_MAX_HOR_DIST"] = max(
+            float(params.get("GF_MAX_HOR_DIST", 0.0)), gf["max_distance_from_home_m"] + gf["px4_fence_margin_m"] + 10.0
+        )
+        params["GF_MAX_VER_DIST"] = max(float(params.get("GF_MAX_VER_DIST", 0.0)), gf["ceiling_m"] + 10.0)
     data["recorder"].update(directory=out_dir)
     if planner is not None:
         data["planner"]["kind"] = planner
@@ -146,7 +149,15 @@ async def fly_sim(
         gcs = GcsHeartbeat(px4.port).start()
         if sim_px4_hook is not None:
             sim_px4_hook(px4)
-    config = sim_config(base, scenario, vehicle_url=vehicle_url, planner=planner, llm_url=llm_url, out_dir=out_dir)
+    config = sim_config(
+        base,
+        scenario,
+        vehicle_url=vehicle_url,
+        planner=planner,
+        llm_url=llm_url,
+        out_dir=out_dir,
+        widen=px4 is not None,
+    )
     recorder = bringup.new_recorder(config, out_dir)
     mission = None
     try:

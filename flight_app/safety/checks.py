@@ -16,10 +16,10 @@ from typing import Literal
 from urllib.parse import urlsplit
 
 from flight_app.config import AppConfig, px4_value_meaning
-from flight_app.geo import latlon_to_ne, point_in_polygon, point_segment_distance
+from flight_app.geo import latlon_to_ne, ne_to_latlon, point_in_polygon, point_segment_distance
 from flight_app.safety.geofence import AppFence, FenceError
 from flight_app.vehicle.base import FenceCircle, Px4Fence, Vehicle, VehicleError
-from flight_app.vehicle.state import VehicleState
+from flight_app.vehicle.state import VehicleState, px4_reasons
 
 Status = Literal["PASS", "WARN", "FAIL"]
 
@@ -58,10 +58,14 @@ def app_fence(config: AppConfig, state: VehicleState) -> AppFence:
 
 
 def expected_px4_fence(config: AppConfig, fence: AppFence, home_latlon: tuple[float, float]) -> Px4Fence:
-    """The inclusion fence the app uploads to PX4: a circle around home reaching ``px4_fence_margin_m``
-    beyond the farthest point of the app fence."""
+    """The inclusion fence the app uploads to PX4: a circle around the app fence's centre (PX4's local
+    origin, fixed while home moves) reaching ``px4_fence_margin_m`` beyond the app fence's farthest
+    point. It does not change between flights, so a second flight needs no new upload."""
+    dn = fence.origin_ne[0] - fence.home_ned_m[0]
+    de = fence.origin_ne[1] - fence.home_ned_m[1]
+    lat, lon = ne_to_latlon(dn, de, home_latlon[0], home_latlon[1])
     radius = round(fence.max_extent_m() + config.safety.geofence.px4_fence_margin_m, 1)
-    return Px4Fence(circles=(FenceCircle(home_latlon[0], home_latlon[1], radius),))
+    return Px4Fence(circles=(FenceCircle(round(lat, 7), round(lon, 7), radius),))
 
 
 def _clearance_in_px4_fence(p_ne: tuple[float, float], px4: Px4Fence, home: tuple[float, float]) -> float:
@@ -143,14 +147,10 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
         return CheckReport(items)
     state = await settled_state(vehicle)
     items.append(CheckItem("vehicle link", "PASS", f"PX4 on {config.vehicle.url}"))
-    health = [
-        ("local position", state.local_position_ok),
-        ("global position", state.global_position_ok),
-        ("home position", state.home_position_ok),
-        ("armable", state.armable),
-    ]
-    bad = [name for name, ok in health if not ok]
-    items.append(CheckItem("health", "FAIL" if bad else "PASS", "not ok: " + ", ".join(bad) if bad else "all ok"))
+    ground_mode, state = await _ground_mode_item(vehicle, state)
+    if ground_mode is not None:
+        items.append(ground_mode)
+    items.append(_health_item(config, state))
     fs = config.failsafe
     gps_ok = state.gps_fix_type >= 3 and state.gps_satellites >= fs.gps_min_satellites
     items.append(
@@ -187,6 +187,52 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
     return CheckReport(items)
 
 
+async def _ground_mode_item(vehicle: Vehicle, state: VehicleState) -> tuple[CheckItem | None, VehicleState]:
+    """After an offboard flight PX4 lands, disarms and goes back to the last mode a user chose:
+    OFFBOARD, without a signal, so the next arm is refused ("Resolve system health failures
+    first"). A disarmed vehicle on the ground in OFFBOARD is switched to Hold (a mode change on the
+    ground, nothing moves); the check reports it."""
+    if not (state.ground_state_known and state.on_ground and not state.armed and state.flight_mode == "OFFBOARD"):
+        return None, state
+    result = await vehicle.hold()
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + 3.0
+    while loop.time() < deadline:
+        after = vehicle.state()
+        if after.flight_mode == "HOLD" and after.armable:
+            break
+        await asyncio.sleep(0.1)
+    after = vehicle.state()
+    ok = after.flight_mode == "HOLD"
+    detail = f"left in OFFBOARD by the last flight: Hold selected ({result})"
+    item = CheckItem("ground mode", "PASS" if ok else "FAIL", detail if ok else f"{detail}; still {after.flight_mode}")
+    return item, after
+
+
+def _health_item(config: AppConfig, state: VehicleState) -> CheckItem:
+    """PX4's health flags, with PX4's own reasons when it gave any, and the likeliest cause said plainly."""
+    health = [
+        ("local position", state.local_position_ok),
+        ("global position", state.global_position_ok),
+        ("home position", state.home_position_ok),
+        ("armable", state.armable),
+    ]
+    bad = [name for name, ok in health if not ok]
+    if not bad:
+        return CheckItem("health", "PASS", "all ok")
+    detail = "not ok: " + ", ".join(bad)
+    reasons = px4_reasons(state)
+    if reasons:
+        detail += "; PX4 says: " + " | ".join(reasons)
+    needs_gcs = int(config.px4_profile.params.get("NAV_DLL_ACT", 0)) > 0
+    if not state.armable and needs_gcs and (not reasons or any("gcs" in r.lower() for r in reasons)):
+        detail += (
+            "; with NAV_DLL_ACT > 0 PX4 arms only while a ground station (QGroundControl) is connected: "
+            "connect one (the data-link-loss failsafe stays on)"
+        )
+    return CheckItem("health", "FAIL", detail)
+
+
 async def settled_state(vehicle: Vehicle, timeout_s: float = 5.0) -> VehicleState:
     """Wait (briefly) until the slow streams (health, GPS, battery, home, armed, landed) have arrived."""
     loop = asyncio.get_running_loop()
@@ -211,14 +257,23 @@ async def _fence_items(
         fence = app_fence(config, state)
     except FenceError as exc:
         return [CheckItem("app geofence", "FAIL", str(exc))]
-    items.append(CheckItem("app geofence", "PASS", f"home inside; reaches {fence.max_extent_m():.0f} m from home"))
+    off = math.hypot(fence.home_ned_m[0] - fence.origin_ne[0], fence.home_ned_m[1] - fence.origin_ne[1])
+    items.append(
+        CheckItem(
+            "app geofence",
+            "PASS",
+            f"home inside ({off:.0f} m from the fence centre, PX4's local origin); "
+            f"reaches {fence.max_extent_m():.0f} m from the centre",
+        )
+    )
     home_ll = state.home_latlon_alt[:2]
     expected = expected_px4_fence(config, fence, home_ll)
     try:
         on_vehicle = await vehicle.download_geofence()
     except VehicleError as exc:
         return [*items, CheckItem("px4 geofence", "FAIL", str(exc))]
-    same = on_vehicle.same_as(expected)
+    # Home (and so the derived origin) is re-measured each time: allow GPS noise of half a metre.
+    same = on_vehicle.same_as(expected, tol_deg=5e-6, tol_m=0.5)
     items.append(
         CheckItem(
             "px4 geofence",
@@ -237,8 +292,8 @@ async def _fence_items(
     )
     home_clear = _clearance_in_px4_fence((0.0, 0.0), on_vehicle, home_ll)
     cylinder = float(params.get("GF_MAX_HOR_DIST", 0.0))
-    if cylinder > 0:
-        worst = min(worst, cylinder - fence.max_extent_m())
+    if cylinder > 0:  # PX4's cylinder is around the current home, which moves between flights
+        worst = min(worst, cylinder - fence.max_distance_from(home_ne))
     margin = gf.px4_fence_margin_m
     if math.isinf(worst):
         items.append(CheckItem("app fence inside PX4 fence", "FAIL", "PX4 has no horizontal fence at all"))

@@ -11,8 +11,9 @@ last commanded point, which was itself approved, or the measured pose), and ``la
 are always approved. Every motion is checked, in order: telemetry fresh (position and attitude),
 vehicle flying in offboard, value within the configured limit, then
 
-* vertical: the end point inside the altitude band, or (when the vehicle is outside it) strictly
-  closer to the band on the same side; a move may never jump across the band;
+* vertical: the end point inside the altitude band shrunk by ``vertical_margin_m`` (PX4 overshoots
+  a vertical target by tens of centimetres), or (when the vehicle is outside it) strictly closer to
+  it on the same side; a move may never jump across the band;
 * horizontal: the vehicle inside the altitude band, the whole segment inside the fence shrunk by
   ``margin + v^2 / 2a + position uncertainty`` (a segment that starts closer to the boundary than
   that may only move inwards), step length.
@@ -77,6 +78,7 @@ class GateLimits:
     fence_margin_m: float
     telemetry_max_age_s: float
     tracking_tolerance_m: float
+    vertical_margin_m: float = 1.0  # vertical targets stay this far inside the band (PX4 overshoots)
 
     @classmethod
     def from_config(cls, config: AppConfig) -> GateLimits:
@@ -92,6 +94,7 @@ class GateLimits:
             fence_margin_m=config.safety.geofence.margin_m + stopping + lim.position_uncertainty_m,
             telemetry_max_age_s=config.vehicle.telemetry_max_age_s,
             tracking_tolerance_m=config.failsafe.tracking_error_m,
+            vertical_margin_m=lim.vertical_margin_m,
         )
 
 
@@ -172,18 +175,23 @@ class SafetyGate:
             raise ValueError("cannot hold without a position and attitude")
         return ApprovedSetpoint(_TOKEN, *self._base(state, base))
 
-    def _outside_band(self, down_m: float) -> int:
-        """-1 below the floor, +1 above the ceiling, 0 inside the band."""
-        alt = self.fence.altitude_m(down_m)
-        return -1 if alt < self.fence.floor_m else (1 if alt > self.fence.ceiling_m else 0)
+    def _inner_band_violation_m(self, down_m: float) -> tuple[int, float]:
+        """(side, metres) outside the band shrunk by ``vertical_margin_m``: -1 below, +1 above, 0 in."""
+        alt, m = self.fence.altitude_m(down_m), self.limits.vertical_margin_m
+        low, high = self.fence.floor_m + m, self.fence.ceiling_m - m
+        if alt < low:
+            return -1, low - alt
+        return (1, alt - high) if alt > high else (0, 0.0)
 
     def _vertical_ok(self, starts_d: tuple[float, ...], new_d: float) -> bool:
-        """The end inside the band, or strictly closer to it and on the same side as every start."""
-        side = self._outside_band(new_d)
+        """The end inside the (shrunk) band, or strictly closer to it and on the same side as every
+        start: a band cannot be jumped, and nothing is aimed at its very edge."""
+        side, after = self._inner_band_violation_m(new_d)
         if side == 0:
             return True
-        after = self.fence.altitude_violation_m(new_d)
-        return all(self._outside_band(d) == side and after < self.fence.altitude_violation_m(d) for d in starts_d)
+        return all(
+            self._inner_band_violation_m(d)[0] == side and after < self._inner_band_violation_m(d)[1] for d in starts_d
+        )
 
     # ---------------------------------------------------------------- the gate
     def evaluate(

@@ -29,13 +29,19 @@ class FenceError(ValueError):
 @dataclass(frozen=True)
 class AppFence:
     """Horizontal region = polygon (if any) intersected with the circle of ``max_distance_m`` around
-    home; vertical band = ``floor_m`` .. ``ceiling_m`` above home. Local NED metres."""
+    ``origin_ne``; vertical band = ``floor_m`` .. ``ceiling_m`` above home. Local NED metres.
+
+    The circle is anchored to PX4's local origin (where PX4 started: the first home), not to home:
+    PX4 moves home to wherever it lands and again at arming, and a fence that followed home would
+    creep away with every flight. Home must lie inside; the band stays relative to home's altitude
+    (the take-off ground)."""
 
     home_ned_m: tuple[float, float, float]
     max_distance_m: float
     floor_m: float
     ceiling_m: float
     polygon_ne: tuple[Point, ...] | None = None
+    origin_ne: Point = (0.0, 0.0)
 
     @classmethod
     def from_config(
@@ -65,7 +71,7 @@ class AppFence:
         return fence
 
     def _circle_clearance(self, p: Point) -> float:
-        return self.max_distance_m - math.hypot(p[0] - self.home_ned_m[0], p[1] - self.home_ned_m[1])
+        return self.max_distance_m - math.hypot(p[0] - self.origin_ne[0], p[1] - self.origin_ne[1])
 
     def point_clearance(self, p: Point) -> float:
         """Distance from ``p`` to the fence boundary, negative when outside."""
@@ -97,7 +103,7 @@ class AppFence:
 
     def boundary_samples(self, step_deg: float = 2.0) -> list[Point]:
         """Points on the boundary of the horizontal region (for comparing with PX4's fence)."""
-        hn, he = self.home_ned_m[0], self.home_ned_m[1]
+        hn, he = self.origin_ne
         circle = [
             (hn + self.max_distance_m * math.cos(math.radians(a)), he + self.max_distance_m * math.sin(math.radians(a)))
             for a in _frange(0.0, 360.0, step_deg)
@@ -109,9 +115,12 @@ class AppFence:
         return inside_circle + on_circle_in_poly
 
     def max_extent_m(self) -> float:
-        """The farthest the region reaches from home."""
-        hn, he = self.home_ned_m[0], self.home_ned_m[1]
-        return max(math.hypot(p[0] - hn, p[1] - he) for p in self.boundary_samples())
+        """The farthest the region reaches from its centre (``origin_ne``)."""
+        return self.max_distance_from(self.origin_ne)
+
+    def max_distance_from(self, p: Point) -> float:
+        """The farthest the region reaches from ``p`` (e.g. from home, for PX4's cylinder around it)."""
+        return max(math.hypot(q[0] - p[0], q[1] - p[1]) for q in self.boundary_samples())
 
 
 def _frange(start: float, stop: float, step: float) -> Sequence[float]:

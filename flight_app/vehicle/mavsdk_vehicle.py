@@ -32,9 +32,10 @@ from flight_app.geo import latlon_to_ne
 from flight_app.logs import get_logger, redact
 from flight_app.safety.gate import ApprovedSetpoint
 from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, VehicleError
-from flight_app.vehicle.state import FLIGHT_MODES, VehicleState
+from flight_app.vehicle.state import FLIGHT_MODES, VehicleState, px4_reasons
 
 log = get_logger("vehicle")
+_PX4_MESSAGES = 20  # PX4 STATUSTEXT lines kept in the state
 _mavsdk_log = get_logger("mavsdk")
 
 _SEVERITY = {
@@ -152,10 +153,16 @@ class MavsdkVehicle:
             ("rc", t.subscribe_rc_status, lambda v, now: {"rc_available": bool(v.is_available), "rc_t_s": now}),
             ("home", t.subscribe_home, lambda v, now: {"home_latlon_alt": _lla(v)}),
             ("global", t.subscribe_position, lambda v, now: {"global_latlon_alt": _lla(v)}),
+            ("status_text", t.subscribe_status_text, self._px4_message),
         ]  # fmt: skip
         for name, subscribe, convert in pumps:
             self._spawn(self._pump(name, subscribe, convert))
         self._spawn(self._connection_pump())
+
+    def _px4_message(self, v: Any, now: float) -> dict[str, Any]:
+        text = f"{getattr(v.type, 'name', v.type)}: {v.text}"
+        log.info("vehicle.px4_says", text=text)
+        return {"px4_messages": (*self._state.px4_messages[-(_PX4_MESSAGES - 1) :], text)}
 
     def _spawn(self, coro: Awaitable[None]) -> None:
         task: asyncio.Task[None] = asyncio.ensure_future(coro)
@@ -210,8 +217,10 @@ class MavsdkVehicle:
             return CommandResult(False, name, f"no answer within {self.command_timeout_s:g} s", timed_out=True)
         except MavsdkError as exc:
             result = getattr(getattr(exc, "result", None), "name", type(exc).__name__)
-            log.warning("vehicle.command_failed", command=name, result=result)
-            return CommandResult(False, name, str(result))
+            await asyncio.sleep(0.3)  # PX4 sends its reason (STATUSTEXT) with or just after the refusal
+            reasons = px4_reasons(self._state)
+            log.warning("vehicle.command_failed", command=name, result=result, px4_says=reasons)
+            return CommandResult(False, name, f"{result}" + (f"; PX4 says: {' | '.join(reasons)}" if reasons else ""))
         log.info("vehicle.command", command=name)
         return CommandResult(True, name)
 

@@ -50,6 +50,8 @@ class VehicleState:
     home_latlon_alt: tuple[float, float, float] | None = None  # degrees, degrees, metres AMSL
     home_ned_m: tuple[float, float, float] | None = None
     global_latlon_alt: tuple[float, float, float] | None = None
+    #: PX4's latest STATUSTEXT messages (its own reasons: "Preflight Fail: ..."), oldest first
+    px4_messages: tuple[str, ...] = ()
     extra: dict[str, str] = field(default_factory=dict)
 
     def age_s(self, now_s: float, stream: str) -> float:
@@ -82,3 +84,9 @@ class VehicleState:
         """Down and safe. A disarmed PX4 is on the ground (it disarms in the air only when killed), and
         the armed flag rides on the heartbeat, which keeps coming when the other streams freeze."""
         return math.isfinite(self.armed_t_s) and not self.armed
+
+
+def px4_reasons(state: VehicleState, limit: int = 3) -> list[str]:
+    """PX4's own latest reasons for a refusal (its preflight / arming / health messages)."""
+    keys = ("fail", "denied", "reject", "not ", "no ", "unable", "cannot", "resolve", "disabled")
+    return [m for m in state.px4_messages if any(k in m.lower() for k in keys)][-limit:]

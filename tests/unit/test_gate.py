@@ -214,22 +214,32 @@ def test_hover_is_approved_on_stale_telemetry_at_the_commanded_point():
 
 
 def test_a_band_narrower_than_one_step_cannot_be_jumped():
-    g = _gate(floor_m=2.0, ceiling_m=4.0)
-    above = _state(pos=(0, 0, -6.5))  # 2.5 m above the 4 m ceiling
-    d = g.evaluate(Action(kind="down", value=4.9), above, NOW)  # would end at 1.6 m: below the floor
+    """Band 2..6 m; vertical targets keep the 1 m margin: 3..5 m."""
+    g = _gate(floor_m=2.0, ceiling_m=6.0)
+    above = _state(pos=(0, 0, -7.5))  # above the band
+    d = g.evaluate(Action(kind="down", value=5.0), above, NOW)  # would end at 2.5 m: past the far edge
     assert not d.approved and "outside the altitude band" in d.reason
-    assert g.evaluate(Action(kind="down", value=3.5), above, NOW).approved  # ends at 3.0 m, inside
-    assert g.evaluate(Action(kind="down", value=1.0), above, NOW).approved  # 5.5 m: closer, same side
+    assert g.evaluate(Action(kind="down", value=3.5), above, NOW).approved  # ends at 4.0 m, inside
+    assert g.evaluate(Action(kind="down", value=1.0), above, NOW).approved  # 6.5 m: closer, same side
     below = _state(pos=(0, 0, -1.0))
-    assert not g.evaluate(Action(kind="up", value=3.5), below, NOW).approved  # 4.5 m: jumps over the band
-    assert g.evaluate(Action(kind="up", value=2.0), below, NOW).approved  # 3.0 m: inside
-    inside = _state(pos=(0, 0, -3.0))
-    assert not g.evaluate(Action(kind="down", value=1.5), inside, NOW).approved  # 1.5 m: leaves the band
+    assert not g.evaluate(Action(kind="up", value=4.5), below, NOW).approved  # 5.5 m: jumps the inner band
+    assert g.evaluate(Action(kind="up", value=2.5), below, NOW).approved  # 3.5 m: inside
+    inside = _state(pos=(0, 0, -3.5))
+    assert not g.evaluate(Action(kind="down", value=1.0), inside, NOW).approved  # 2.5 m: inside the margin
+
+
+def test_vertical_targets_keep_a_margin_from_the_ceiling():
+    """PX4 overshoots a climb by tens of centimetres: aiming at 30.0 m under a 30 m ceiling went to
+    30.15 m on PX4 SITL. Targets stay vertical_margin_m (1 m) inside the band."""
+    g = _gate(floor_m=2.0, ceiling_m=30.0)
+    assert not g.evaluate(Action(kind="up", value=5), _state(pos=(0, 0, -25.0)), NOW).approved  # to 30.0
+    assert g.evaluate(Action(kind="up", value=4), _state(pos=(0, 0, -25.0)), NOW).approved  # to 29.0
+    assert not g.evaluate(Action(kind="down", value=2), _state(pos=(0, 0, -4.0)), NOW).approved  # to 2.0
 
 
 def test_the_band_is_judged_from_the_measured_altitude_too():
     g = _gate(floor_m=2.0, ceiling_m=30.0)
-    target_on_floor = (0.0, 0.0, -2.5, 0.0)  # the hold target is inside the band ...
+    target_on_floor = (0.0, 0.0, -3.5, 0.0)  # the hold target is inside the band ...
     sunk = _state(pos=(0.0, 0.0, -1.0))  # ... the vehicle sank 1.5 m below it, under the floor
     assert not g.evaluate(Action(kind="forward", value=5), sunk, NOW, target_on_floor).approved
 

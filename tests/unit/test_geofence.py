@@ -38,7 +38,21 @@ def test_concave_polygon_rejects_a_segment_across_the_notch():
     assert f.point_clearance((40.0, 30.0)) < 0
     assert f.segment_clearance((50.0, 10.0), (50.0, 50.0)) < 0  # both ends inside, crosses the notch
     assert f.segment_clearance((10.0, 10.0), (10.0, 50.0)) == pytest.approx(10.0)
-    assert math.isclose(f.max_extent_m(), math.hypot(55, 55), rel_tol=1e-6)
+    assert math.isclose(f.max_extent_m(), math.hypot(60, 60), rel_tol=1e-6)  # from the origin (0, 0)
+    assert math.isclose(f.max_distance_from((5.0, 5.0)), math.hypot(55, 55), rel_tol=1e-6)  # from home
+
+
+def test_the_circle_is_anchored_to_the_local_origin_not_to_a_moving_home():
+    """PX4 moves home to each landing spot; the fence stays where PX4 started."""
+    first = AppFence.from_config(GeofenceConfig(max_distance_from_home_m=100.0), (0.0, 0.0, 0.0))
+    moved = AppFence.from_config(GeofenceConfig(max_distance_from_home_m=100.0), (60.0, 0.0, 0.0))
+    for f in (first, moved):
+        assert f.point_clearance((99.0, 0.0)) == pytest.approx(1.0)
+        assert f.point_clearance((150.0, 0.0)) < 0  # not 40 m beyond a moved home
+        assert f.max_extent_m() == pytest.approx(100.0, abs=0.1)
+    assert moved.max_distance_from((60.0, 0.0)) == pytest.approx(160.0, abs=0.1)
+    with pytest.raises(FenceError, match="home is not inside"):
+        AppFence.from_config(GeofenceConfig(max_distance_from_home_m=100.0), (120.0, 0.0, 0.0))
 
 
 def test_latlon_polygon_is_converted_at_home():
