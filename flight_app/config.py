@@ -304,7 +304,7 @@ DEFAULT_PX4_PROFILE: dict[str, int | float] = {
     "MPC_XY_VEL_MAX": 5.0,
     "MPC_Z_VEL_MAX_UP": 2.0,
     "MPC_Z_VEL_MAX_DN": 1.5,
-    "RTL_RETURN_ALT": 30.0,
+    "RTL_RETURN_ALT": 25.0,  # PX4's return climbs here: below the app's 30 m ceiling with room for overshoot
 }
 
 

@@ -2,9 +2,11 @@
 # One entry point for people and CI: sets up .venv (once per pyproject change), then runs a task.
 #   scripts/dev.sh demo   set up, then fly the built-in simulated mission (`flight-app sim`; args go to it)
 #   scripts/dev.sh test   set up, then lint (ruff, mypy, vermin for Python 3.10) and run the whole test suite
+#                         (then the PX4 SITL group; arguments after `test` go to one pytest run instead)
 #   scripts/dev.sh lint   set up, then lint only
 #   scripts/dev.sh setup  set up only
-# Environment: PYTHON (interpreter for the venv, default python3; >= 3.10), VENV (default .venv).
+# Environment: PYTHON (interpreter for the venv, default python3; >= 3.10), VENV (default .venv),
+#              PX4_SITL_DIR (a PX4 SITL with run_sih.sh / stop_sih.sh; default ../shared/px4-sitl).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
@@ -38,7 +40,18 @@ shift || true
 case "$task" in
   setup) setup ;;
   lint) setup; lint ;;
-  test) setup; lint; "$VENV/bin/python" -m pytest "$@" ;;
+  test)
+    setup
+    lint
+    if [ $# -gt 0 ]; then
+      "$VENV/bin/python" -m pytest "$@"
+    else
+      # Everything else first, then the real PX4 SITL group (about a minute a scenario); it skips
+      # with the reason where no PX4 SITL is found, and fails instead with PX4_SITL_REQUIRED=1.
+      "$VENV/bin/python" -m pytest -m "not px4_sitl"
+      "$VENV/bin/python" -m pytest -m px4_sitl tests/px4
+    fi
+    ;;
   demo) setup; "$VENV/bin/flight-app" sim "$@" ;;
   *) echo "usage: scripts/dev.sh demo|test|lint|setup [args]" >&2; exit 2 ;;
 esac

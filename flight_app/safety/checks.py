@@ -315,11 +315,14 @@ async def _fence_items(
     )
     rtl = params.get("RTL_RETURN_ALT")
     if rtl is not None:
+        # PX4's return climbs to RTL_RETURN_ALT and overshoots it a little (30.15 m for 30 m on SITL).
+        highest = gf.ceiling_m - config.safety.limits.vertical_margin_m
         items.append(
             CheckItem(
                 "return altitude",
-                "PASS" if float(rtl) <= gf.ceiling_m else "WARN",
-                f"RTL_RETURN_ALT {rtl} m vs app ceiling {gf.ceiling_m:g} m",
+                "PASS" if float(rtl) <= highest else "FAIL",
+                f"RTL_RETURN_ALT {float(rtl):g} m, at most {highest:g} m (app ceiling {gf.ceiling_m:g} m "
+                f"- vertical margin {config.safety.limits.vertical_margin_m:g} m)",
             )
         )
     return items
