@@ -150,7 +150,7 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
     ground_mode, state = await _ground_mode_item(vehicle, state)
     if ground_mode is not None:
         items.append(ground_mode)
-    items.append(_health_item(config, state))
+    items.append(_health_item(config, state, await vehicle.arming_check()))
     fs = config.failsafe
     gps_ok = state.gps_fix_type >= 3 and state.gps_satellites >= fs.gps_min_satellites
     items.append(
@@ -209,23 +209,26 @@ async def _ground_mode_item(vehicle: Vehicle, state: VehicleState) -> tuple[Chec
     return item, after
 
 
-def _health_item(config: AppConfig, state: VehicleState) -> CheckItem:
-    """PX4's health flags, with PX4's own reasons when it gave any, and the likeliest cause said plainly."""
+def _health_item(config: AppConfig, state: VehicleState, arming: tuple[bool | None, list[str]]) -> CheckItem:
+    """PX4's health flags with PX4's own reasons (its arming-check problems for the current mode, its
+    latest refusals), and the likeliest cause said plainly."""
+    can_arm, problems = arming
     health = [
         ("local position", state.local_position_ok),
         ("global position", state.global_position_ok),
         ("home position", state.home_position_ok),
-        ("armable", state.armable),
+        ("armable", state.armable and can_arm is not False),
     ]
     bad = [name for name, ok in health if not ok]
     if not bad:
-        return CheckItem("health", "PASS", "all ok")
+        return CheckItem("health", "PASS", "all ok" + (f" (PX4 notes: {' | '.join(problems)})" if problems else ""))
     detail = "not ok: " + ", ".join(bad)
-    reasons = px4_reasons(state)
+    reasons = problems or px4_reasons(state)
     if reasons:
         detail += "; PX4 says: " + " | ".join(reasons)
     needs_gcs = int(config.px4_profile.params.get("NAV_DLL_ACT", 0)) > 0
-    if not state.armable and needs_gcs and (not reasons or any("gcs" in r.lower() for r in reasons)):
+    said_gcs = any("gcs" in r.lower() or "ground control" in r.lower() for r in reasons)
+    if "armable" in bad and needs_gcs and (said_gcs or not reasons):
         detail += (
             "; with NAV_DLL_ACT > 0 PX4 arms only while a ground station (QGroundControl) is connected: "
             "connect one (the data-link-loss failsafe stays on)"

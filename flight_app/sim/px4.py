@@ -47,17 +47,17 @@ MODE_NAMES = {
 FLOAT = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 
-#: PX4's own defaults (v1.15/1.16) for every parameter the app reads or the emulator uses.
+#: PX4's own defaults as PX4 1.18 SITL (SIH) starts with them, for every parameter the app reads or the
+#: emulator uses (checked against ../shared/px4-sitl; its start-up script sets COM_LOW_BAT_ACT 3).
 PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "COM_OF_LOSS_T": (1.0, FLOAT),
     "COM_OBL_RC_ACT": (0, INT32),
     "NAV_DLL_ACT": (0, INT32),
     "COM_DL_LOSS_T": (10, INT32),
     "NAV_RCL_ACT": (2, INT32),
-    "COM_LOW_BAT_ACT": (0, INT32),
+    "COM_LOW_BAT_ACT": (3, INT32),  # PX4 SITL's start-up script sets 3
     "COM_DISARM_PRFLT": (10.0, FLOAT),
     "COM_DISARM_LAND": (2.0, FLOAT),
-    "COM_RC_OVERRIDE": (1, INT32),
     "GF_ACTION": (2, INT32),
     "GF_MAX_HOR_DIST": (0.0, FLOAT),
     "GF_MAX_VER_DIST": (0.0, FLOAT),
@@ -67,10 +67,10 @@ PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "MPC_Z_VEL_MAX_DN": (1.5, FLOAT),
     "MPC_ACC_HOR": (3.0, FLOAT),
     "MPC_LAND_SPEED": (0.7, FLOAT),
-    "MPC_YAWRAUTO_MAX": (45.0, FLOAT),
+    "MPC_YAWRAUTO_MAX": (60.0, FLOAT),
     "MPC_TKO_SPEED": (1.5, FLOAT),
     "MIS_TAKEOFF_ALT": (2.5, FLOAT),
-    "RTL_RETURN_ALT": (60.0, FLOAT),
+    "RTL_RETURN_ALT": (30.0, FLOAT),
     "BAT_LOW_THR": (0.15, FLOAT),
     "BAT_CRIT_THR": (0.07, FLOAT),
     "BAT_EMERGEN_THR": (0.05, FLOAT),
@@ -167,7 +167,10 @@ class SimPx4:
         self._sock.setblocking(False)
         self._mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=mavlink.MAV_COMP_ID_AUTOPILOT1)
         self._mav.robust_parsing = True
-        self.home = (home_lat_deg, home_lon_deg, home_alt_m)
+        # The local frame's origin stays where PX4 started; home moves (PX4 re-sets it at arming and
+        # where it lands), kept as a local NED point.
+        self.origin = (home_lat_deg, home_lon_deg, home_alt_m)
+        self.home_ned = [0.0, 0.0, 0.0]
         self.params: dict[str, tuple[float, int]] = dict(PX4_DEFAULT_PARAMS)
         for name, value in (params or {}).items():
             kind = self.params.get(name, (0.0, FLOAT))[1]
@@ -184,6 +187,8 @@ class SimPx4:
         self._gcs: tuple[int, int] = (0, 0)
         self._gcs_heartbeat_t = -math.inf  # the last HEARTBEAT of type GCS (QGroundControl), monotonic
         self._gcs_lost_reported = False
+        self._user_mode: tuple[int, int] = (MAIN_AUTO, SUB_LOITER)
+        self._breach_hold_until: float | None = None  # PX4 holds 5 s at a fence breach, then acts
         # Faults
         self.freeze_telemetry = False
         self.link_down = False
@@ -234,6 +239,7 @@ class SimPx4:
         with self._lock:
             self.rc_present = True
             self._set_mode(main, sub, "pilot")
+            self._user_mode = (main, sub)
 
     def start_in_air(self, altitude_m: float = 5.0) -> None:
         """As if the app restarted mid-flight: armed, hovering in Hold at ``altitude_m``."""
@@ -358,14 +364,14 @@ class SimPx4:
             t = self._boot_ms(now)
             n, e, d = s.pos
             self._send(self._mav.local_position_ned_encode(t, n, e, d, *s.vel))
-            lat, lon = ne_to_latlon(n, e, self.home[0], self.home[1])
+            lat, lon = ne_to_latlon(n, e, self.origin[0], self.origin[1])
             hdg = int(math.degrees(s.yaw_rad) % 360.0 * 100)
             self._send(
                 self._mav.global_position_int_encode(
                     t,
                     int(lat * 1e7),
                     int(lon * 1e7),
-                    int((self.home[2] - d) * 1000),
+                    int((self.origin[2] - d) * 1000),
                     int(-d * 1000),
                     int(s.vel[0] * 100),
                     int(s.vel[1] * 100),
@@ -381,7 +387,7 @@ class SimPx4:
                 self._mav.attitude_quaternion_encode(t, math.cos(y / 2), 0.0, 0.0, math.sin(y / 2), 0.0, 0.0, 0.0)
             )
         if self._due("gps", now, 2.0):
-            lat, lon = ne_to_latlon(s.pos[0], s.pos[1], self.home[0], self.home[1])
+            lat, lon = ne_to_latlon(s.pos[0], s.pos[1], self.origin[0], self.origin[1])
             fix, sats = (3, 14) if s.gps_ok else (0, 0)
             self._send(
                 self._mav.gps_raw_int_encode(
@@ -389,7 +395,7 @@ class SimPx4:
                     fix,
                     int(lat * 1e7),
                     int(lon * 1e7),
-                    int((self.home[2] - s.pos[2]) * 1000),
+                    int((self.origin[2] - s.pos[2]) * 1000),
                     80,
                     120,
                     0,
@@ -406,11 +412,22 @@ class SimPx4:
         if self.rc_present and self._due("rc", now, 2.0):
             self._send(self._mav.rc_channels_encode(self._boot_ms(now), 8, *([1500] * 8), *([0] * 10), 200))
 
+    @property
+    def home(self) -> tuple[float, float, float]:
+        """Home as lat, lon (deg) and altitude AMSL (m)."""
+        hn, he, hd = self.home_ned
+        lat, lon = ne_to_latlon(hn, he, self.origin[0], self.origin[1])
+        return (lat, lon, self.origin[2] - hd)
+
+    def _set_home_here(self) -> None:
+        self.home_ned = [self._s.pos[0], self._s.pos[1], 0.0]
+
     def _send_home(self) -> None:
         lat, lon, alt = self.home
+        hn, he, hd = self.home_ned
         self._send(
             self._mav.home_position_encode(
-                int(lat * 1e7), int(lon * 1e7), int(alt * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0
+                int(lat * 1e7), int(lon * 1e7), int(alt * 1000), hn, he, hd, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0
             )
         )
 
@@ -505,7 +522,7 @@ class SimPx4:
         _, items, _ = self._fence_upload
         self._fence_upload = None
         # PX4 rejects a fence whose inclusion areas do not contain home.
-        if items and not self._inside_fence_items(items, 0.0, 0.0):
+        if items and not self._inside_fence_items(items, self.home_ned[0], self.home_ned[1]):
             self._status("Geofence invalid, doesn't contain Home position", mavlink.MAV_SEVERITY_WARNING)
             result = mavlink.MAV_MISSION_ERROR
         else:
@@ -520,12 +537,12 @@ class SimPx4:
             it = items[k]
             if it.command == mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION:
                 count = max(1, int(it.param1))
-                poly = [latlon_to_ne(v.lat_deg, v.lon_deg, self.home[0], self.home[1]) for v in items[k : k + count]]
+                poly = [latlon_to_ne(v.lat_deg, v.lon_deg, *self.origin[:2]) for v in items[k : k + count]]
                 inclusions.append(point_in_polygon((n, e), poly))
                 k += count
                 continue
             if it.command == mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION:
-                cn, ce = latlon_to_ne(it.lat_deg, it.lon_deg, self.home[0], self.home[1])
+                cn, ce = latlon_to_ne(it.lat_deg, it.lon_deg, *self.origin[:2])
                 inclusions.append(math.hypot(n - cn, e - ce) <= it.param1)
             k += 1
         return not inclusions or any(inclusions)
@@ -547,8 +564,11 @@ class SimPx4:
                 if not force and self._gcs_required_and_lost(now):
                     can = False
                     self._status("Preflight Fail: No connection to the GCS", mavlink.MAV_SEVERITY_CRITICAL)
+                if not force and can is False and s.main == MAIN_OFFBOARD and s.landed:
+                    self._status("Arming denied: Resolve system health failures first", mavlink.MAV_SEVERITY_CRITICAL)
                 if can:
                     s.armed, s.armed_at = True, now
+                    self._set_home_here()
                     self._status("Armed by external command")
                 self._ack(cmd, ok if can else denied, src)
             else:
@@ -564,6 +584,7 @@ class SimPx4:
             self._set_mode(MAIN_AUTO, SUB_TAKEOFF, "command")
             self._ack(cmd, ok, src)
         elif cmd == mavlink.MAV_CMD_NAV_LAND:
+            self._status("Landing at current position")
             self._set_mode(MAIN_AUTO, SUB_LAND, "command")
             self._ack(cmd, ok, src)
         elif cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
@@ -585,6 +606,8 @@ class SimPx4:
             if main == MAIN_AUTO and sub == SUB_TAKEOFF:
                 s.landed, s.taking_off = False, True
             self._set_mode(main, sub if main == MAIN_AUTO else 0, "command")
+            if main in (MAIN_OFFBOARD, MAIN_POSCTL, MAIN_ALTCTL, MAIN_MANUAL) or (main, sub) == (MAIN_AUTO, SUB_LOITER):
+                self._user_mode = (main, sub if main == MAIN_AUTO else 0)
             self._ack(cmd, ok, src)
         elif cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             self._ack(cmd, ok, src)
@@ -636,8 +659,13 @@ class SimPx4:
         s.vel = [0.0, 0.0, 0.0]
         s.taking_off = s.landing = False
         if s.main in (MAIN_AUTO,) and s.sub in (SUB_LAND, SUB_RTL, SUB_TAKEOFF):
-            s.main, s.sub = MAIN_AUTO, SUB_LOITER
+            # Like PX4: back to the last mode a user (or the app) selected, e.g. OFFBOARD after an
+            # offboard flight, where the next arm is refused until another mode is chosen.
+            self._set_mode(*self._user_mode, "landed")
         self._status(f"Disarmed ({why})")
+        if s.main == MAIN_OFFBOARD:  # what PX4 1.18 says there: it cannot run OFFBOARD without a signal
+            self._status("Failsafe warning: no offboard signal", mavlink.MAV_SEVERITY_WARNING)
+        s.battery_pct = 100.0  # PX4 SITL's battery simulator starts full again
 
     def _p(self, name: str) -> float:
         return float(self.params[name][0])
@@ -673,14 +701,15 @@ class SimPx4:
                 target = [s.hold_pos[0], s.hold_pos[1], min(s.pos[2], -rtl_alt)]
                 if -s.pos[2] >= rtl_alt - 0.3 or s.pos[2] <= -rtl_alt:
                     s.rtl_phase, s.hold_pos = "return", list(s.pos)
+            hn, he = self.home_ned[0], self.home_ned[1]
             if s.rtl_phase == "return":
-                target = [0.0, 0.0, s.hold_pos[2]]
+                target = [hn, he, s.hold_pos[2]]
                 speed_xy = min(speed_xy, self._p("MPC_XY_CRUISE"))
-                if math.hypot(s.pos[0], s.pos[1]) < 0.5:
+                if math.hypot(s.pos[0] - hn, s.pos[1] - he) < 0.5:
                     s.rtl_phase = "land"
             if s.rtl_phase == "land":
                 s.landing = True
-                target = [0.0, 0.0, 1.0]
+                target = [hn, he, 1.0]
                 speed_dn = self._p("MPC_LAND_SPEED")
         elif mode == (MAIN_OFFBOARD, 0):
             if now - s.sp_last > self._p("COM_OF_LOSS_T"):
@@ -696,6 +725,7 @@ class SimPx4:
             s.pos[2] = 0.0
             s.landed, s.landing, s.landed_at = True, False, now
             s.vel = [0.0, 0.0, 0.0]
+            self._set_home_here()  # PX4 moves home to where it landed
             self._status("Landing detected")
         landing_mode = mode in ((MAIN_AUTO, SUB_LAND), (MAIN_AUTO, SUB_RTL))
         if s.armed and s.landed and landing_mode and now - s.landed_at > self._p("COM_DISARM_LAND"):
@@ -778,20 +808,26 @@ class SimPx4:
         if not s.armed or s.landed:
             return
         max_h, max_v = self._p("GF_MAX_HOR_DIST"), self._p("GF_MAX_VER_DIST")
-        outside = (max_h > 0 and math.hypot(s.pos[0], s.pos[1]) > max_h) or (max_v > 0 and -s.pos[2] > max_v)
+        hn, he = self.home_ned[0], self.home_ned[1]
+        outside = (max_h > 0 and math.hypot(s.pos[0] - hn, s.pos[1] - he) > max_h) or (max_v > 0 and -s.pos[2] > max_v)
         outside = outside or (bool(self._fence) and not self._inside_fence_items(self._fence, s.pos[0], s.pos[1]))
+        action = int(self._p("GF_ACTION"))
         if outside and not s.fence_breached:
             s.fence_breached = True
-            self._status("Geofence violation", mavlink.MAV_SEVERITY_CRITICAL)
-            action = int(self._p("GF_ACTION"))
-            if action == 2:
+            # PX4 1.18: the warning, Hold for 5 s, then the configured action.
+            self._status("Geofence: approaching or outside geofence", mavlink.MAV_SEVERITY_CRITICAL)
+            if action in (2, 3, 5):
                 self._set_mode(MAIN_AUTO, SUB_LOITER, "geofence")
-            elif action == 3:
-                self._set_mode(MAIN_AUTO, SUB_RTL, "geofence")
-            elif action == 5:
-                self._set_mode(MAIN_AUTO, SUB_LAND, "geofence")
+                self._breach_hold_until = time.monotonic() + 5.0
         elif not outside:
             s.fence_breached = False
+        if self._breach_hold_until is not None and time.monotonic() >= self._breach_hold_until:
+            self._breach_hold_until = None
+            if (s.main, s.sub) == (MAIN_AUTO, SUB_LOITER):
+                if action == 3:
+                    self._set_mode(MAIN_AUTO, SUB_RTL, "geofence")
+                elif action == 5:
+                    self._set_mode(MAIN_AUTO, SUB_LAND, "geofence")
 
     def _check_battery(self) -> None:
         s = self._s

@@ -21,6 +21,7 @@ from typing import Any
 
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.events import EventsAsync
 from mavsdk.asyncio.plugins.geofence import Circle, FenceType, GeofenceAsync, GeofenceData, Point, Polygon
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync
@@ -106,6 +107,7 @@ class MavsdkVehicle:
         self._param = ParamAsync(self._system)
         self._geofence = GeofenceAsync(self._system)
         self._server = ServerUtilityAsync(self._system)
+        self._events = EventsAsync(self._system)
         now = self._clock.monotonic()
         self._state = self._state.with_(connected=True, connected_t_s=now)
         self._start_pumps()
@@ -154,15 +156,33 @@ class MavsdkVehicle:
             ("home", t.subscribe_home, lambda v, now: {"home_latlon_alt": _lla(v)}),
             ("global", t.subscribe_position, lambda v, now: {"global_latlon_alt": _lla(v)}),
             ("status_text", t.subscribe_status_text, self._px4_message),
+            # PX4 1.18 gives its reasons (arming denied, failsafes) as MAVLink events, not STATUSTEXT.
+            ("events", self._events.subscribe_events, self._px4_event),
         ]  # fmt: skip
         for name, subscribe, convert in pumps:
             self._spawn(self._pump(name, subscribe, convert))
         self._spawn(self._connection_pump())
 
     def _px4_message(self, v: Any, now: float) -> dict[str, Any]:
-        text = f"{getattr(v.type, 'name', v.type)}: {v.text}"
-        log.info("vehicle.px4_says", text=text)
+        return self._remember(f"{getattr(v.type, 'name', v.type)}: {v.text}")
+
+    def _px4_event(self, v: Any, now: float) -> dict[str, Any]:
+        return self._remember(str(v.message))
+
+    def _remember(self, text: str) -> dict[str, Any]:
+        log.debug("vehicle.px4_says", text=text)
         return {"px4_messages": (*self._state.px4_messages[-(_PX4_MESSAGES - 1) :], text)}
+
+    async def arming_check(self) -> tuple[bool | None, list[str]]:
+        """PX4's own health and arming check for the current mode: (can arm, the problems in PX4's
+        words, e.g. "No connection to the ground control station"); (None, []) when PX4 gives none."""
+        try:
+            report = await asyncio.wait_for(self._events.get_health_and_arming_checks_report(), 2.0)
+        except (MavsdkError, asyncio.TimeoutError) as exc:
+            log.info("vehicle.arming_check_unavailable", error=repr(exc))
+            return None, []
+        mode = report.current_mode_intention
+        return bool(mode.can_arm_or_run), [str(p.message) for p in mode.problems]
 
     def _spawn(self, coro: Awaitable[None]) -> None:
         task: asyncio.Task[None] = asyncio.ensure_future(coro)
@@ -225,7 +245,13 @@ class MavsdkVehicle:
         return CommandResult(True, name)
 
     async def arm(self) -> CommandResult:
-        return await self._command("arm", self._action.arm, lambda s: s.armed)
+        result = await self._command("arm", self._action.arm, lambda s: s.armed)
+        if result.ok:
+            return result
+        _, problems = await self.arming_check()
+        return CommandResult(
+            False, "arm", result.detail + (f"; PX4 checks: {' | '.join(problems)}" if problems else "")
+        )
 
     async def disarm(self) -> CommandResult:
         return await self._command("disarm", self._action.disarm, lambda s: not s.armed)

@@ -156,7 +156,7 @@ async def test_link_loss_with_the_approved_profile_sends_nothing_new_and_px4_hol
     # the ground-station link loss after COM_DL_LOSS_T -> Return (NAV_DLL_ACT 2), home, land.
     await until(lambda: any("offboard signal lost" in t for t in px4.status_log), 10)
     assert "Mode HOLD (offboard lost)" in px4.status_log
-    await until(lambda: px4.snapshot()["mode"] in ("RETURN", "HOLD") and not px4.snapshot()["armed"], 40)
+    await until(lambda: not px4.snapshot()["armed"], 40)
     assert "Connection to ground station lost" in px4.status_log
     assert "Mode RETURN (data link lost)" in px4.status_log
     n, e, _ = px4.snapshot()["position_ned"]
