@@ -262,6 +262,8 @@ class FlightRunner:
         ):
             self._abort("no position or armed / landed state from the vehicle")
         state = self._state()
+        if state.duplicate_system:
+            self._abort("two autopilots with the same system id on the link: refusing to fly either")
         if state.armed or state.in_air:
             self.summary.outcome = "observe_only"
             raise MissionEnded("vehicle already armed or in the air: observe only, nothing sent")

@@ -146,7 +146,19 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
         items.append(_disk_item(config))
         return CheckReport(items)
     state = await settled_state(vehicle)
-    items.append(CheckItem("vehicle link", "PASS", f"PX4 on {config.vehicle.url}"))
+    await asyncio.sleep(0.5)  # long enough for interleaved samples of a second autopilot to show
+    state = vehicle.state()
+    if state.duplicate_system:
+        items.append(
+            CheckItem(
+                "vehicle link",
+                "FAIL",
+                f"two autopilots with the same system id on {config.vehicle.url}: their telemetry is mixed; "
+                "give each its own MAV_SYS_ID or port",
+            )
+        )
+    else:
+        items.append(CheckItem("vehicle link", "PASS", f"PX4 on {config.vehicle.url}"))
     ground_mode, state = await _ground_mode_item(vehicle, state)
     if ground_mode is not None:
         items.append(ground_mode)

@@ -83,6 +83,8 @@ class MavsdkVehicle:
         self._mavsdk: Mavsdk | None = None
         self._tasks: set[asyncio.Task[None]] = set()
         self._system: Any = None
+        self._last_stamp_s = 0.0  # the autopilot's boot clock in the last attitude sample
+        self._clock_jumps: list[float] = []  # when that clock went backwards (host monotonic)
 
     # ------------------------------------------------------------------ lifecycle
     async def __aenter__(self) -> MavsdkVehicle:
@@ -144,7 +146,7 @@ class MavsdkVehicle:
         t = self._telemetry
         pumps: list[tuple[str, Callable[[], AsyncIterator[Any]], Callable[[Any, float], dict[str, Any]]]] = [
             ("position", t.subscribe_position_velocity_ned, _position),
-            ("attitude", t.subscribe_attitude_quaternion, _attitude),
+            ("attitude", t.subscribe_attitude_quaternion, self._attitude),
             ("mode", t.subscribe_flight_mode, lambda v, now: {"flight_mode": _mode(v), "mode_t_s": now}),
             ("armed", t.subscribe_armed, lambda v, now: {"armed": bool(v), "armed_t_s": now}),
             ("in_air", t.subscribe_in_air, lambda v, now: {"in_air": bool(v)}),
@@ -162,6 +164,21 @@ class MavsdkVehicle:
         for name, subscribe, convert in pumps:
             self._spawn(self._pump(name, subscribe, convert))
         self._spawn(self._connection_pump())
+
+    def _attitude(self, q: Any, now: float) -> dict[str, Any]:
+        """Attitude, and a watch on the autopilot's boot clock: MAVSDK merges two autopilots that
+        share a system id into one system, whose samples then jump back and forth between their two
+        boot clocks. One jump is a reboot; several within 10 s are two vehicles on one link."""
+        changes = _attitude(q, now)
+        stamp_s = float(getattr(q, "timestamp_us", 0) or 0) / 1e6
+        if stamp_s > 0:
+            if stamp_s + 0.2 < self._last_stamp_s:
+                self._clock_jumps = [t for t in self._clock_jumps if now - t < 10.0] + [now]
+                if len(self._clock_jumps) >= 3 and not self._state.duplicate_system:
+                    log.error("vehicle.two_autopilots", hint="two systems with one system id on this link")
+                    changes["duplicate_system"] = True
+            self._last_stamp_s = stamp_s
+        return changes
 
     def _px4_message(self, v: Any, now: float) -> dict[str, Any]:
         return self._remember(f"{getattr(v.type, 'name', v.type)}: {v.text}")

@@ -50,6 +50,8 @@ class VehicleState:
     home_latlon_alt: tuple[float, float, float] | None = None  # degrees, degrees, metres AMSL
     home_ned_m: tuple[float, float, float] | None = None
     global_latlon_alt: tuple[float, float, float] | None = None
+    #: two autopilots with one system id on the link (MAVSDK merges them; their clocks interleave)
+    duplicate_system: bool = False
     #: PX4's latest STATUSTEXT messages (its own reasons: "Preflight Fail: ..."), oldest first
     px4_messages: tuple[str, ...] = ()
     extra: dict[str, str] = field(default_factory=dict)

@@ -94,3 +94,22 @@ async def test_no_vehicle_fails_the_link_item(tmp_path):
     report, _ = await bringup.safety_check(cfg)
     items = {i.name: i for i in report.items}
     assert items["vehicle link"].status == "FAIL" and "no autopilot heard" in items["vehicle link"].detail
+
+
+async def test_two_autopilots_with_one_system_id_are_refused(sim, tmp_path):
+    """A second autopilot (same system id 1) sending to the same port: MAVSDK merges them into one
+    system, so the app would mix their telemetry. The check and the runner refuse instead."""
+    import time
+
+    from flight_app.sim.px4 import SimPx4
+
+    px4, port = sim
+    time.sleep(1.0)  # a different boot clock (real ones differ by seconds to hours)
+    with SimPx4(f"udpout://127.0.0.1:{port}"):
+        cfg = _config(port, tmp_path)
+        report, _ = await bringup.safety_check(cfg)
+        link = next(i for i in report.items if i.name == "vehicle link")
+        assert link.status == "FAIL" and "two autopilots" in link.detail, report.lines()
+        summary = await bringup.fly(cfg, [], skip_checks=True)
+        assert summary.outcome == "aborted" and "two autopilots" in summary.detail
+    assert not px4.snapshot()["armed"]
