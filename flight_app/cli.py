@@ -534,7 +534,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--format", choices=["stmr", "topo", "metric"], default="stmr", help="LLM spatial format")
     ev.add_argument("--no-status-updates", action="store_true", help="ablation: the LLM cannot update sub-goals")
     ev.add_argument("--cells", type=_positive_int, default=20, help="STMR matrix size (default 20)")
-    ev.add_argument("--vehicle", choices=["kinematic", "mavlink"], default="kinematic")
+    ev.add_argument(
+        "--vehicle",
+        type=_eval_vehicle,
+        default="kinematic",
+        metavar="kinematic|mavlink|URL",
+        help="kinematic (simulated time), mavlink (the built-in simulated PX4) or an autopilot URL such as "
+        "udpin://0.0.0.0:14540 (PX4 SITL: episodes one after another, profile and fence applied each time)",
+    )
     ev.add_argument("--max-steps", type=_positive_int, default=80)
     ev.add_argument(
         "--px4-param", action="append", type=_px4_param, metavar="NAME=VALUE", help="with --vehicle mavlink"
@@ -629,6 +636,14 @@ def _px4_param(text: str) -> tuple[str, float]:
     if not sep or not name.strip():
         raise argparse.ArgumentTypeError(f"wants NAME=VALUE, got {text!r}")
     return name.strip().upper(), number
+
+
+def _eval_vehicle(text: str) -> str:
+    if text in ("kinematic", "mavlink") or text.startswith(
+        ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
+    ):
+        return text
+    raise argparse.ArgumentTypeError(f"kinematic, mavlink or an autopilot URL (udpin://...), got {text!r}")
 
 
 def _positive_int(text: str) -> int:

@@ -41,7 +41,7 @@ class EvalOptions:
     spatial_format: str = "stmr"
     status_updates: bool = True
     cells: int = 20
-    vehicle: str = "kinematic"  # kinematic | mavlink
+    vehicle: str = "kinematic"  # kinematic | mavlink (the built-in simulated PX4) | an autopilot URL
     max_steps: int = 80
     seed: int = 0
     px4_params: tuple[tuple[str, float], ...] = ()  # vehicle="mavlink": simulated PX4 parameters
@@ -53,7 +53,14 @@ class EvalOptions:
             name += f"-{self.spatial_format}" + ("" if self.status_updates else "-nostatus")
         if self.cells != 20:
             name += f"-{self.cells}x{self.cells}"
-        return name + ("-mavlink" if self.vehicle == "mavlink" else "")
+        if self.vehicle == "kinematic":
+            return name
+        return name + ("-mavlink" if self.vehicle == "mavlink" else "-external")
+
+    @property
+    def external(self) -> bool:
+        """An external autopilot (PX4 SITL, a real vehicle) at a URL, not a simulated one."""
+        return self.vehicle not in ("kinematic", "mavlink")
 
 
 def _config(opts: EvalOptions) -> AppConfig:
@@ -70,12 +77,24 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
     from flight_app.mission.app import build_planner
 
     config = _config(opts)
-    if opts.vehicle == "mavlink":
+    if opts.vehicle != "kinematic":
         from flight_app.mission.sim import fly_sim
 
         t0 = time.perf_counter()
+        if opts.external:
+            # Every episode starts at the local origin facing north: bring the vehicle back first.
+            from flight_app.flight.bringup import back_to_start
+
+            await back_to_start(
+                config.model_copy(update={"vehicle": config.vehicle.model_copy(update={"url": opts.vehicle})})
+            )
         o = await fly_sim(
-            config, scenario=scenario, out_dir=out_dir / "mavlink" / scenario.name, px4_params=dict(opts.px4_params)
+            config,
+            scenario=scenario,
+            out_dir=out_dir / ("external" if opts.external else "mavlink") / scenario.name,
+            px4_params=dict(opts.px4_params),
+            vehicle_url=opts.vehicle if opts.external else None,
+            apply_to_external=True,
         )
         m = o.mission
         return {
@@ -146,6 +165,8 @@ def evaluate(
 
     if progress is not None and len(todo) < len(episodes):
         progress(f"resuming: {len(episodes) - len(todo)} of {len(episodes)} episodes already in {run_dir}")
+    if opts.external:
+        workers = 1  # one autopilot: episodes one after another
     if workers <= 1 or len(todo) <= 1:
         for e in todo:
             done(e.name, _run_one(docs[e.name], asdict(opts), str(out_dir)))

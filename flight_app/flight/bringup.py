@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import signal
 from collections.abc import AsyncIterator, Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -162,3 +163,44 @@ async def safety_check(
         return await run_checks(config, vehicle), done
     finally:
         await vehicle.close()
+
+
+def actions_to_origin(
+    position_ne_m: tuple[float, float], yaw_deg: float, max_step_m: float, *, tolerance_m: float = 2.0
+) -> list[Action]:
+    """Turn toward the local origin, fly there in legal steps, face north, land: how an evaluation
+    brings an external autopilot back to where every episode starts (the gate checks each step)."""
+    n, e = position_ne_m
+    dist = math.hypot(n, e)
+    actions: list[Action] = []
+    heading = yaw_deg
+    if dist > tolerance_m:
+        bearing = math.degrees(math.atan2(-e, -n)) % 360.0
+        actions += _turn(bearing - heading)
+        heading = bearing
+        steps = math.ceil(dist / max_step_m)
+        actions += [Action(kind="forward", value=round(dist / steps, 2))] * steps
+    actions += _turn(-heading)
+    return [*actions, Action(kind="land")]
+
+
+def _turn(delta_deg: float) -> list[Action]:
+    delta = (delta_deg + 180.0) % 360.0 - 180.0
+    if abs(delta) < 1.0:
+        return []
+    return [Action(kind="turn_right" if delta > 0 else "turn_left", value=round(abs(delta), 1))]
+
+
+async def back_to_start(config: AppConfig) -> FlightSummary | None:
+    """Fly an external autopilot back to the local origin, facing north, when it is more than a few
+    metres away (e.g. where the last evaluation episode landed); None when it is already there."""
+    async with connected(config) as vehicle:
+        state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
+        if state.position_ned_m is None or state.yaw_deg is None:
+            raise VehicleError("no position from the vehicle: cannot bring it back to the start")
+        n, e, _ = state.position_ned_m
+        north_facing = abs((state.yaw_deg + 180.0) % 360.0 - 180.0) < 5.0
+        if math.hypot(n, e) <= 2.0 and north_facing:
+            return None
+        await apply_profile(config, vehicle)
+    return await fly(config, actions_to_origin((n, e), state.yaw_deg, config.safety.limits.max_step_m))

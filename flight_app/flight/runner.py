@@ -275,14 +275,18 @@ class FlightRunner:
         result = await self.vehicle.arm()
         self._require(result)
         await self._say("armed")
+        ground_down = state.position_ned_m[2] if state.position_ned_m is not None else 0.0
         result = await self.vehicle.takeoff(self.takeoff_altitude_m)
         self._require(result)
         climb_time = self.takeoff_altitude_m / 0.5 + 15.0
-        alt_ok = await self._wait_for(
-            f"take-off to {self.takeoff_altitude_m:g} m",
-            lambda s: (s.altitude_above_home_m or 0.0) >= self.takeoff_altitude_m - 0.5 and s.flight_mode == "HOLD",
-            climb_time,
-        )
+
+        def climbed(s: VehicleState) -> bool:
+            # PX4 switches to Hold when it judges the take-off done; the climb is measured from the
+            # ground where it armed (home's altitude is re-derived from GPS and may differ by ~1 m).
+            up = ground_down - s.position_ned_m[2] if s.position_ned_m is not None else 0.0
+            return s.flight_mode == "HOLD" and up >= self.takeoff_altitude_m - 1.5
+
+        alt_ok = await self._wait_for(f"take-off to {self.takeoff_altitude_m:g} m", climbed, climb_time)
         if not alt_ok:
             self._abort("take-off did not complete")
         state = self._state()

@@ -131,10 +131,14 @@ async def fly_sim(
     sim_px4_hook: Callable[[SimPx4], None] | None = None,
     runner_options: dict[str, Any] | None = None,
     wrap_source: Callable[[FrameSource], FrameSource] | None = None,
+    apply_to_external: bool = False,
 ) -> SimOutcome:
     """Fly the built-in scenario ``seed`` (or ``scenario``, e.g. an evaluation episode, in its
     world). ``px4_params`` go to the simulated PX4 (tests use a fast airframe); ``sim_px4_hook``
-    gets the simulated PX4 once it runs (fault injection in tests)."""
+    gets the simulated PX4 once it runs (fault injection in tests). The built-in simulated PX4 gets
+    the approved profile and the (widened) fence; an external autopilot (``vehicle_url``) gets
+    ``base``'s own profile and fence only with ``apply_to_external`` (an evaluation's episodes), and
+    nothing widened ever."""
     if scenario is None:
         scenario = await anyio.to_thread.run_sync(builtin_scenario, seed)
     seed = scenario.seed
@@ -163,8 +167,8 @@ async def fly_sim(
     try:
         async with bringup.connected(config) as vehicle:
             state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
-            if px4 is not None and not (state.armed or state.in_air):
-                # Our own simulated vehicle, on the ground: give it the approved profile and fence.
+            if (px4 is not None or apply_to_external) and not (state.armed or state.in_air):
+                # On the ground: give it the approved profile and fence.
                 for line in await apply_profile(config, vehicle):
                     log.info("sim.profile", applied=line)
             result, mission, report = await fly_mission(

@@ -208,12 +208,13 @@ async def _ground_mode_item(vehicle: Vehicle, state: VehicleState) -> tuple[Chec
         return None, state
     result = await vehicle.hold()
     loop = asyncio.get_running_loop()
-    deadline = loop.time() + 3.0
+    deadline = loop.time() + 5.0
     while loop.time() < deadline:
         after = vehicle.state()
-        if after.flight_mode == "HOLD" and after.armable:
+        # PX4's arming-check report follows the mode change a moment later (about once a second).
+        if after.flight_mode == "HOLD" and after.armable and (await vehicle.arming_check())[0] is not False:
             break
-        await asyncio.sleep(0.1)
+        await asyncio.sleep(0.2)
     after = vehicle.state()
     ok = after.flight_mode == "HOLD"
     detail = f"left in OFFBOARD by the last flight: Hold selected ({result})"

@@ -277,6 +277,15 @@ class MavsdkVehicle:
         set_alt = await self._command("set_takeoff_altitude", lambda: self._action.set_takeoff_altitude(altitude_m))
         if not set_alt.ok:
             return set_alt
+        # PX4 takes off to MIS_TAKEOFF_ALT as its navigator last read it: a take-off sent right after
+        # the parameter climbed to the old 2.5 m on PX4 SITL. Read it back, give PX4 a moment.
+        try:
+            have = await self.get_param("MIS_TAKEOFF_ALT", float)
+        except VehicleError as exc:
+            return CommandResult(False, "takeoff", f"cannot confirm MIS_TAKEOFF_ALT: {exc}")
+        if abs(float(have) - altitude_m) > 0.05:
+            return CommandResult(False, "takeoff", f"MIS_TAKEOFF_ALT is {have} m, not {altitude_m:g} m")
+        await asyncio.sleep(0.5)
         return await self._command("takeoff", self._action.takeoff, lambda s: s.flight_mode == "TAKEOFF" or s.in_air)
 
     async def land(self) -> CommandResult:

@@ -3,6 +3,8 @@ misconfiguration fails with its reason."""
 
 from __future__ import annotations
 
+import asyncio
+
 import pytest
 
 from flight_app.flight import bringup
@@ -99,12 +101,10 @@ async def test_no_vehicle_fails_the_link_item(tmp_path):
 async def test_two_autopilots_with_one_system_id_are_refused(sim, tmp_path):
     """A second autopilot (same system id 1) sending to the same port: MAVSDK merges them into one
     system, so the app would mix their telemetry. The check and the runner refuse instead."""
-    import time
-
     from flight_app.sim.px4 import SimPx4
 
     px4, port = sim
-    time.sleep(1.0)  # a different boot clock (real ones differ by seconds to hours)
+    await asyncio.sleep(1.0)  # a different boot clock (real ones differ by seconds to hours)
     with SimPx4(f"udpout://127.0.0.1:{port}"):
         cfg = _config(port, tmp_path)
         report, _ = await bringup.safety_check(cfg)

@@ -193,3 +193,19 @@ def test_a_hostile_llm_cannot_climb_through_the_ceiling_or_leave_the_fence(px4, 
     assert result["fence_violations"] == 0, (result["failsafes"], result["detail"], seen.max_altitude_m)
     assert seen.max_altitude_m <= 30.5 and seen.max_distance_from_home_m < 100.0, seen
     assert out.returncode == 1  # it never "reached a goal"
+
+
+def test_eval_runs_episodes_one_after_another_on_px4_and_brings_it_back_between_them(px4, tmp_path):
+    """`eval --vehicle URL`: each episode starts at the origin facing north, so the vehicle is flown
+    back (through the gate) after the first lands at its goal; profile and fence applied each time."""
+    out = _app(
+        "eval", "--suite", "simple", "--episodes", "2", "--vehicle", "udpin://0.0.0.0:14540",
+        "--out", str(tmp_path / "eval"), "--json", timeout=400,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr[-3000:]
+    summary = json.loads(out.stdout)["summary"]
+    assert summary["episodes"] == 2 and summary["fence_violations"] == 0, summary
+    assert summary["sr"] > 0, summary
+    seen = px4.witness.snapshot()
+    assert seen.arm_changes.count(True) >= 3  # episode, the flight back, episode
+    assert seen.max_altitude_m < 30.5
