@@ -477,19 +477,27 @@ def build_parser() -> argparse.ArgumentParser:
         description="Plain-language navigation for a PX4 drone: STMR map + LLM planner behind a safety gate.",
     )
     parser.add_argument("--version", action="version", version=f"flight-app {__version__}")
-    parser.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default=None)
+    parser.add_argument("--log-level", choices=LOG_LEVELS, default=None)
+    # The global flags are accepted after the command too (`flight-app run ... --log-level info`, the
+    # systemd unit's form); SUPPRESS keeps one given before the command.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--log-level", choices=LOG_LEVELS, default=argparse.SUPPRESS, help="as before the command")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    config = sub.add_parser("config", help="show or validate configuration")
+    config = sub.add_parser("config", parents=[common], help="show or validate configuration")
     config_sub = config.add_subparsers(dest="config_command", metavar="ACTION")
-    show = config_sub.add_parser("show", help="print the effective configuration as TOML (secrets masked)")
+    show = config_sub.add_parser(
+        "show", parents=[common], help="print the effective configuration as TOML (secrets masked)"
+    )
     show.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
     show.set_defaults(handler=cmd_config_show)
-    validate = config_sub.add_parser("validate", help="exit 0 if FILE is a valid configuration, else 2")
+    validate = config_sub.add_parser(
+        "validate", parents=[common], help="exit 0 if FILE is a valid configuration, else 2"
+    )
     validate.add_argument("file", metavar="FILE")
     validate.set_defaults(handler=cmd_config_validate)
 
-    sim = sub.add_parser("sim-px4", help="run the simulated PX4 (MAVLink over UDP) until Ctrl-C")
+    sim = sub.add_parser("sim-px4", parents=[common], help="run the simulated PX4 (MAVLink over UDP) until Ctrl-C")
     sim.add_argument("--target", default="udpout://127.0.0.1:14540", help="udpout://HOST:PORT or udpin://HOST:PORT")
     sim.add_argument(
         "--param", action="append", type=_px4_param, metavar="NAME=VALUE", help="override a PX4 parameter default"
@@ -502,7 +510,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sim.set_defaults(handler=cmd_sim_px4)
 
-    fly = sub.add_parser("fly", help="arm, take off, fly scripted actions through the safety gate, land")
+    fly = sub.add_parser(
+        "fly", parents=[common], help="arm, take off, fly scripted actions through the safety gate, land"
+    )
     fly.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults (udpin://0.0.0.0:14540)")
     fly.add_argument("--actions", required=True, help='e.g. "up 5; forward 20; turn_right 90; forward 10; land"')
     fly.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -511,7 +521,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fly.set_defaults(handler=cmd_fly)
 
-    msim = sub.add_parser("sim", help="fly a mission in the built-in simulated world (needs nothing else)")
+    msim = sub.add_parser(
+        "sim", parents=[common], help="fly a mission in the built-in simulated world (needs nothing else)"
+    )
     msim.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
     msim.add_argument("--seed", type=int, default=0, help="world and scenario seed (default 0)")
     msim.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], help="default: the config's")
@@ -526,7 +538,9 @@ def build_parser() -> argparse.ArgumentParser:
     msim.add_argument("--json", action="store_true", help="print the result as one JSON object")
     msim.set_defaults(handler=cmd_sim)
 
-    ev = sub.add_parser("eval", help="run a task suite closed loop with a planner and report NE / SR / nDTW ...")
+    ev = sub.add_parser(
+        "eval", parents=[common], help="run a task suite closed loop with a planner and report NE / SR / nDTW ..."
+    )
     ev.add_argument("--suite", default="simple", help="simple | complex | a task file (default simple)")
     ev.add_argument("--episodes", type=_positive_int, help="only the first N episodes")
     ev.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], default="heuristic")
@@ -552,14 +566,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     ev.set_defaults(handler=cmd_eval)
 
-    tasks = sub.add_parser("tasks", help="generate an evaluation task suite (seeded, versioned JSON)")
+    tasks = sub.add_parser("tasks", parents=[common], help="generate an evaluation task suite (seeded, versioned JSON)")
     tasks.add_argument("--split", choices=["simple", "complex"], required=True)
     tasks.add_argument("--episodes", type=_positive_int, default=50)
     tasks.add_argument("--first-seed", type=int, default=0)
     tasks.add_argument("--out", metavar="FILE", required=True)
     tasks.set_defaults(handler=cmd_tasks)
 
-    run = sub.add_parser("run", help="the real flight: camera, perception, planner, MAVSDK, from the config")
+    run = sub.add_parser(
+        "run", parents=[common], help="the real flight: camera, perception, planner, MAVSDK, from the config"
+    )
     run.add_argument("--config", metavar="FILE", required=True, help="TOML file")
     what = run.add_mutually_exclusive_group(required=True)
     what.add_argument("--instruction", help="what to do, in plain language")
@@ -570,32 +586,38 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", action="store_true", help="print the result as one JSON object")
     run.set_defaults(handler=cmd_run)
 
-    check = sub.add_parser("safety-check", help="pre-take-off checks: PASS / WARN / FAIL per item")
+    check = sub.add_parser("safety-check", parents=[common], help="pre-take-off checks: PASS / WARN / FAIL per item")
     check.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
     check.add_argument("--json", action="store_true", help="print the report as one JSON object")
     check.add_argument("--apply-profile", action="store_true", help="write the approved PX4 profile and fence first")
     check.add_argument("--yes", action="store_true", help="with --apply-profile: do not ask")
     check.set_defaults(handler=cmd_safety_check)
 
-    bench = sub.add_parser("bench", help="performance benchmarks (print figures)")
+    bench = sub.add_parser("bench", parents=[common], help="performance benchmarks (print figures)")
     bench_sub = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK")
-    bm = bench_sub.add_parser("mapping", help="depth -> voxel map -> STMR per-frame cost")
+    bm = bench_sub.add_parser("mapping", parents=[common], help="depth -> voxel map -> STMR per-frame cost")
     bm.add_argument("--json", action="store_true", help="print one JSON document")
     bm.add_argument("--frames", type=_positive_int, default=40)
     bm.add_argument("--prefill-voxels", type=_positive_int, default=5_000_000)
     bm.set_defaults(handler=cmd_bench_mapping)
-    bp = bench_sub.add_parser("prompt", help="prompt size per format and matrix size; LLM client overhead")
+    bp = bench_sub.add_parser(
+        "prompt", parents=[common], help="prompt size per format and matrix size; LLM client overhead"
+    )
     bp.add_argument("--json", action="store_true", help="print one JSON document")
     bp.add_argument("--calls", type=_positive_int, default=50)
     bp.set_defaults(handler=cmd_bench)
-    br = bench_sub.add_parser("render", help="simulated camera: ms per frame at 320x240 and 640x480")
+    br = bench_sub.add_parser("render", parents=[common], help="simulated camera: ms per frame at 320x240 and 640x480")
     br.add_argument("--json", action="store_true", help="print one JSON document")
     br.add_argument("--frames", type=_positive_int, default=20)
     br.set_defaults(handler=cmd_bench)
-    bmt = bench_sub.add_parser("matching", help="landmark matchers: precision / recall on a labelled phrase set")
+    bmt = bench_sub.add_parser(
+        "matching", parents=[common], help="landmark matchers: precision / recall on a labelled phrase set"
+    )
     bmt.add_argument("--json", action="store_true", help="print one JSON document")
     bmt.set_defaults(handler=cmd_bench)
-    bpc = bench_sub.add_parser("perception", help="per-stage perception latency (ONNX on this machine's provider)")
+    bpc = bench_sub.add_parser(
+        "perception", parents=[common], help="per-stage perception latency (ONNX on this machine's provider)"
+    )
     bpc.add_argument("--json", action="store_true", help="print one JSON document")
     bpc.add_argument("--frames", type=_positive_int, default=10)
     bpc.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
@@ -604,20 +626,24 @@ def build_parser() -> argparse.ArgumentParser:
         ("pump", "setpoint interval jitter and loop stalls during a mission with a slow planner"),
         ("e2e", "frame -> setpoint latency during a mission, planner time excluded"),
     ):
-        b = bench_sub.add_parser(name, help=help_text)
+        b = bench_sub.add_parser(name, parents=[common], help=help_text)
         b.add_argument("--json", action="store_true", help="print one JSON document (pump and e2e together)")
         b.add_argument("--planner-delay", type=float, default=1.0, metavar="S", help="planner wait per step")
         b.set_defaults(handler=cmd_bench)
-    bs = bench_sub.add_parser("soak", help="an accelerated long flight: memory, threads, tasks, recorder drops")
+    bs = bench_sub.add_parser(
+        "soak", parents=[common], help="an accelerated long flight: memory, threads, tasks, recorder drops"
+    )
     bs.add_argument("--json", action="store_true", help="print one JSON document")
     bs.add_argument("--sim-hours", type=float, default=1.0)
     bs.set_defaults(handler=cmd_bench)
-    ba = bench_sub.add_parser("all", help="every benchmark, one JSON document")
+    ba = bench_sub.add_parser("all", parents=[common], help="every benchmark, one JSON document")
     ba.add_argument("--json", action="store_true", help="compact JSON (one line)")
     ba.add_argument("--sim-hours", type=float, default=1.0, help="soak length")
     ba.set_defaults(handler=cmd_bench_all)
 
-    rp = sub.add_parser("replay", help="re-run map -> STMR from a flight recording (.mcap) and compare")
+    rp = sub.add_parser(
+        "replay", parents=[common], help="re-run map -> STMR from a flight recording (.mcap) and compare"
+    )
     rp.add_argument("file", metavar="FILE.mcap")
     rp.add_argument("--manifest", metavar="FILE", help="run perception again with these ONNX models")
     rp.add_argument("--planner", choices=["heuristic", "llm"], help="also ask this planner every recorded decision")
@@ -625,6 +651,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--json", action="store_true", help="print the report as one JSON object")
     rp.set_defaults(handler=cmd_replay)
     return parser
+
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
 
 
 def _px4_param(text: str) -> tuple[str, float]:

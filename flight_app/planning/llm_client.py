@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import random
 import time
 from dataclasses import dataclass
@@ -52,14 +53,24 @@ class ChatResult:
     attempts: int
 
 
+#: The systemd credential name the unit loads the key as (``LoadCredential=llm_api_key:...``).
+CREDENTIAL_NAME = "llm_api_key"
+
+
 def resolve_api_key(cfg: LlmConfig) -> SecretStr | None:
-    """The key from the config / environment, else from ``api_key_file`` (a systemd credential)."""
+    """The key from the config / environment, else from ``api_key_file``, else from the systemd
+    credential ``$CREDENTIALS_DIRECTORY/llm_api_key`` (set for the service by systemd 249, JetPack 6's,
+    which has no ``%d`` specifier to put that path into the unit)."""
     key = cfg.api_key
-    if key is None and cfg.api_key_file is not None:
+    path = cfg.api_key_file
+    credentials = os.environ.get("CREDENTIALS_DIRECTORY")
+    if key is None and path is None and credentials and (Path(credentials) / CREDENTIAL_NAME).is_file():
+        path = Path(credentials) / CREDENTIAL_NAME
+    if key is None and path is not None:
         try:
-            key = SecretStr(Path(cfg.api_key_file).read_text(encoding="utf-8").strip())
+            key = SecretStr(Path(path).read_text(encoding="utf-8").strip())
         except OSError as exc:
-            raise LlmError("config", f"cannot read api_key_file {cfg.api_key_file}: {exc.strerror}") from None
+            raise LlmError("config", f"cannot read api_key_file {path}: {exc.strerror}") from None
     if key is not None:
         register_secret(key)
     return key

@@ -35,6 +35,36 @@ def _unit_keys(text: str) -> dict[str, list[str]]:
     return keys
 
 
+def test_the_units_exact_command_line_is_accepted_by_the_real_parser():
+    """The ExecStart argv, parsed from the file as systemd splits it, against build_parser(): it
+    ended in `--log-level info`, a global flag the subcommand did not accept (exit 2, final)."""
+    import shlex
+
+    from flight_app.cli import build_parser
+
+    (exec_start,) = _unit_keys(UNIT.read_text())["Service.ExecStart"]
+    argv = shlex.split(exec_start)
+    assert argv[0].endswith("/flight-app")
+    args = build_parser().parse_args(argv[1:])
+    assert args.command == "run" and args.yes and args.log_level == "info"
+    assert args.instruction_file == "/var/lib/flight-app/instruction.txt"
+    assert build_parser().parse_args(
+        ["--log-level", "debug", "run", "--config", "c", "--instruction", "x"]
+    ).log_level == ("debug")
+
+
+def test_the_api_key_comes_from_the_systemd_credentials_directory(tmp_path, monkeypatch):
+    from flight_app.config import LlmConfig
+    from flight_app.planning.llm_client import resolve_api_key
+
+    (tmp_path / "llm_api_key").write_text("sk-from-systemd\n")
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(tmp_path))
+    key = resolve_api_key(LlmConfig())
+    assert key is not None and key.get_secret_value() == "sk-from-systemd"
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(tmp_path / "empty"))
+    assert resolve_api_key(LlmConfig()) is None
+
+
 def test_unit_has_the_lifecycle_and_hardening_the_issue_asks_for():
     k = _unit_keys(UNIT.read_text())
     assert k["Service.Type"] == ["notify"] and k["Service.Restart"] == ["on-failure"]
@@ -46,7 +76,7 @@ def test_unit_has_the_lifecycle_and_hardening_the_issue_asks_for():
     assert {"dialout", "plugdev", "video", "render"} <= set(groups)
     assert "Service.PrivateDevices" not in k and "Service.DevicePolicy" not in k
     assert k["Service.LoadCredential"][0].startswith("llm_api_key:")
-    assert any("API_KEY_FILE=%d/llm_api_key" in e for e in k["Service.Environment"])
+    assert not any("%d" in e for e in k.get("Service.Environment", []))  # systemd 249 has no %d
     assert k["Service.NoNewPrivileges"] == ["yes"] and k["Service.ProtectSystem"] == ["strict"]
     assert "--instruction-file" in k["Service.ExecStart"][0]
 
