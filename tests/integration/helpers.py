@@ -4,6 +4,9 @@ library on the other end, and configs tuned so each scenario takes seconds (fast
 from __future__ import annotations
 
 import asyncio
+import os
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -81,3 +84,15 @@ async def until(predicate: Callable[[], bool], timeout_s: float = 30.0) -> None:
 def flying(runner: FlightRunner) -> Callable[[], bool]:
     """True once the runner has offboard control (the autopilot confirmed the mode)."""
     return lambda: "offboard control started" in runner.summary.events
+
+
+def run_app(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
+    """`flight-app ARGS` as its own process, the way a person or a script runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "flight_app", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        check=False,
+    )

@@ -14,20 +14,9 @@ import pytest
 import tomli_w
 
 from flight_app.mission.sim import free_udp_port
-from tests.integration.helpers import FAST_PX4
+from tests.integration.helpers import FAST_PX4, run_app
 
 pytestmark = pytest.mark.integration
-
-
-def _run(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "flight_app", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        check=False,
-    )
 
 
 @pytest.fixture
@@ -62,26 +51,26 @@ def _write_config(tmp_path, port: int):
 
 def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     cfg = _write_config(tmp_path, sim_port)
-    first = _run("safety-check", "--config", str(cfg), "--json")
+    first = run_app("safety-check", "--config", str(cfg), "--json")
     assert first.returncode == 1, first.stderr[-2000:]
     report = json.loads(first.stdout)
     failed = {i["name"] for i in report["items"] if i["status"] == "FAIL"}
     assert "param NAV_DLL_ACT" in failed and "px4 geofence" in failed
 
     # `fly` runs the same check and refuses a vehicle with PX4's defaults: nothing is armed.
-    refused = _run("fly", "--config", str(cfg), "--json", "--actions", "up 2; land")
+    refused = run_app("fly", "--config", str(cfg), "--json", "--actions", "up 2; land")
     assert refused.returncode == 1, refused.stderr[-2000:]
     summary = json.loads(refused.stdout)
     assert summary["outcome"] == "refused" and "param NAV_DLL_ACT" in summary["detail"]
     assert summary["actions"] == [] and not summary["armed"]
     assert "FAIL  param NAV_DLL_ACT" in refused.stderr
 
-    applied = _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
+    applied = run_app("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
     assert applied.returncode == 0, applied.stdout + applied.stderr[-2000:]
     assert "applied: set NAV_DLL_ACT=2: ok" in applied.stdout
     assert applied.stdout.rstrip().splitlines()[-1].startswith("PASS: 0 failed")
 
-    flown = _run(
+    flown = run_app(
         "fly", "--config", str(cfg), "--json", "--actions", "up 2; forward 10; turn_right 90; forward 50; land"
     )
     assert flown.returncode == 1, flown.stderr[-3000:]  # one action was rejected: not "completed"
@@ -98,13 +87,13 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     topics = {m.topic for m in read_messages(summary["recording"])}
     assert {"/actions", "/safety/decision", "/setpoints", "/vehicle/telemetry", "/log"} <= topics
 
-    bad = _run("fly", "--config", str(cfg), "--actions", "forward nan")
+    bad = run_app("fly", "--config", str(cfg), "--actions", "forward nan")
     assert bad.returncode == 2 and "finite" in bad.stderr
 
 
 def test_sigterm_during_fly_lands_and_never_disarms_in_the_air(tmp_path, sim_port):
     cfg = _write_config(tmp_path, sim_port)
-    applied = _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
+    applied = run_app("safety-check", "--config", str(cfg), "--apply-profile", "--yes")
     assert applied.returncode == 0, applied.stdout + applied.stderr[-2000:]
     fly = subprocess.Popen(
         [
@@ -205,15 +194,15 @@ def test_run_flies_one_authorized_instruction_then_only_observes(tmp_path, sim_p
             }
         )
     )
-    assert _run("safety-check", "--config", str(cfg), "--apply-profile", "--yes").returncode == 0
+    assert run_app("safety-check", "--config", str(cfg), "--apply-profile", "--yes").returncode == 0
     instruction = tmp_path / "instruction.txt"
     instruction.write_text("Fly to the blue warehouse, then go to the radio tower.\n")
-    flown = _run("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes", "--json", timeout=240)
+    flown = run_app("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes", "--json", timeout=240)
     assert flown.returncode == 0, flown.stderr[-3000:]
     result = json.loads(flown.stdout)
     assert result["outcome"] == "goal reached" and result["fence_violations"] == 0, result["detail"]
     assert [s["status"] for s in result["plan"]] == ["completed", "completed"]
     assert result["flight"]["landed"] and result["recording"].endswith(".mcap")
     assert not instruction.exists() and (tmp_path / "instruction.txt.taken").exists()
-    again = _run("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes")
+    again = run_app("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes")
     assert again.returncode == 0 and "observe only" in again.stdout

@@ -7,39 +7,28 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 import tomli_w
 
 from flight_app.mission.sim import free_udp_port
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
+from tests.integration.helpers import run_app
 
 pytestmark = [pytest.mark.px4_sitl, pytest.mark.timeout(600)]
 
 FLIGHT = "up 2; forward 10; land"
 
 
-def _app(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "flight_app", *args],
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        check=False,
-    )
-
-
 def _two_flights(config) -> tuple[list[str], list[str]]:
     """The two outcomes, and what PX4 said to the app (STATUSTEXT or events) on the way."""
-    applied = _app("safety-check", "--config", str(config), "--apply-profile", "--yes")
+    applied = run_app("safety-check", "--config", str(config), "--apply-profile", "--yes")
     assert applied.returncode == 0, applied.stdout[-3000:]
     outcomes, said = [], []
     for _ in range(2):
-        out = _app("--log-level", "debug", "fly", "--config", str(config), "--json", "--actions", FLIGHT)
+        out = run_app(
+            "--log-level", "debug", "fly", "--config", str(config), "--json", "--actions", FLIGHT, timeout=300
+        )
         outcomes.append(json.loads(out.stdout)["outcome"])
         for line in out.stderr.splitlines():
             if '"vehicle.px4_says"' in line:

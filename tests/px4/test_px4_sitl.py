@@ -16,6 +16,7 @@ import time
 import pytest
 
 from flight_app.planning.fake_llm import FakeLlmServer, FakeReply
+from tests.integration.helpers import run_app
 
 pytestmark = [pytest.mark.px4_sitl, pytest.mark.timeout(420)]
 
@@ -23,14 +24,7 @@ SQUARE = "up 2; forward 10; turn_right 90; forward 10; turn_right 90; forward 10
 
 
 def _app(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "flight_app", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        check=False,
-    )
+    return run_app(*args, timeout=timeout)
 
 
 def _popen(*args: str) -> subprocess.Popen[str]:
@@ -132,14 +126,19 @@ def _flying_fly(px4, actions: str = "forward 20; forward 20; forward 20; land") 
     return proc
 
 
-def test_app_killed_in_flight_px4_offboard_loss_failsafe_holds(px4):
-    _apply(px4)
+def _kill_in_flight(px4) -> None:
+    """SIGKILL `fly` in the middle of its first move; PX4's offboard loss (COM_OF_LOSS_T 1 s ->
+    COM_OBL_RC_ACT 5) must hold it where it is."""
     proc = _flying_fly(px4)
     time.sleep(2.0)
     proc.kill()
     proc.communicate(timeout=10)  # closes its pipes too
-    # COM_OF_LOSS_T 1 s -> COM_OBL_RC_ACT 5: PX4 holds where it is; the ground station is still there.
     assert px4.witness.wait_for(lambda s: s.mode == "HOLD", 10.0), px4.witness.snapshot().modes
+
+
+def test_app_killed_in_flight_px4_offboard_loss_failsafe_holds(px4):
+    _apply(px4)
+    _kill_in_flight(px4)  # the ground station is still there: PX4 keeps holding
     seen = px4.witness.snapshot()
     assert seen.armed and seen.position_ned_m is not None and seen.position_ned_m[2] < -5.0
 
@@ -158,11 +157,7 @@ def test_sigterm_in_flight_lands(px4):
 
 def test_a_restart_in_the_air_only_observes(px4):
     _apply(px4)
-    proc = _flying_fly(px4)
-    time.sleep(2.0)
-    proc.kill()
-    proc.communicate(timeout=10)  # closes its pipes too
-    assert px4.witness.wait_for(lambda s: s.mode == "HOLD", 10.0)
+    _kill_in_flight(px4)
     instruction = px4.tmp / "missing-instruction.txt"
     run = _popen("run", "--config", str(px4.config), "--instruction-file", str(instruction))
     time.sleep(8.0)
