@@ -401,7 +401,19 @@ class AppConfig(BaseSettings):
 
     @model_validator(mode="after")
     def _cross_checks(self) -> AppConfig:
+        if self.camera.source == "realsense" and self.perception.backend == "ground_truth":
+            raise ValueError(
+                "perception.backend 'ground_truth' works only with the simulated camera (camera.source 'sim'); "
+                "a RealSense needs 'onnx' or 'remote'"
+            )
         gf, takeoff = self.safety.geofence, self.vehicle.takeoff_altitude_m
+        cylinder = float(self.px4_profile.params["GF_MAX_HOR_DIST"])
+        if gf.max_distance_from_home_m + gf.px4_fence_margin_m > cylinder:
+            raise ValueError(
+                f"safety.geofence.max_distance_from_home_m ({gf.max_distance_from_home_m:g} m) + px4_fence_margin_m "
+                f"({gf.px4_fence_margin_m:g} m) is beyond the profile's GF_MAX_HOR_DIST ({cylinder:g} m): PX4's own "
+                "fence would cut into the app's"
+            )
         margin = self.safety.limits.vertical_margin_m
         if gf.ceiling_m - gf.floor_m <= 2 * margin:
             raise ValueError(

@@ -173,7 +173,9 @@ class SimPx4:
         self.home_ned = [0.0, 0.0, 0.0]
         self.params: dict[str, tuple[float, int]] = dict(PX4_DEFAULT_PARAMS)
         for name, value in (params or {}).items():
-            kind = self.params.get(name, (0.0, FLOAT))[1]
+            if name not in self.params:
+                raise ValueError(f"unknown PX4 parameter {name!r}; the simulated PX4 has {', '.join(self.params)}")
+            kind = self.params[name][1]
             self.params[name] = (float(value) if kind == FLOAT else int(value), kind)
         self._drain = battery_drain_pct_s
         self._s = _State()

@@ -69,3 +69,33 @@ def test_bench_prompt_json(capsys):
     assert ("stmr", 20) in formats and ("topo", 30) in formats and ("metric", 10) in formats
     assert all(r["chars"] > 0 and 0 < r["approx_tokens"] < r["chars"] for r in data["sizes"])
     assert data["client"]["median_ms"] > 0 and data["prompt_version"].startswith("nav-")
+
+
+def test_unknown_simulated_px4_parameters_and_a_closed_pipe_are_handled():
+    import subprocess
+    import sys
+
+    bad = subprocess.run(
+        [sys.executable, "-m", "flight_app", "sim-px4", "--param", "BOGUS=1"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert bad.returncode == 2 and "unknown PX4 parameter 'BOGUS'" in bad.stderr
+
+
+def test_a_reader_that_closes_the_pipe_is_not_an_error(monkeypatch):
+    """`flight-app config show | head`: the write fails with EPIPE; the command ends quietly, exit 0."""
+    import os
+
+    from flight_app.cli import main
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    closed = os.fdopen(write_end, "w")
+    monkeypatch.setattr("sys.stdout", closed)
+    try:
+        assert main(["config", "show"]) == 0
+    finally:
+        monkeypatch.undo()
+        closed.close()

@@ -99,6 +99,8 @@ def test_hard_ceilings_cannot_be_loosened(tmp_path):
         ("[safety.geofence]\npolygon_ned_m = [[-50, 0], [0, 0], [50, 0]]\n", "on the line"),
         ("[safety.geofence]\npolygon_latlon_deg = [[47.0, 8.0], [47.0, 8.0], [47.001, 8.001]]\n", "same point"),
         ("[safety.geofence]\npolygon_latlon_deg = [[47.0, 8.0], [47.5, 8.0], [47.5, 8.5]]\n", "reaches"),
+        ('[camera]\nsource = "realsense"\n', "ground_truth' works only with the simulated camera"),
+        ("[safety.geofence]\nmax_distance_from_home_m = 245\n", "beyond the profile's GF_MAX_HOR_DIST"),
     ],
 )
 def test_cross_field_checks(tmp_path, text, match):
