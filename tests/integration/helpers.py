@@ -4,11 +4,13 @@ library on the other end, and configs tuned so each scenario takes seconds (fast
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from flight_app.config import AppConfig
@@ -96,3 +98,53 @@ def run_app(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[s
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
         check=False,
     )
+
+
+class LoopWatch:
+    """What ran on the event loop's thread: the CPU time of each callback (``time.thread_time``, which
+    does not grow when the machine is busy, unlike wall-clock time) and every ``time.sleep`` called
+    there. A blocking call on the loop shows up as one or the other whatever the load."""
+
+    def __init__(self, cpu_limit_s: float) -> None:
+        self.cpu_limit_s = cpu_limit_s
+        self.heavy: list[tuple[float, str]] = []  # (cpu seconds, callback) over the limit
+        self.sleeps: list[str] = []  # where time.sleep was called on the loop thread
+        self.callbacks = 0
+        self.max_cpu_s = 0.0
+
+
+@contextlib.contextmanager
+def watch_the_loop(cpu_limit_s: float = 0.05) -> Iterator[LoopWatch]:
+    """Instrument the running loop's thread for the duration (see :class:`LoopWatch`)."""
+    import traceback
+
+    watch = LoopWatch(cpu_limit_s)
+    loop_thread = threading.get_ident()
+    original_run = asyncio.events.Handle._run
+    original_sleep = time.sleep
+
+    def run(handle: asyncio.events.Handle) -> None:
+        if threading.get_ident() != loop_thread:
+            return original_run(handle)
+        t0 = time.thread_time()
+        try:
+            return original_run(handle)
+        finally:
+            cpu = time.thread_time() - t0
+            watch.callbacks += 1
+            watch.max_cpu_s = max(watch.max_cpu_s, cpu)
+            if cpu >= cpu_limit_s:
+                watch.heavy.append((round(cpu, 3), repr(handle)[:300]))
+
+    def sleep(seconds: float) -> None:
+        if threading.get_ident() == loop_thread:
+            watch.sleeps.append("".join(traceback.format_stack(limit=6)))
+        original_sleep(seconds)
+
+    asyncio.events.Handle._run = run  # type: ignore[method-assign]
+    time.sleep = sleep
+    try:
+        yield watch
+    finally:
+        asyncio.events.Handle._run = original_run  # type: ignore[method-assign]
+        time.sleep = original_sleep

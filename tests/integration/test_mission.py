@@ -7,8 +7,7 @@ from __future__ import annotations
 
 import asyncio
 import json
-import logging
-import re
+import time
 from pathlib import Path
 
 import pytest
@@ -23,7 +22,7 @@ from flight_app.record import read_messages
 from flight_app.replay import replan, replay
 from flight_app.safety.actions import Action
 from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
-from tests.integration.helpers import FAST_PX4
+from tests.integration.helpers import FAST_PX4, watch_the_loop
 
 pytestmark = pytest.mark.integration
 
@@ -48,37 +47,39 @@ async def _fly(tmp_path: Path, **kw):
     return await fly_sim(kw.pop("base", _base()), out_dir=tmp_path, px4_params=FAST_PX4, **kw)
 
 
-def _stalls(messages: list[str]) -> list[str]:
-    """asyncio debug's slow-callback reports that are ours to fix: any callback of flight_app code
-    that took >= 50 ms, and anything at all >= 250 ms. Once on this shared 2-core machine a library's
-    trivial callback (mavsdk's Queue.put_nowait) was reported at 96 ms: that is the process waiting
-    for a core or the GIL, not work done on the loop, and it is printed rather than failed."""
-    out = []
-    for m in messages:
-        took = float(re.search(r"took ([0-9.]+) seconds", m).group(1))  # type: ignore[union-attr]
-        if took >= 0.25 or ("flight_app" in m and took >= 0.05):
-            out.append(m)
-        else:
-            print("scheduling delay, not a blocking callback:", m)
-    return out
+async def test_the_loop_watch_catches_work_and_sleeps_on_the_loop():
+    """The instrument itself: a callback burning 80 ms of CPU and a time.sleep on the loop are seen."""
+
+    def burn() -> None:
+        t_end = time.thread_time() + 0.08
+        while time.thread_time() < t_end:
+            pass
+
+    with watch_the_loop(cpu_limit_s=0.05) as watch:
+        loop = asyncio.get_running_loop()
+        loop.call_soon(burn)
+        loop.call_soon(time.sleep, 0.001)
+        await asyncio.sleep(0.05)
+    assert len(watch.heavy) == 1 and "burn" in watch.heavy[0][1] and watch.heavy[0][0] >= 0.05
+    assert len(watch.sleeps) == 1
 
 
-async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_path, caplog):
-    loop = asyncio.get_running_loop()
-    loop.set_debug(True)
-    loop.slow_callback_duration = 0.05
-    caplog.set_level(logging.WARNING, logger="asyncio")
+async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_path):
+    """No callback on the event loop does 50 ms of work and nothing sleeps there: measured as the
+    loop thread's CPU time per callback, which a busy machine does not inflate (wall-clock stalls
+    are a benchmark: `flight-app bench pump`)."""
     states: list[str] = []
-    out = await _fly(tmp_path, on_state=states.append)
-    loop.set_debug(False)
+    with watch_the_loop(cpu_limit_s=0.05) as loop_watch:
+        out = await _fly(tmp_path, on_state=states.append)
     r = out.as_dict()
     assert r["outcome"] == "goal reached", r
     assert r["sr"] == 1 and r["ne_m"] <= 20.0 and r["fence_violations"] == 0 and r["failsafes"] == []
     assert r["landed"] and all(sg["status"] == "completed" for sg in r["subgoals"])
     assert "goal reached" in states and any(s.startswith("sub-goal 2 completed") for s in states)
     assert r["camera"]["frames"] > 10 and r["perception"]["errors"] == 0
-    slow = [rec.getMessage() for rec in caplog.records if "Executing" in rec.getMessage()]
-    assert _stalls(slow) == [], slow
+    assert loop_watch.callbacks > 1000 and loop_watch.heavy == [], loop_watch.heavy
+    assert loop_watch.sleeps == [], loop_watch.sleeps[:3]
+    print(f"loop: {loop_watch.callbacks} callbacks, the heaviest {loop_watch.max_cpu_s * 1000:.1f} ms of CPU")
     # The recording holds what replay needs and reproduces every STMR the planner saw.
     topics = {m.topic for m in read_messages(out.recording)}
     assert {"/camera/color", "/camera/depth", "/perception/labels", "/stmr", "/planner/reply", "/mission"} <= topics
