@@ -194,6 +194,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.mission.sim import fly_sim
+    from flight_app.planning.llm_client import LlmError
     from flight_app.vehicle.base import VehicleError
 
     config = _load(args.config, args)
@@ -212,7 +213,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 on_state=say,
             )
         )
-    except (VehicleError, ValueError) as exc:
+    except (VehicleError, ValueError, LlmError) as exc:
         _err(f"flight-app: {exc}")
         return EXIT_CHECK_FAILED
     r = outcome.as_dict()
@@ -257,6 +258,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from flight_app.flight import bringup
     from flight_app.mission.app import fly_mission, observe
     from flight_app.perception.types import PerceptionError
+    from flight_app.planning.llm_client import LlmError
     from flight_app.safety.checks import CheckReport
     from flight_app.vehicle.base import VehicleError
 
@@ -304,7 +306,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         return asyncio.run(go())
-    except (VehicleError, PerceptionError) as exc:
+    except (VehicleError, PerceptionError, LlmError) as exc:
         _err(f"flight-app: {exc}")
         return EXIT_CHECK_FAILED
 

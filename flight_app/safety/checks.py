@@ -380,6 +380,17 @@ def _model_item(config: AppConfig) -> CheckItem:
     )
 
 
+def _key_file_item(key_file: Path) -> CheckItem:
+    """A missing or unreadable API key file is a FAIL line (it was a traceback at planner start)."""
+    try:
+        readable = bool(Path(key_file).read_text(encoding="utf-8").strip())
+    except OSError as exc:
+        return CheckItem("llm api key", "FAIL", f"cannot read {key_file}: {exc.strerror or exc}")
+    return CheckItem(
+        "llm api key", "PASS" if readable else "FAIL", f"{key_file} {'readable' if readable else 'is empty'}"
+    )
+
+
 async def _payload_items(config: AppConfig) -> list[CheckItem]:
     """Camera, models, ground station and LLM endpoint, when the config uses them."""
     items = _file_items(config)
@@ -391,6 +402,8 @@ async def _payload_items(config: AppConfig) -> list[CheckItem]:
         items.append(await _endpoint_item("ground station", config.perception.remote_url))
     if config.planner.kind == "llm":
         items.append(await _endpoint_item("llm endpoint", config.planner.llm.base_url))
+        if config.planner.llm.api_key_file is not None:
+            items.append(_key_file_item(config.planner.llm.api_key_file))
     else:
         items.append(CheckItem("llm endpoint", "WARN", f"planner '{config.planner.kind}' uses no LLM"))
     return items

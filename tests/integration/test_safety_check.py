@@ -113,3 +113,11 @@ async def test_two_autopilots_with_one_system_id_are_refused(sim, tmp_path):
         summary = await bringup.fly(cfg, [], skip_checks=True)
         assert summary.outcome == "aborted" and "two autopilots" in summary.detail
     assert not px4.snapshot()["armed"]
+
+
+async def test_a_missing_api_key_file_is_a_fail_line_not_a_traceback(sim, tmp_path):
+    _px4, port = sim
+    cfg = _config(port, tmp_path, planner={"kind": "llm", "llm": {"api_key_file": str(tmp_path / "no-such-key")}})
+    report, _ = await bringup.safety_check(cfg)
+    item = next(i for i in report.items if i.name == "llm api key")
+    assert item.status == "FAIL" and "cannot read" in item.detail and not report.passed
