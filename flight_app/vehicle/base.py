@@ -1,10 +1,9 @@
 """The Vehicle boundary: what the flight layer needs from an autopilot, whatever carries it.
 
-Implementations: :mod:`flight_app.vehicle.mavsdk_vehicle` (PX4 over MAVLink via MAVSDK: a real
-vehicle, PX4 SITL or ``flight-app sim-px4``) and :mod:`flight_app.vehicle.fake` (in-process, for unit
-tests). Commands return a :class:`CommandResult` instead of raising for the expected failures
-(denied, timed out): a timed-out command may still have happened, so callers reconcile with
-``state()``.
+Implementation: :mod:`flight_app.vehicle.mavsdk_vehicle` (PX4 over MAVLink via MAVSDK: a real
+vehicle, PX4 SITL or ``flight-app sim-px4``). Commands return a :class:`CommandResult` instead of
+raising for the expected failures (denied, timed out): a timed-out command may still have happened,
+so callers reconcile with ``state()``.
 """
 
 from __future__ import annotations
