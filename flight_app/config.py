@@ -475,8 +475,9 @@ def load_config(path: Path | str | None = None) -> AppConfig:
         raise ConfigError(f"invalid configuration ({source}): environment: {exc}") from None
 
 
-#: FLIGHT_APP_* variables that are not configuration keys.
-NON_CONFIG_ENV = frozenset({"FLIGHT_APP_CONFIG"})
+#: FLIGHT_APP_* variables that are not configuration keys: the config file's path, and the field
+#: scripts' install and state directories (exported to the commands they run).
+NON_CONFIG_ENV = frozenset({"FLIGHT_APP_CONFIG", "FLIGHT_APP_HOME", "FLIGHT_APP_STATE"})
 
 
 def unknown_env_variables(environ: Mapping[str, str] | None = None) -> list[str]:

@@ -35,7 +35,7 @@ fi
 version=$("$BIN" --version)
 sha=$(git -C "$APP_HOME" rev-parse --short HEAD 2>/dev/null || echo "not a git checkout")
 config_hash=$(sha256sum "$CONFIG" | cut -c1-16)
-echo "flight-app $version  git $sha  config $CONFIG sha256:$config_hash"
+echo "$version  git $sha  config $CONFIG sha256:$config_hash"  # --version prints "flight-app X.Y.Z"
 
 "$BIN" config validate "$CONFIG" >/dev/null || die "config $CONFIG is invalid"
 

@@ -188,6 +188,8 @@ def test_environment_typos_and_bad_json_are_errors(tmp_path, monkeypatch):
     monkeypatch.delenv("FLIGHT_APP_SAFETY")
     monkeypatch.setenv("FLIGHT_APP_PX4_PROFILE__PARAMS__GF_ACTION", "3")  # a dict key: allowed
     monkeypatch.setenv("FLIGHT_APP_CONFIG", "/etc/flight-app/flight-app.toml")  # not a config key
+    monkeypatch.setenv("FLIGHT_APP_HOME", "/opt/flight-app")  # field-launch.sh's, inherited by its commands
+    monkeypatch.setenv("FLIGHT_APP_STATE", "/var/lib/flight-app")
     assert unknown_env_variables() == []
 
 
