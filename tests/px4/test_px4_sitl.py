@@ -72,7 +72,8 @@ def test_the_check_fails_on_px4_defaults_and_passes_once_the_profile_is_applied(
 
 @pytest.mark.parametrize("px4", [{"gcs": False}], indirect=True)
 def test_without_a_ground_station_the_check_says_so_and_nothing_arms(px4):
-    _apply(px4)
+    applied = _app("safety-check", "--config", str(px4.config), "--apply-profile", "--yes")
+    assert "applied: set NAV_DLL_ACT=2: ok" in applied.stdout, applied.stdout[-3000:]  # written, yet no PASS:
     check = _app("safety-check", "--config", str(px4.config), "--json")
     assert check.returncode == 1
     health = next(i for i in json.loads(check.stdout)["items"] if i["name"] == "health")
