@@ -189,9 +189,10 @@ class SafetyGate:
         side, after = self._inner_band_violation_m(new_d)
         if side == 0:
             return True
-        return all(
-            self._inner_band_violation_m(d)[0] == side and after < self._inner_band_violation_m(d)[1] for d in starts_d
-        )
+        for start_side, before in map(self._inner_band_violation_m, starts_d):
+            if start_side != side or after >= before:
+                return False
+        return True
 
     # ---------------------------------------------------------------- the gate
     def evaluate(
