@@ -390,13 +390,22 @@ class FlightRunner:
         await self._wait_landed(timeout)
 
     async def _wait_landed(self, timeout_s: float) -> None:
-        deadline = self._now() + timeout_s
+        """Wait for PX4 to land and disarm. A vehicle still coming down is given more time: the
+        deadline moves to at least ``timeout_s`` after each further 0.5 m of descent (a slow or
+        high landing, or a simulator behind real time, is not "not landed")."""
+        start = self._now()
+        deadline = start + timeout_s
+        lowest_down_m = -math.inf
         while self._now() < deadline:
-            if self._state().landed_and_disarmed:
+            state = self._state()
+            if state.landed_and_disarmed:
                 self._event("landed and disarmed")
                 return
+            if state.position_ned_m is not None and state.position_ned_m[2] > lowest_down_m + 0.5:
+                lowest_down_m = state.position_ned_m[2]
+                deadline = max(deadline, self._now() + timeout_s)
             await self.clock.sleep(0.1)
-        self._event(f"not landed after {timeout_s:g} s")
+        self._event(f"not landed after {self._now() - start:.0f} s")
 
     async def _end_safely(self, why: str) -> None:
         f = self._failsafe

@@ -118,7 +118,8 @@ def test_the_builtin_mission_reaches_the_goal_on_px4(px4, tmp_path):
     assert out.returncode == 0 and result["outcome"] == "goal reached" and result["sr"] == 1, result
     seen = px4.witness.snapshot()
     assert seen.max_distance_from_home_m < 100.0 and seen.max_altitude_m < 30.5, seen
-    assert not seen.armed
+    assert result["landed"], result  # the app waited for PX4's disarm before it reported
+    assert px4.witness.wait_for(lambda s: not s.armed, 5.0), px4.witness.snapshot()
 
 
 def _flying_fly(px4, actions: str = "forward 20; forward 20; forward 20; land") -> subprocess.Popen[str]:
