@@ -19,7 +19,15 @@ import tomli_w
 from pydantic import ValidationError
 
 from flight_app import __version__
-from flight_app.config import AppConfig, ConfigError, config_to_toml_dict, format_validation_error, load_config
+from flight_app.config import (
+    AppConfig,
+    ConfigError,
+    LlmConfig,
+    config_to_toml_dict,
+    find_config_file,
+    format_validation_error,
+    load_config,
+)
 from flight_app.logs import configure_logging, get_logger, redact
 
 EXIT_OK = 0
@@ -41,9 +49,27 @@ def _err(text: str) -> None:
     sys.stderr.flush()
 
 
-def _load(path: str | None, args: argparse.Namespace) -> AppConfig:
-    """Load the config and apply its logging section (``--log-level`` still wins)."""
-    config = load_config(Path(path) if path else None)
+_CONFIG_HELP = (
+    "TOML file; default: $FLIGHT_APP_CONFIG, else /etc/flight-app/flight-app.toml, else "
+    "~/.config/flight-app/flight-app.toml, else built-in defaults"
+)
+
+
+def _load(path: str | None, args: argparse.Namespace, *, lookup: bool = True) -> AppConfig:
+    """Load the config (``path``, else the default lookup unless ``lookup`` is off), apply the
+    ``--llm-url`` / ``--llm-model`` overrides and the logging section (``--log-level`` still wins).
+    ``args.config_source`` names the file used."""
+    resolved = Path(path) if path else (find_config_file() if lookup else None)
+    args.config_source = str(resolved) if resolved else "built-in defaults"
+    config = load_config(resolved)
+    given = (("base_url", getattr(args, "llm_url", None)), ("model", getattr(args, "llm_model", None)))
+    llm = {k: v for k, v in given if v}
+    if llm:
+        try:
+            merged = LlmConfig.model_validate({**config.planner.llm.model_dump(), **llm})
+        except ValidationError as exc:
+            raise ConfigError(format_validation_error(exc, source="--llm-url / --llm-model")) from None
+        config = config.model_copy(update={"planner": config.planner.model_copy(update={"llm": merged})})
     flight_id = structlog.contextvars.get_contextvars().get("flight_id")
     configure_logging(level=args.log_level or config.logging.level, fmt=config.logging.format, flight_id=flight_id)
     return config
@@ -51,7 +77,7 @@ def _load(path: str | None, args: argparse.Namespace) -> AppConfig:
 
 def cmd_config_show(args: argparse.Namespace) -> int:
     config = _load(args.config, args)
-    _out(f"# effective flight-app configuration ({args.config or 'built-in defaults'} + FLIGHT_APP_* env)")
+    _out(f"# effective flight-app configuration ({args.config_source} + FLIGHT_APP_* env)")
     _out(tomli_w.dumps(config_to_toml_dict(config)))
     return EXIT_OK
 
@@ -206,7 +232,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
                 config,
                 seed=args.seed,
                 planner=args.planner,
-                llm_url=args.llm_url,
                 vehicle_url=args.vehicle,
                 out_dir=Path(args.out),
                 px4_params=dict(args.px4_param or []),
@@ -353,7 +378,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from flight_app.eval.runner import EvalOptions, evaluate, markdown_table
     from flight_app.eval.tasks import load_suite
 
-    _load(None, args)
+    _load(None, args, lookup=False)  # an evaluation is defined by its options, not by a local config
     try:
         split, episodes = load_suite(args.suite)
     except (OSError, ValueError, KeyError) as exc:
@@ -363,6 +388,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     opts = EvalOptions(
         planner=args.planner,
         llm_url=args.llm_url,
+        llm_model=args.llm_model,
         spatial_format=args.format,
         status_updates=not args.no_status_updates,
         cells=args.cells,
@@ -491,7 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
     show = config_sub.add_parser(
         "show", parents=[common], help="print the effective configuration as TOML (secrets masked)"
     )
-    show.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
+    show.add_argument("--config", metavar="FILE", help=_CONFIG_HELP)
     show.set_defaults(handler=cmd_config_show)
     validate = config_sub.add_parser(
         "validate", parents=[common], help="exit 0 if FILE is a valid configuration, else 2"
@@ -515,7 +541,7 @@ def build_parser() -> argparse.ArgumentParser:
     fly = sub.add_parser(
         "fly", parents=[common], help="arm, take off, fly scripted actions through the safety gate, land"
     )
-    fly.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults (udpin://0.0.0.0:14540)")
+    fly.add_argument("--config", metavar="FILE", help=_CONFIG_HELP)
     fly.add_argument("--actions", required=True, help='e.g. "up 5; forward 20; turn_right 90; forward 10; land"')
     fly.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     fly.add_argument(
@@ -526,10 +552,11 @@ def build_parser() -> argparse.ArgumentParser:
     msim = sub.add_parser(
         "sim", parents=[common], help="fly a mission in the built-in simulated world (needs nothing else)"
     )
-    msim.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
+    msim.add_argument("--config", metavar="FILE", help=_CONFIG_HELP)
     msim.add_argument("--seed", type=int, default=0, help="world and scenario seed (default 0)")
     msim.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], help="default: the config's")
     msim.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
+    msim.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the config's")
     msim.add_argument(
         "--vehicle", metavar="URL", help="an external autopilot (e.g. PX4 SITL) instead of the simulated PX4"
     )
@@ -547,6 +574,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=_positive_int, help="only the first N episodes")
     ev.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], default="heuristic")
     ev.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
+    ev.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the server's only one")
     ev.add_argument("--format", choices=["stmr", "topo", "metric"], default="stmr", help="LLM spatial format")
     ev.add_argument("--no-status-updates", action="store_true", help="ablation: the LLM cannot update sub-goals")
     ev.add_argument("--cells", type=_positive_int, default=20, help="STMR matrix size (default 20)")
@@ -585,11 +613,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--instruction-file", metavar="FILE", help="read (and consume) the instruction; missing: observe only"
     )
     run.add_argument("--yes", action="store_true", help="authorize without asking (the service does)")
+    run.add_argument("--llm-model", metavar="NAME", help="the model to ask instead of the config's")
     run.add_argument("--json", action="store_true", help="print the result as one JSON object")
     run.set_defaults(handler=cmd_run)
 
     check = sub.add_parser("safety-check", parents=[common], help="pre-take-off checks: PASS / WARN / FAIL per item")
-    check.add_argument("--config", metavar="FILE", help="TOML file; default: built-in defaults")
+    check.add_argument("--config", metavar="FILE", help=_CONFIG_HELP)
     check.add_argument("--json", action="store_true", help="print the report as one JSON object")
     check.add_argument("--apply-profile", action="store_true", help="write the approved PX4 profile and fence first")
     check.add_argument("--yes", action="store_true", help="with --apply-profile: do not ask")

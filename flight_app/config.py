@@ -1,7 +1,7 @@
 """The whole app's configuration: one frozen pydantic model tree, read from TOML plus the environment.
 
 * A TOML file gives the values; environment variables ``FLIGHT_APP_<SECTION>__<KEY>`` (nested keys
-  joined with ``__``, e.g. ``FLIGHT_APP_PLANNER__LLM__MODEL=gpt-4o``) override it.
+  joined with ``__``, e.g. ``FLIGHT_APP_PLANNER__LLM__MODEL=qwen2.5-7b-instruct``) override it.
 * Every section rejects unknown keys and every value carries its unit in its name (``_m``, ``_s``,
   ``_deg``, ``_mps``, ``_pct``, ``_hz``).
 * Safety bounds have hard ceilings in code (``HARD_*``): a config may tighten them, never loosen them.
@@ -132,14 +132,19 @@ class MappingConfig(_Section):
 
 class LlmConfig(_Section):
     base_url: str = "http://127.0.0.1:8000/v1"
-    model: str = "gpt-4o"
+    model: str | None = Field(
+        None, description="the model name; unset: the server's only model (GET /models), an error if it has several"
+    )
     api_key: SecretStr | None = Field(None, description="prefer the env var or api_key_file")
     api_key_file: Path | None = Field(None, description="e.g. $CREDENTIALS_DIRECTORY/llm_api_key")
     connect_timeout_s: float = Field(3.0, gt=0.0, le=60.0)
     read_timeout_s: float = Field(20.0, gt=0.0, le=300.0)
     deadline_s: float = Field(30.0, gt=0.0, le=600.0, description="total per request, retries included")
     max_retries: int = Field(2, ge=0, le=10)
-    output_mode: Literal["json_schema", "json_object", "text"] = "json_schema"
+    output_mode: Literal["auto", "json_schema", "json_object_schema", "json_object", "text"] = Field(
+        "auto",
+        description="auto: the first the server accepts of json_schema, json_object_schema, json_object, text",
+    )
     temperature: float = Field(0.0, ge=0.0, le=2.0)
     max_tokens: int = Field(800, ge=16, le=16384)
 
@@ -155,6 +160,8 @@ class PlannerConfig(_Section):
     kind: Literal["heuristic", "llm", "random", "sampling", "scripted"] = "heuristic"
     spatial_format: Literal["stmr", "topo", "metric"] = "stmr"
     history_len: int = Field(10, ge=0, le=100)
+    status_updates: bool = Field(True, description="false: the LLM cannot change sub-goal statuses (ablation)")
+    seed: int = Field(0, ge=0, description="seed of the random / sampling baselines (mixed with the world's)")
     step_timeout_s: float = Field(30.0, gt=0.0, le=600.0)
     max_steps: int = Field(100, ge=1, le=1000)
     llm: LlmConfig = LlmConfig()
@@ -260,7 +267,12 @@ class FailsafeConfig(_Section):
 
     planner_failure_action: FailsafeAction = "hover"
     planner_escalate_after_n: int = Field(3, ge=1, le=100)
-    planner_escalate_after_s: float = Field(60.0, gt=0.0, le=3600.0)
+    planner_escalate_after_s: float = Field(
+        300.0,
+        gt=0.0,
+        le=3600.0,
+        description="escalate at a failed answer this long after the first failure in a row (judged at answers)",
+    )
     planner_escalate_action: FailsafeAction = "return"
     planner_escalate_after_rejections: int = Field(
         3, ge=1, le=100, description="gate rejections in a row that escalate like planner failures"
@@ -440,10 +452,46 @@ class AppConfig(BaseSettings):
         return (env_settings, init_settings)
 
 
+#: Where the installer puts the drone's configuration (``scripts/install-jetson.sh``).
+SYSTEM_CONFIG_PATH = Path("/etc/flight-app/flight-app.toml")
+
+
+def find_config_file(environ: Mapping[str, str] | None = None, system_path: Path = SYSTEM_CONFIG_PATH) -> Path | None:
+    """The config file a command uses without ``--config``: ``$FLIGHT_APP_CONFIG`` (which must exist),
+    else the installer's ``/etc/flight-app/flight-app.toml``, else the user's
+    ``$XDG_CONFIG_HOME/flight-app/flight-app.toml`` (``~/.config/...``); None: built-in defaults."""
+    env = os.environ if environ is None else environ
+    named = env.get("FLIGHT_APP_CONFIG")
+    if named:
+        if not Path(named).is_file():
+            raise ConfigError(f"FLIGHT_APP_CONFIG={named}: no such file")
+        return Path(named)
+    xdg = Path(env.get("XDG_CONFIG_HOME") or Path(env.get("HOME", "~")).expanduser() / ".config")
+    for candidate in (system_path, xdg / "flight-app" / "flight-app.toml"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _resolve_relative_paths(config: AppConfig, data: Mapping[str, Any], base_dir: Path) -> AppConfig:
+    """Relative paths written in the file mean "next to this file", not "wherever the command was
+    started" (``manifest``, ``recorder.directory``, ``api_key_file``, ...). Defaults stay as they are."""
+    updates: dict[str, Any] = {}
+    for name, value in data.items():
+        current = getattr(config, name, None)
+        if isinstance(current, BaseModel) and isinstance(value, Mapping):
+            resolved = _resolve_relative_paths(current, value, base_dir)  # type: ignore[arg-type]
+            if resolved is not current:
+                updates[name] = resolved
+        elif isinstance(current, Path) and not current.is_absolute():
+            updates[name] = base_dir / current
+    return config.model_copy(update=updates) if updates else config
+
+
 def load_config(path: Path | str | None = None) -> AppConfig:
     """Read the TOML file (or only defaults when ``path`` is None) and apply the ``FLIGHT_APP_*``
-    environment overrides. Raises :class:`ConfigError` with one line per problem:
-    ``key.path: what is wrong (got value)``.
+    environment overrides; relative paths in the file resolve against the file's directory. Raises
+    :class:`ConfigError` with one line per problem: ``key.path: what is wrong (got value)``.
     """
     data: dict[str, Any] = {}
     if path is not None:
@@ -468,11 +516,12 @@ def load_config(path: Path | str | None = None) -> AppConfig:
             )
         )
     try:
-        return AppConfig(**data)
+        config = AppConfig(**data)
     except ValidationError as exc:
         raise ConfigError(format_validation_error(exc, source=source)) from None
     except SettingsError as exc:  # e.g. FLIGHT_APP_SAFETY='{not json'
         raise ConfigError(f"invalid configuration ({source}): environment: {exc}") from None
+    return _resolve_relative_paths(config, data, Path(path).resolve().parent) if path is not None else config
 
 
 #: FLIGHT_APP_* variables that are not configuration keys: the config file's path, and the field
@@ -534,9 +583,24 @@ def _short_repr(value: Any) -> str:
 
 
 def config_to_toml_dict(config: AppConfig) -> dict[str, Any]:
-    """The effective configuration as plain TOML-able data; secrets masked, None values left out."""
-    data: dict[str, Any] = _drop_none(config.model_dump(mode="json"))
+    """The effective configuration as plain TOML-able data; secrets masked, None values left out,
+    relative paths (the defaults, against the working directory) written as the absolute paths they
+    mean, so the output loads back to the same configuration from any folder."""
+    data: dict[str, Any] = _drop_none(_absolute_paths(config).model_dump(mode="json"))
     return data
+
+
+def _absolute_paths(model: BaseModel) -> Any:
+    updates: dict[str, Any] = {}
+    for name in type(model).model_fields:
+        value = getattr(model, name)
+        if isinstance(value, BaseModel):
+            resolved = _absolute_paths(value)
+            if resolved is not value:
+                updates[name] = resolved
+        elif isinstance(value, Path) and not value.is_absolute():
+            updates[name] = Path.cwd() / value
+    return model.model_copy(update=updates) if updates else model
 
 
 def _drop_none(value: Any) -> Any:

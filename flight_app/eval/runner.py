@@ -38,6 +38,7 @@ METRICS = ("ne_m", "sr", "osr", "ndtw", "sdtw")
 class EvalOptions:
     planner: str = "heuristic"
     llm_url: str | None = None
+    llm_model: str | None = None
     spatial_format: str = "stmr"
     status_updates: bool = True
     cells: int = 20
@@ -65,11 +66,16 @@ class EvalOptions:
 
 def _config(opts: EvalOptions) -> AppConfig:
     data: dict[str, Any] = {
-        "planner": {"kind": opts.planner, "spatial_format": opts.spatial_format, "max_steps": opts.max_steps},
+        "planner": {
+            "kind": opts.planner,
+            "spatial_format": opts.spatial_format,
+            "status_updates": opts.status_updates,
+            "seed": opts.seed,
+            "max_steps": opts.max_steps,
+            "llm": {k: v for k, v in (("base_url", opts.llm_url), ("model", opts.llm_model)) if v},
+        },
         "mapping": {"stmr_cells": opts.cells},
     }
-    if opts.llm_url:
-        data["planner"]["llm"] = {"base_url": opts.llm_url}
     return AppConfig.model_validate(data)
 
 
@@ -108,7 +114,7 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
             "wall_time_s": round(time.perf_counter() - t0, 1),
             "path_ned_m": [list(p) for p in m.path_ned_m],
         }
-    planner, close = build_planner(config, seed=opts.seed * 100_003 + scenario.seed, status_updates=opts.status_updates)
+    planner, close = build_planner(config, seed=scenario.seed)
     try:
         r = await run_episode(scenario, planner, config=config, options=LoopOptions(max_steps=opts.max_steps))
     finally:

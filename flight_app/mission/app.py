@@ -103,11 +103,10 @@ def build_perceptor(config: AppConfig, world: World | None = None) -> Perceptor:
     )
 
 
-def build_planner(
-    config: AppConfig, *, seed: int = 0, status_updates: bool = True
-) -> tuple[Planner, Callable[[], Any] | None]:
-    """The planner and, for the LLM, the coroutine function that closes its client.
-    ``status_updates=False`` is the ablation in which the LLM cannot change sub-goal statuses."""
+def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callable[[], Any] | None]:
+    """The planner and, for the LLM, the coroutine function that closes its client. ``seed`` (the
+    world's) is mixed with ``planner.seed`` for the random baselines."""
+    seed = config.planner.seed * 100_003 + seed
     kind = config.planner.kind
     if kind == "heuristic":
         from flight_app.planning.heuristic import HeuristicPlanner
@@ -126,7 +125,8 @@ def build_planner(
         from flight_app.planning.llm_planner import LlmPlanner
 
         client = ChatClient(config.planner.llm)
-        planner = LlmPlanner(client, spatial_format=config.planner.spatial_format, status_updates=status_updates)
+        cfg = config.planner
+        planner = LlmPlanner(client, spatial_format=cfg.spatial_format, status_updates=cfg.status_updates)
         return planner, client.aclose
     raise ValueError(f"planner {kind!r} cannot fly a mission (scripted plans are for `flight-app fly`)")
 

@@ -87,7 +87,6 @@ def sim_config(
     *,
     vehicle_url: str,
     planner: str | None = None,
-    llm_url: str | None = None,
     out_dir: Path,
     widen: bool = True,
 ) -> AppConfig:
@@ -111,8 +110,6 @@ def sim_config(
     data["recorder"].update(directory=out_dir)
     if planner is not None:
         data["planner"]["kind"] = planner
-    if llm_url is not None:
-        data["planner"]["llm"]["base_url"] = llm_url
     return AppConfig.model_validate(data)
 
 
@@ -123,7 +120,6 @@ async def fly_sim(
     scenario: Scenario | None = None,
     planner: str | None = None,
     planner_obj: Planner | None = None,
-    llm_url: str | None = None,
     vehicle_url: str | None = None,
     out_dir: Path = Path("sim-out"),
     px4_params: Mapping[str, float] | None = None,
@@ -158,7 +154,6 @@ async def fly_sim(
         scenario,
         vehicle_url=vehicle_url,
         planner=planner,
-        llm_url=llm_url,
         out_dir=out_dir,
         widen=px4 is not None,
     )

@@ -1,11 +1,11 @@
 """A fake OpenAI-compatible LLM server: a real HTTP server on 127.0.0.1 for tests and demos.
 
 Replies come from a script (a list, used in order, the last one repeating) or a responder callable
-that sees each request's JSON. Besides normal replies it has the hostile modes the navigator must
-survive: HTTP errors (500, 429 with Retry-After), replies slower than the deadline, a 10 MB body, an
-endless trickle, a body that is not JSON; and, as reply contents, garbage text, truncated JSON,
-NaN / huge / negative values, unknown actions, extra fields, several actions, prompt injection
-(:data:`HOSTILE_CONTENT`). Uses only the standard library; it binds to loopback only.
+that sees each request's JSON; ``GET /models`` lists ``models``. Besides normal replies it has the
+hostile modes the navigator must survive: HTTP errors (500, 429 with Retry-After), replies slower
+than the deadline, a 10 MB body, an endless trickle, a body that is not JSON; and, as reply contents,
+garbage text, truncated JSON, NaN / huge / negative values, unknown actions, extra fields, several
+actions, prompt injection (:data:`HOSTILE_CONTENT`). Uses only the standard library; it binds to loopback only.
 """
 
 from __future__ import annotations
@@ -88,9 +88,11 @@ class FakeLlmServer:
         script: Sequence[FakeReply] = (),
         *,
         responder: Callable[[dict[str, Any]], FakeReply] | None = None,
+        models: Sequence[str] = ("fake-llm",),
     ) -> None:
         if not script and responder is None:
             raise ValueError("give a script or a responder")
+        self.models = list(models)
         self._script = list(script)
         self._responder = responder
         self.requests: list[dict[str, Any]] = []
@@ -129,6 +131,13 @@ class FakeLlmServer:
 
             def log_message(self, format: str, *args: object) -> None:  # quiet
                 return
+
+            def do_GET(self) -> None:
+                if not self.path.endswith("/models"):
+                    self._send(404, b'{"error": "not found"}')
+                    return
+                data = [{"id": m, "object": "model", "owned_by": "fake"} for m in server.models]
+                self._send(200, json.dumps({"object": "list", "data": data}).encode())
 
             def do_POST(self) -> None:
                 length = int(self.headers.get("Content-Length", "0"))

@@ -1,10 +1,16 @@
 """OpenAI-compatible chat completions over httpx: the only module that talks to an LLM.
 
 Works with any server that speaks ``POST {base_url}/chat/completions`` (a cloud model, vLLM,
-llama.cpp, Ollama). Every call has connect / read timeouts and a total deadline that includes the
-retries; 429, 5xx and connection errors are retried with exponential backoff and full jitter (a
-``Retry-After`` is honoured within the deadline); the body is read with a size cap, so an endless or
-huge reply cannot exhaust memory. Failures raise :class:`LlmError` with a kind, which the planner turns
+llama.cpp, llama-cpp-python, Ollama). Servers differ in the structured output they accept, so with
+``output_mode = "auto"`` the client negotiates once per endpoint, in this order, and remembers the
+first mode the server accepts: ``json_schema`` (OpenAI structured outputs), ``json_object_schema``
+(``{"type": "json_object", "schema": ...}``, llama-cpp-python's form), ``json_object``, ``text`` (the
+reply is parsed strictly either way). Without a configured model the server's only model is used
+(``GET /models``). Every call has connect / read timeouts and a total deadline that includes the
+retries; 408, 429, 5xx and connection errors are retried with exponential backoff and full jitter (a
+``Retry-After`` is honoured within the deadline); a 4xx, or a 500 whose body names the output
+format, is deterministic and never retried. The body is read with a size cap, so an endless or huge
+reply cannot exhaust memory. Failures raise :class:`LlmError` with a kind, which the planner turns
 into "no valid action". The API key is never logged.
 """
 
@@ -27,14 +33,18 @@ from flight_app.logs import get_logger, register_secret
 
 log = get_logger("llm")
 
-OutputMode = Literal["json_schema", "json_object", "text"]
+OutputMode = Literal["json_schema", "json_object_schema", "json_object", "text"]
+#: The negotiation order of ``output_mode = "auto"``: the strictest first.
+OUTPUT_MODES: tuple[OutputMode, ...] = ("json_schema", "json_object_schema", "json_object", "text")
 MAX_BODY_BYTES = 1_000_000
-_RETRY_STATUS = {408, 409, 425, 429, 500, 502, 503, 504}
+_RETRY_STATUS = {408, 425, 429, 500, 502, 503, 504}
+#: Words in an error body that say the server refused the output format, not the request.
+_FORMAT_WORDS = ("response_format", "json_schema", "schema", "structured output", "guided_json")
 
 
 class LlmError(Exception):
-    """A call that produced no usable reply. ``kind``: timeout, connection, http_status, too_large,
-    bad_body."""
+    """A call that produced no usable reply. ``kind``: timeout, connection, http_status, auth (401 /
+    403), unsupported_mode (no output mode accepted), too_large, bad_body, config."""
 
     def __init__(self, kind: str, message: str, *, attempts: int = 1, latency_s: float = 0.0) -> None:
         super().__init__(f"{kind}: {message}")
@@ -90,6 +100,9 @@ class ChatClient:
         self.cfg = cfg
         self.max_body_bytes = max_body_bytes
         self._rng = rng or random.Random()
+        #: The modes still to try, best first: the configured one alone, or the whole ladder for auto.
+        self._modes: list[OutputMode] = list(OUTPUT_MODES) if cfg.output_mode == "auto" else [cfg.output_mode]
+        self._model: str | None = cfg.model
         headers = {"Content-Type": "application/json"}
         key = resolve_api_key(cfg)
         if key is not None:
@@ -101,6 +114,11 @@ class ChatClient:
             transport=transport,
         )
 
+    @property
+    def output_mode(self) -> OutputMode:
+        """The mode the next call uses (the negotiated one once the server has answered)."""
+        return self._modes[0]
+
     async def aclose(self) -> None:
         await self._client.aclose()
 
@@ -110,21 +128,57 @@ class ChatClient:
     async def __aexit__(self, *exc: object) -> None:
         await self.aclose()
 
+    async def list_models(self) -> list[str]:
+        """The model ids the server offers (``GET /models``), within the connect + read timeouts."""
+        try:
+            resp = await asyncio.wait_for(self._client.get("/models"), self.cfg.deadline_s)
+        except (httpx.HTTPError, asyncio.TimeoutError) as exc:
+            raise LlmError("connection", f"GET /models: {type(exc).__name__}: {exc}") from None
+        if resp.status_code in (401, 403):
+            raise LlmError("auth", f"GET /models: HTTP {resp.status_code}: the API key was refused")
+        if resp.status_code >= 400:
+            raise LlmError("http_status", f"GET /models: HTTP {resp.status_code}: {resp.content[:200]!r}")
+        try:
+            data = json.loads(resp.content)["data"]
+            return [str(m["id"]) for m in data if isinstance(m, dict) and "id" in m]
+        except Exception as exc:
+            raise LlmError("bad_body", f"GET /models: not a model list ({type(exc).__name__})") from None
+
+    async def model(self) -> str:
+        """The configured model, else the server's only one (asked once)."""
+        if self._model is None:
+            models = await self.list_models()
+            if len(models) != 1:
+                offered = ", ".join(models[:10]) or "none"
+                raise LlmError("config", f"set planner.llm.model (or --llm-model): the server offers {offered}")
+            self._model = models[0]
+            log.info("llm.model", model=self._model, source="the server's only model")
+        return self._model
+
     def request_body(
-        self, messages: list[dict[str, str]], *, mode: OutputMode, schema: dict[str, Any] | None, name: str
+        self,
+        messages: list[dict[str, str]],
+        *,
+        model: str,
+        mode: OutputMode,
+        schema: dict[str, Any] | None,
+        name: str,
+        max_tokens: int | None = None,
     ) -> dict[str, Any]:
         body: dict[str, Any] = {
-            "model": self.cfg.model,
+            "model": model,
             "messages": messages,
             "temperature": self.cfg.temperature,
-            "max_tokens": self.cfg.max_tokens,
+            "max_tokens": max_tokens or self.cfg.max_tokens,
         }
         if mode == "json_schema" and schema is not None:
             body["response_format"] = {
                 "type": "json_schema",
                 "json_schema": {"name": name, "schema": schema, "strict": True},
             }
-        elif mode == "json_object":
+        elif mode == "json_object_schema" and schema is not None:
+            body["response_format"] = {"type": "json_object", "schema": schema}
+        elif mode != "text":
             body["response_format"] = {"type": "json_object"}
         return body
 
@@ -132,54 +186,70 @@ class ChatClient:
         self,
         messages: list[dict[str, str]],
         *,
-        mode: OutputMode | None = None,
         schema: dict[str, Any] | None = None,
         name: str = "reply",
+        max_tokens: int | None = None,
     ) -> ChatResult:
-        """One chat completion within the configured deadline (retries included)."""
-        body = self.request_body(messages, mode=mode or self.cfg.output_mode, schema=schema, name=name)
+        """One chat completion within the configured deadline (retries and negotiation included)."""
         t0 = time.monotonic()
-        attempts = 0
-        deadline = t0 + self.cfg.deadline_s
-        last: LlmError | None = None
-        while True:
-            attempts += 1
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                break
-            try:
-                result = await asyncio.wait_for(self._attempt(body), remaining)
-                latency = time.monotonic() - t0
-                log.info(
-                    "llm.reply",
-                    model=self.cfg.model,
-                    latency_s=round(latency, 3),
-                    attempts=attempts,
-                    tokens_in=result[1],
-                    tokens_out=result[2],
-                )
-                return ChatResult(result[0], result[3], result[1], result[2], latency, attempts)
-            except asyncio.TimeoutError:
-                last = LlmError("timeout", f"no complete reply within {self.cfg.deadline_s:g} s", attempts=attempts)
-                break
-            except _Retryable as exc:
-                last = LlmError(exc.kind, str(exc), attempts=attempts)
-                if attempts > self.cfg.max_retries:
-                    break
-                delay = self._backoff(attempts, exc.retry_after_s)
-                if time.monotonic() + delay >= deadline:
-                    break
-                log.warning("llm.retry", kind=exc.kind, detail=str(exc), attempt=attempts, delay_s=round(delay, 2))
-                await asyncio.sleep(delay)
-            except LlmError as exc:
-                exc.attempts = attempts
-                exc.latency_s = time.monotonic() - t0
-                log.warning("llm.failed", kind=exc.kind, detail=str(exc))
-                raise
-        err = last or LlmError("timeout", f"no reply within {self.cfg.deadline_s:g} s", attempts=attempts)
+        try:
+            return await asyncio.wait_for(self._complete(messages, schema, name, max_tokens, t0), self.cfg.deadline_s)
+        except asyncio.TimeoutError:
+            err = LlmError("timeout", f"no complete reply within {self.cfg.deadline_s:g} s")
+        except LlmError as exc:
+            err = exc
         err.latency_s = time.monotonic() - t0
         log.warning("llm.failed", kind=err.kind, detail=str(err), attempts=err.attempts)
         raise err
+
+    async def _complete(
+        self,
+        messages: list[dict[str, str]],
+        schema: dict[str, Any] | None,
+        name: str,
+        max_tokens: int | None,
+        t0: float,
+    ) -> ChatResult:
+        model = await self.model()
+        deadline = t0 + self.cfg.deadline_s
+        attempts = 0
+        retries = 0
+        while True:
+            attempts += 1
+            mode = self._modes[0]
+            body = self.request_body(messages, model=model, mode=mode, schema=schema, name=name, max_tokens=max_tokens)
+            try:
+                content, tokens_in, tokens_out, finish = await self._attempt(body)
+            except _ModeRefused as exc:
+                if len(self._modes) == 1:
+                    raise LlmError(
+                        "unsupported_mode", f"the server refused output_mode {mode}: {exc}", attempts=attempts
+                    ) from None
+                self._modes.pop(0)
+                log.warning("llm.output_mode_refused", refused=mode, next=self._modes[0], detail=str(exc)[:200])
+                continue  # a deterministic refusal: the next mode at once, no retry counted
+            except _Retryable as exc:
+                retries += 1
+                delay = self._backoff(retries, exc.retry_after_s)
+                if retries > self.cfg.max_retries or time.monotonic() + delay >= deadline:
+                    raise LlmError(exc.kind, str(exc), attempts=attempts) from None
+                log.warning("llm.retry", kind=exc.kind, detail=str(exc), attempt=attempts, delay_s=round(delay, 2))
+                await asyncio.sleep(delay)
+                continue
+            except LlmError as exc:
+                exc.attempts = attempts
+                raise
+            latency = time.monotonic() - t0
+            log.info(
+                "llm.reply",
+                model=model,
+                output_mode=mode,
+                latency_s=round(latency, 3),
+                attempts=attempts,
+                tokens_in=tokens_in,
+                tokens_out=tokens_out,
+            )
+            return ChatResult(content, finish, tokens_in, tokens_out, latency, attempts)
 
     def _backoff(self, attempt: int, retry_after_s: float | None) -> float:
         cap = min(8.0, 0.25 * 2 ** (attempt - 1))
@@ -190,10 +260,15 @@ class ChatClient:
         try:
             async with self._client.stream("POST", "/chat/completions", json=body) as resp:
                 data = await self._read_capped(resp)
-                if resp.status_code in _RETRY_STATUS:
-                    raise _Retryable("http_status", f"HTTP {resp.status_code}", _retry_after(resp))
-                if resp.status_code >= 400:
-                    raise LlmError("http_status", f"HTTP {resp.status_code}: {data[:200]!r}")
+                status = resp.status_code
+                if status in (401, 403):
+                    raise LlmError("auth", f"HTTP {status}: the API key was refused")
+                if status in (400, 422, 500, 501) and "response_format" in body and _names_the_format(data):
+                    raise _ModeRefused(f"HTTP {status}: {_error_message(data)}")
+                if status in _RETRY_STATUS:
+                    raise _Retryable("http_status", f"HTTP {status}", _retry_after(resp))
+                if status >= 400:
+                    raise LlmError("http_status", f"HTTP {status}: {_error_message(data)}")
         except httpx.TimeoutException as exc:
             raise _Retryable("timeout", f"{type(exc).__name__}") from None
         except httpx.TransportError as exc:
@@ -209,6 +284,25 @@ class ChatClient:
                 raise LlmError("too_large", f"reply body over {self.max_body_bytes:,} bytes")
             chunks.append(chunk)
         return b"".join(chunks)
+
+
+class _ModeRefused(Exception):
+    """The server refused the request's output format (deterministic: never retried as is)."""
+
+
+def _names_the_format(data: bytes) -> bool:
+    text = data[:4000].decode("utf-8", "replace").lower()
+    return any(word in text for word in _FORMAT_WORDS)
+
+
+def _error_message(data: bytes) -> str:
+    """The server's own error message when the body has one (OpenAI's ``{"error": {"message"}}``)."""
+    try:
+        doc = json.loads(data[:20_000])
+        message = doc["error"]["message"] if isinstance(doc.get("error"), dict) else doc["error"]
+        return " ".join(str(message).split())[:300]
+    except Exception:
+        return repr(data[:200])
 
 
 class _Retryable(Exception):

@@ -14,11 +14,11 @@ from typing import Any
 from flight_app.logs import get_logger
 from flight_app.planning.llm_client import ChatClient, LlmError, extract_json_objects
 from flight_app.planning.prompts import (
-    NAVIGATOR_SCHEMA,
     PROMPT_VERSION,
     SUBGOAL_PROMPT_VERSION,
     SUBGOAL_SCHEMA,
     navigator_messages,
+    navigator_schema,
     subgoal_messages,
 )
 from flight_app.planning.subgoals import plan_from_reply, rule_based_plan
@@ -103,7 +103,7 @@ class LlmPlanner:
         messages = navigator_messages(request, self.spatial_format, status_updates=self.status_updates)
         prompt = "\n\n".join(m["content"] for m in messages)
         try:
-            chat = await self.client.complete(messages, schema=NAVIGATOR_SCHEMA, name="navigator_step")
+            chat = await self.client.complete(messages, schema=navigator_schema(request.bounds), name="navigator_step")
         except LlmError as exc:
             return PlanResult(
                 None,

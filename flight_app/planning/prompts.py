@@ -17,61 +17,68 @@ import numpy as np
 
 from flight_app.mapping.stmr import Stmr, heading_words
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, PlanRequest
+from flight_app.safety.actions import MIN_DISTANCE_M, MIN_TURN_DEG
 
 PROMPT_VERSION = "nav-1.0"
 SUBGOAL_PROMPT_VERSION = "subgoals-1.0"
 FORMATS: tuple[str, ...] = ("stmr", "topo", "metric")
 _REL = ("ahead", "ahead-right", "right", "behind-right", "behind", "behind-left", "left", "ahead-left")
 
-ACTION_SCHEMA: dict[str, Any] = {
-    "type": "object",
-    "additionalProperties": False,
-    "required": ["kind", "value"],
-    "properties": {
-        "kind": {
-            "type": "string",
-            "enum": [
-                "forward",
-                "back",
-                "left",
-                "right",
-                "up",
-                "down",
-                "turn_left",
-                "turn_right",
-                "hover",
-                "land",
-                "return",
-            ],
-        },
-        "value": {"type": ["number", "null"]},
-    },
-}
 
-NAVIGATOR_SCHEMA: dict[str, Any] = {
-    "type": "object",
-    "additionalProperties": False,
-    "required": ["observation", "thought", "plan", "history_review", "subgoal_status", "action"],
-    "properties": {
-        "observation": {"type": "string"},
-        "thought": {"type": "string"},
-        "plan": {"type": "string"},
-        "history_review": {"type": "string"},
-        "subgoal_status": {
-            "type": "array",
-            "items": {
-                "type": "object",
-                "additionalProperties": False,
-                "required": ["index", "status"],
-                "properties": {
-                    "index": {"type": "integer"},
-                    "status": {"type": "string", "enum": ["todo", "in process", "completed"]},
+def _action_branch(kinds: Sequence[str], value: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "type": "object",
+        "additionalProperties": False,
+        "required": ["kind", "value"],
+        "properties": {"kind": {"type": "string", "enum": list(kinds)}, "value": value},
+    }
+
+
+def action_schema(bounds: ActionBounds) -> dict[str, Any]:
+    """The closed action vocabulary as JSON Schema, with the configured bounds as min / max of
+    ``value`` (a server that constrains decoding to the schema cannot even write ``forward 40``
+    when the step limit is 20). The gate checks every action anyway."""
+    return {
+        "anyOf": [
+            _action_branch(("forward", "back", "left", "right"), _bounded(MIN_DISTANCE_M, bounds.max_step_m)),
+            _action_branch(("up", "down"), _bounded(MIN_DISTANCE_M, bounds.max_vertical_step_m)),
+            _action_branch(("turn_left", "turn_right"), _bounded(MIN_TURN_DEG, bounds.max_turn_deg)),
+            _action_branch(("hover", "land", "return"), {"type": "null"}),
+        ]
+    }
+
+
+def _bounded(low: float, high: float) -> dict[str, Any]:
+    return {"type": "number", "minimum": low, "maximum": high}
+
+
+def navigator_schema(bounds: ActionBounds) -> dict[str, Any]:
+    """The navigator's whole reply (reasoning fields, sub-goal statuses, one bounded action)."""
+    return {
+        "type": "object",
+        "additionalProperties": False,
+        "required": ["observation", "thought", "plan", "history_review", "subgoal_status", "action"],
+        "properties": {
+            "observation": {"type": "string"},
+            "thought": {"type": "string"},
+            "plan": {"type": "string"},
+            "history_review": {"type": "string"},
+            "subgoal_status": {
+                "type": "array",
+                "items": {
+                    "type": "object",
+                    "additionalProperties": False,
+                    "required": ["index", "status"],
+                    "properties": {
+                        "index": {"type": "integer"},
+                        "status": {"type": "string", "enum": ["todo", "in process", "completed"]},
+                    },
                 },
             },
+            "action": action_schema(bounds),
         },
-        "action": ACTION_SCHEMA,
-    },
-}
+    }
+
 
 SUBGOAL_SCHEMA: dict[str, Any] = {
     "type": "object",

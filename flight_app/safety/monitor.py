@@ -13,7 +13,7 @@ vehicle, so PX4 and the pilot are in charge; latched until an operator re-author
 | battery <= battery_land_pct / battery_return_pct | land / return |
 | GPS fix < 3-D or satellites < gps_min_satellites (while the rest of telemetry is fresh) | gps_degraded_action |
 | camera stale > camera_stale_s (when a camera is used) | hover; land after camera_stale_land_after_s |
-| planner failure / timeout / invalid answer | planner_failure_action; escalate after N answers or T |
+| planner failure / timeout / invalid answer (judged at answers) | planner_failure_action; escalate after N or T |
 | planner_escalate_after_rejections gate rejections in a row | planner_escalate_action |
 | position outside the app geofence | geofence_breach_action (the runner hovers first) |
 | a move makes no progress or loses its track | hover |
@@ -73,6 +73,7 @@ class Monitor:
         self.camera_required = camera_required
         self._planner_failures = 0
         self._planner_failing_since: float | None = None
+        self._planner_failing_for_s = 0.0  # first failure in a row -> latest failed answer
         self._rejections = 0
         self._last_frame_s: float | None = None
         self._stale_since: dict[str, float] = {}
@@ -80,13 +81,17 @@ class Monitor:
 
     # ------------------------------------------------------------------ inputs
     def planner_failed(self, now_s: float) -> None:
+        """A failed answer (error, time-out, no valid action). Escalation is judged at answers only:
+        a call in flight is never counted against the planner, however long a slow model takes."""
         self._planner_failures += 1
         if self._planner_failing_since is None:
             self._planner_failing_since = now_s
+        self._planner_failing_for_s = now_s - self._planner_failing_since
 
     def planner_ok(self) -> None:
         self._planner_failures = 0
         self._planner_failing_since = None
+        self._planner_failing_for_s = 0.0
 
     def action_rejected(self) -> None:
         """The gate refused the source's action (the vehicle keeps holding)."""
@@ -170,7 +175,7 @@ class Monitor:
                 self._stale("camera", now, now - self._last_frame_s, cfg.camera_stale_s, cfg.camera_stale_land_after_s)
             )
         if self._planner_failing_since is not None:
-            failing_for = now - self._planner_failing_since
+            failing_for = self._planner_failing_for_s
             if self._planner_failures >= cfg.planner_escalate_after_n or failing_for >= cfg.planner_escalate_after_s:
                 out.append(
                     Failsafe(

@@ -44,7 +44,12 @@ def _base(**failsafe) -> AppConfig:
 
 
 async def _fly(tmp_path: Path, **kw):
-    return await fly_sim(kw.pop("base", _base()), out_dir=tmp_path, px4_params=FAST_PX4, **kw)
+    base = kw.pop("base", _base())
+    if "llm_url" in kw:  # what `flight-app sim --llm-url` does to the loaded config
+        data = base.model_dump()
+        data["planner"]["llm"]["base_url"] = kw.pop("llm_url")
+        base = AppConfig.model_validate(data)
+    return await fly_sim(base, out_dir=tmp_path, px4_params=FAST_PX4, **kw)
 
 
 async def test_the_loop_watch_catches_work_and_sleeps_on_the_loop():

@@ -10,6 +10,7 @@ from flight_app.config import (
     AppConfig,
     ConfigError,
     config_to_toml_dict,
+    find_config_file,
     load_config,
     px4_value_meaning,
     unknown_env_variables,
@@ -145,7 +146,34 @@ def test_defaults_round_trip_through_toml(tmp_path):
 
     data = config_to_toml_dict(AppConfig())
     p = _write(tmp_path, tomli_w.dumps(data))
-    assert load_config(p) == AppConfig()
+    assert config_to_toml_dict(load_config(p)) == data
+    assert data["recorder"]["directory"] == str(Path.cwd() / "recordings")  # what the default means here
+
+
+def test_relative_paths_in_the_file_resolve_next_to_it(tmp_path, monkeypatch):
+    monkeypatch.chdir("/")
+    p = _write(tmp_path, '[perception]\nmanifest = "models/manifest.toml"\n[recorder]\ndirectory = "/data/rec"\n')
+    config = load_config(p)
+    assert config.perception.manifest == tmp_path / "models/manifest.toml"
+    assert config.recorder.directory == Path("/data/rec")  # absolute stays
+    assert load_config(None).perception.manifest == Path("models/manifest.toml")  # a default: the cwd's
+
+
+def test_the_config_file_is_found_by_env_then_system_then_user_path(tmp_path):
+    system = tmp_path / "etc/flight-app.toml"
+    user = tmp_path / "xdg/flight-app/flight-app.toml"
+    env = {"XDG_CONFIG_HOME": str(tmp_path / "xdg"), "HOME": str(tmp_path)}
+    assert find_config_file(env, system) is None
+    user.parent.mkdir(parents=True)
+    user.write_text("")
+    assert find_config_file(env, system) == user
+    system.parent.mkdir(parents=True)
+    system.write_text("")
+    assert find_config_file(env, system) == system
+    named = _write(tmp_path, "")
+    assert find_config_file({**env, "FLIGHT_APP_CONFIG": str(named)}, system) == named
+    with pytest.raises(ConfigError, match="FLIGHT_APP_CONFIG=.*no such file"):
+        find_config_file({**env, "FLIGHT_APP_CONFIG": str(tmp_path / "missing.toml")}, system)
 
 
 @pytest.mark.parametrize(

@@ -100,7 +100,7 @@ def test_camera_stale_hovers_then_lands():
     assert f.action == "land" and f.cause == "camera"
 
 
-def test_planner_failures_hover_then_escalate_by_count_or_time():
+def test_planner_failures_hover_then_escalate_by_count_or_time_at_answers():
     m = _monitor(planner_escalate_after_n=3, planner_escalate_after_s=60.0, planner_escalate_action="land")
     m.planner_failed(NOW)
     assert m.evaluate(NOW, _ok_state(), expecting_offboard=True).action == "hover"
@@ -110,8 +110,11 @@ def test_planner_failures_hover_then_escalate_by_count_or_time():
     m.planner_ok()
     assert m.evaluate(NOW + 3, _ok_state(NOW + 3), expecting_offboard=True) is None
     m.planner_failed(NOW + 10)
-    f = m.evaluate(NOW + 71, _ok_state(NOW + 71), expecting_offboard=True)
-    assert f.action == "land" and "over 61 s" in f.reason
+    # A slow model: the next answer takes 130 s. Mid-call nothing escalates (wall time is not an answer).
+    assert m.evaluate(NOW + 100, _ok_state(NOW + 100), expecting_offboard=True).action == "hover"
+    m.planner_failed(NOW + 140)  # the second failed answer, 130 s after the first: over the 60 s window
+    f = m.evaluate(NOW + 141, _ok_state(NOW + 141), expecting_offboard=True)
+    assert f.action == "land" and "2 times over 130 s" in f.reason
 
 
 def test_geofence_breach_returns():
