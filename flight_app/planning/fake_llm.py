@@ -89,10 +89,12 @@ class FakeLlmServer:
         *,
         responder: Callable[[dict[str, Any]], FakeReply] | None = None,
         models: Sequence[str] = ("fake-llm",),
+        api_key: str | None = None,
     ) -> None:
         if not script and responder is None:
             raise ValueError("give a script or a responder")
         self.models = list(models)
+        self.api_key = api_key  # set: every request without "Authorization: Bearer <it>" gets 401
         self._script = list(script)
         self._responder = responder
         self.requests: list[dict[str, Any]] = []
@@ -132,7 +134,15 @@ class FakeLlmServer:
             def log_message(self, format: str, *args: object) -> None:  # quiet
                 return
 
+            def _refused(self) -> bool:
+                if server.api_key is None or self.headers.get("Authorization") == f"Bearer {server.api_key}":
+                    return False
+                self._send(401, b'{"error": {"message": "Incorrect API key provided", "code": "invalid_api_key"}}')
+                return True
+
             def do_GET(self) -> None:
+                if self._refused():
+                    return
                 if not self.path.endswith("/models"):
                     self._send(404, b'{"error": "not found"}')
                     return
@@ -145,6 +155,8 @@ class FakeLlmServer:
                     request = json.loads(self.rfile.read(length) or b"{}")
                 except ValueError:
                     request = {}
+                if self._refused():
+                    return
                 if not self.path.endswith("/chat/completions"):
                     self._send(404, b'{"error": "not found"}')
                     return

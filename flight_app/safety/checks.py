@@ -391,6 +391,50 @@ def _key_file_item(key_file: Path) -> CheckItem:
     )
 
 
+async def llm_items(config: AppConfig) -> list[CheckItem]:
+    """The LLM as the flight will use it: the key file, the server's model list (``GET /models``),
+    the configured model among them, the key accepted, and the output mode accepted by a one-token
+    probe (with ``auto``: which mode the server settles on)."""
+    from flight_app.planning.llm_client import ChatClient, LlmError
+
+    cfg = config.planner.llm
+    items: list[CheckItem] = []
+    if cfg.api_key_file is not None:
+        items.append(_key_file_item(cfg.api_key_file))
+        if items[-1].status == "FAIL":
+            return items
+    try:
+        client = ChatClient(cfg)
+    except LlmError as exc:
+        return [*items, CheckItem("llm api key", "FAIL", str(exc))]
+    async with client:
+        try:
+            models = await client.list_models()
+        except LlmError as exc:
+            return [*items, CheckItem("llm endpoint", "FAIL", f"{cfg.base_url}: {exc}")]
+        items.append(CheckItem("llm endpoint", "PASS", f"{cfg.base_url}: {len(models)} model(s) offered"))
+        if cfg.model is not None and cfg.model not in models:
+            shown = ", ".join(models[:10]) or "none"
+            return [*items, CheckItem("llm model", "FAIL", f"{cfg.model!r} is not offered (the server has {shown})")]
+        try:
+            model = await client.model()
+            probe = await client.complete(
+                [{"role": "user", "content": 'Answer with the JSON object {"ok": true}.'}],
+                schema={"type": "object", "properties": {"ok": {"type": "boolean"}}},
+                name="probe",
+                max_tokens=1,
+            )
+        except LlmError as exc:
+            name = "llm model" if exc.kind == "config" else "llm output mode"
+            return [*items, CheckItem(name, "FAIL", str(exc))]
+        items.append(CheckItem("llm model", "PASS", f"{model}" + ("" if cfg.model else " (the server's only model)")))
+        chosen = client.output_mode + (" (negotiated)" if cfg.output_mode == "auto" else "")
+        items.append(
+            CheckItem("llm output mode", "PASS", f"{chosen} accepted; a 1-token probe took {probe.latency_s:.2f} s")
+        )
+    return items
+
+
 async def _payload_items(config: AppConfig) -> list[CheckItem]:
     """Camera, models, ground station and LLM endpoint, when the config uses them."""
     items = _file_items(config)
@@ -401,9 +445,7 @@ async def _payload_items(config: AppConfig) -> list[CheckItem]:
     if config.perception.backend == "remote" and config.perception.remote_url:
         items.append(await _endpoint_item("ground station", config.perception.remote_url))
     if config.planner.kind == "llm":
-        items.append(await _endpoint_item("llm endpoint", config.planner.llm.base_url))
-        if config.planner.llm.api_key_file is not None:
-            items.append(_key_file_item(config.planner.llm.api_key_file))
+        items.extend(await llm_items(config))
     else:
         items.append(CheckItem("llm endpoint", "WARN", f"planner '{config.planner.kind}' uses no LLM"))
     return items

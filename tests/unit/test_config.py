@@ -172,7 +172,7 @@ def test_the_config_file_is_found_by_env_then_system_then_user_path(tmp_path):
     assert find_config_file(env, system) == system
     named = _write(tmp_path, "")
     assert find_config_file({**env, "FLIGHT_APP_CONFIG": str(named)}, system) == named
-    with pytest.raises(ConfigError, match="FLIGHT_APP_CONFIG=.*no such file"):
+    with pytest.raises(ConfigError, match=r"FLIGHT_APP_CONFIG=.*no such file"):
         find_config_file({**env, "FLIGHT_APP_CONFIG": str(tmp_path / "missing.toml")}, system)
 
 
