@@ -2,7 +2,8 @@
 # Field launch on the drone's Jetson (run by the operator over SSH, as a user allowed to sudo):
 #   scripts/field-launch.sh "follow the road to the red building, then land by the parking lot"
 # 1. prints version, git sha and config hash (what flies is what was tested);
-# 2. runs the pre-take-off safety check and stops on any FAIL;
+# 2. runs the pre-take-off safety check as the service will run (its user, groups and LLM key
+#    credential, through systemd-run) and stops on any FAIL;
 # 3. shows the instruction and asks the operator to confirm;
 # 4. writes the instruction (consumed by the one flight it authorizes), starts the service and
 #    follows its journal until the service stops (Ctrl-C stops following, not the flight).
@@ -26,7 +27,17 @@ if [ $# -ne 1 ] || [ -z "$1" ]; then
 fi
 INSTRUCTION=$1
 [ -x "$BIN" ] || die "$BIN not found: run scripts/install-jetson.sh first"
-[ -r "$CONFIG" ] || die "config $CONFIG not readable"
+[ -r "$CONFIG" ] || die "config $CONFIG not readable by $(id -un): join the flight-app group
+  (sudo usermod -a -G flight-app $(id -un), then log in again)"
+
+# The service's identity and credential (keep in step with systemd/flight-app.service: a test checks).
+as_service() {
+  sudo systemd-run --quiet --pipe --wait --collect \
+    --property=User=flight-app --property=Group=flight-app \
+    --property="SupplementaryGroups=dialout plugdev video render" \
+    --property=LoadCredential=llm_api_key:/etc/flight-app/credentials/llm_api_key \
+    --setenv=FLIGHT_APP_CONFIG="$CONFIG" -- "$@"
+}
 
 if systemctl is-active --quiet "$UNIT"; then
   die "$UNIT is already running: stop it (sudo systemctl stop $UNIT) before a new flight"
@@ -40,7 +51,7 @@ echo "$version  git $sha  config $CONFIG sha256:$config_hash"  # --version print
 "$BIN" config validate "$CONFIG" >/dev/null || die "config $CONFIG is invalid"
 
 echo "--- safety check"
-if ! "$BIN" safety-check --config "$CONFIG"; then
+if ! as_service "$BIN" safety-check --config "$CONFIG"; then
   die "safety check FAILED: fix every FAIL above; nothing was started"
 fi
 

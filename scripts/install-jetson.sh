@@ -5,9 +5,12 @@
 #   without root);
 # - a system user `flight-app` in the groups of the devices it uses (dialout: autopilot UART,
 #   plugdev: RealSense, video + render: the GPU);
-# - a venv in /opt/flight-app/venv with this package. PyPI has no aarch64 onnxruntime-gpu: pass
-#   NVIDIA's wheel for your JetPack (from the Jetson AI Lab / NVIDIA's Jetson Zoo) as the argument,
-#   else the CPU build of onnxruntime is used (fine for the ground-station backend);
+# - a venv in /opt/flight-app/venv with this package (scripts/install-venv.sh). PyPI has no aarch64
+#   onnxruntime-gpu: pass NVIDIA's wheel for your JetPack (from the Jetson AI Lab / NVIDIA's Jetson
+#   Zoo) as the argument, else the CPU build of onnxruntime is used (fine for the ground-station
+#   backend). Once the GPU wheel is in, a re-run without the argument keeps it. mavsdk and
+#   onnxruntime have aarch64 wheels only for manylinux_2_28 (glibc >= 2.28; JetPack 6 has 2.35);
+# - the operator who ran sudo joins the flight-app group (reads /etc/flight-app, runs field-launch.sh);
 # - /etc/flight-app/flight-app.toml from the example (never overwritten), the credential folder;
 # - the systemd unit, installed but NOT enabled at boot (field-launch.sh starts each flight).
 set -euo pipefail
@@ -42,18 +45,18 @@ for group in dialout plugdev video render; do
   usermod -a -G "$group" flight-app
 done
 
+# The operator (who ran sudo) reads the config for field-launch.sh; effective at their next login.
+if [ -n "${SUDO_USER:-}" ] && [ "$SUDO_USER" != root ] && ! id -nG "$SUDO_USER" | grep -qw flight-app; then
+  usermod -a -G flight-app "$SUDO_USER"
+  echo "install-jetson: $SUDO_USER joined the flight-app group (log in again for it to take effect)"
+fi
+
 mkdir -p "$APP_HOME"
 if [ "$SRC" != "$APP_HOME" ]; then
   cp -a "$SRC/." "$APP_HOME/"
 fi
-python3 -m venv "$APP_HOME/venv"
-"$APP_HOME/venv/bin/python" -m pip install --quiet --upgrade pip
-"$APP_HOME/venv/bin/python" -m pip install --quiet "$APP_HOME"
-if [ -n "$ORT_WHEEL" ]; then
-  "$APP_HOME/venv/bin/python" -m pip uninstall --yes --quiet onnxruntime || true
-  "$APP_HOME/venv/bin/python" -m pip install --quiet "$ORT_WHEEL"
-fi
-"$APP_HOME/venv/bin/python" -c 'import onnxruntime as o; print("onnxruntime providers:", o.get_available_providers())'
+# One onnxruntime, the GPU wheel kept across re-runs, the providers checked (see install-venv.sh).
+bash "$APP_HOME/scripts/install-venv.sh" "$APP_HOME/venv" "$APP_HOME" ${ORT_WHEEL:+"$ORT_WHEEL"}
 
 install -d -m 0750 -o root -g flight-app /etc/flight-app /etc/flight-app/credentials
 if [ ! -f /etc/flight-app/flight-app.toml ]; then

@@ -24,7 +24,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import onnxruntime as ort
 
 from flight_app.logs import get_logger
 from flight_app.perception.manifest import Manifest, ManifestError, TensorSpec, load_manifest
@@ -56,7 +55,21 @@ _ORT_DTYPES = {
 }
 
 
+def _onnxruntime() -> Any:
+    """onnxruntime is an install choice (PyPI's CPU build, or NVIDIA's GPU wheel on a Jetson), so
+    its absence is a clear error, not an ImportError at start-up."""
+    try:
+        import onnxruntime
+    except ImportError:
+        raise ManifestError(
+            "onnxruntime is not installed: pip install 'flight-app[cpu]', or NVIDIA's onnxruntime-gpu wheel "
+            "(scripts/install-jetson.sh WHEEL)"
+        ) from None
+    return onnxruntime
+
+
 def open_session(path: Path, providers: Sequence[str], trt_cache_dir: Path | None) -> Any:
+    ort = _onnxruntime()
     available = set(ort.get_available_providers())
     chosen: list[Any] = []
     for p in providers:

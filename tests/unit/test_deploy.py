@@ -93,7 +93,7 @@ def test_unit_passes_systemd_analyze_verify(tmp_path):
     assert problems == [], problems
 
 
-@pytest.mark.parametrize("script", ["field-launch.sh", "install-jetson.sh", "dev.sh"])
+@pytest.mark.parametrize("script", ["field-launch.sh", "install-jetson.sh", "install-venv.sh", "dev.sh"])
 def test_scripts_are_shellcheck_clean(script):
     path = ROOT / "scripts" / script
     assert os.access(path, os.X_OK)
@@ -138,3 +138,25 @@ def test_export_script_compiles_and_documents_its_use():
 
     py_compile.compile(str(ROOT / "scripts" / "export_models.py"), doraise=True)
     assert "scripts/export_models.py" in (ROOT / "models" / "README.md").read_text()
+
+
+def test_field_launch_checks_as_the_service_runs():
+    """The pre-flight check runs with the unit's user, groups and LLM credential (systemd-run), so
+    what it PASSes is what the service will find: the operator cannot read the key or the serial port."""
+    import shlex
+
+    unit = _unit_keys(UNIT.read_text())
+    script = (ROOT / "scripts" / "field-launch.sh").read_text()
+    body = script.split("as_service() {", 1)[1].split("\n}", 1)[0].replace("\\\n", " ")
+    tokens = shlex.split(body)
+    props = dict(t.removeprefix("--property=").split("=", 1) for t in tokens if t.startswith("--property="))
+    assert props["User"] == unit["Service.User"][0] and props["Group"] == unit["Service.Group"][0]
+    assert props["SupplementaryGroups"].split() == unit["Service.SupplementaryGroups"][0].split()
+    assert props["LoadCredential"] == unit["Service.LoadCredential"][0]
+    assert 'as_service "$BIN" safety-check' in script
+
+
+def test_the_installer_lets_the_operator_read_the_config():
+    text = (ROOT / "scripts" / "install-jetson.sh").read_text()
+    assert 'usermod -a -G flight-app "$SUDO_USER"' in text
+    assert "install -d -m 0750 -o root -g flight-app /etc/flight-app" in text
