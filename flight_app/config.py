@@ -71,6 +71,7 @@ class CameraConfig(_Section):
     source: Literal["realsense", "playback", "sim"] = "sim"
     sim_world_seed: int = Field(0, ge=0, description="source 'sim': the built-in world rendered (e.g. with PX4 SITL)")
     serial: str | None = Field(None, description="RealSense serial number; None = the first one found")
+    min_firmware: str | None = Field(None, description="the pre-flight check fails on older firmware, e.g. '5.13.0.50'")
     playback_file: Path | None = None
     playback_real_time: bool = False
     width_px: int = Field(640, ge=64, le=1920)

@@ -354,8 +354,6 @@ def _file_items(config: AppConfig) -> list[CheckItem]:
         path = config.camera.playback_file
         exists = path is not None and Path(path).is_file()
         items.append(CheckItem("camera", "PASS" if exists else "FAIL", f"recording {path}"))
-    else:
-        items.append(CheckItem("camera", "WARN", "RealSense live check not available in this build yet"))
     if config.perception.backend == "ground_truth":
         items.append(CheckItem("models", "PASS", "ground-truth perception (simulator)"))
     return items
@@ -435,9 +433,20 @@ async def llm_items(config: AppConfig) -> list[CheckItem]:
     return items
 
 
+async def _realsense_item(config: AppConfig) -> CheckItem:
+    """Open the RealSense as the flight will and read one aligned frame pair."""
+    from flight_app.sources.realsense import judge_camera, probe_camera
+
+    probe = await asyncio.to_thread(probe_camera, config.camera)
+    status, detail = judge_camera(config.camera, probe)
+    return CheckItem("camera", status, detail)  # type: ignore[arg-type]
+
+
 async def _payload_items(config: AppConfig) -> list[CheckItem]:
     """Camera, models, ground station and LLM endpoint, when the config uses them."""
     items = _file_items(config)
+    if config.camera.source == "realsense":
+        items.insert(0, await _realsense_item(config))
     if config.perception.backend == "onnx" or (
         config.perception.backend == "remote" and config.perception.fallback_to_local
     ):

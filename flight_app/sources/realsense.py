@@ -6,6 +6,8 @@
   ``wait_for_frames`` with a deadline in a worker thread, and recovery from a USB disconnect
   (bounded re-init attempts, each logged; meanwhile ``read`` raises SourceTimeout, which the
   monitor sees as "camera stale").
+* Probe (the pre-flight check): the device found (serial, firmware, USB), one aligned frame pair
+  read at the configured resolution and rate, judged against the config by ``judge_camera``.
 * Playback: recordings made with realsense-viewer or ``rs.recorder`` (.db3 with librealsense 2.59,
   older .bag where the library still reads it), as fast as possible or in real time. A frame's
   ``t_s`` is then the recording's clock.
@@ -16,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -170,6 +173,92 @@ class RealSenseCamera(_Base):
 
     async def read(self) -> Frame:
         return await asyncio.to_thread(self._read_blocking)
+
+
+@dataclass
+class CameraProbe:
+    """What the pre-flight probe found. ``error``: why it could not read a frame (None when it did)."""
+
+    serials: list[str] = field(default_factory=list)  # every RealSense connected
+    name: str = ""
+    serial: str = ""
+    firmware: str = ""
+    usb: str = ""  # "3.2", "2.1", ... (a D435 on USB 2 cannot stream 640 x 480 depth + colour at 30 fps)
+    stream: tuple[int, int, int] | None = None  # colour width, height, fps as started
+    frame_shape: tuple[int, ...] | None = None  # the aligned colour frame read
+    valid_depth_fraction: float = 0.0
+    error: str | None = None
+
+
+def probe_camera(cfg: CameraConfig) -> CameraProbe:
+    """Open the configured RealSense, read one aligned frame pair, stop (blocking: run it in a thread)."""
+    out = CameraProbe()
+    try:
+        devices = list(rs.context().query_devices())
+    except RuntimeError as exc:
+        out.error = f"librealsense cannot list devices: {exc}"
+        return out
+    out.serials = [d.get_info(rs.camera_info.serial_number) for d in devices]
+    if not devices:
+        out.error = "no RealSense connected (check the USB cable and the udev rules)"
+        return out
+    chosen = next((d for d in devices if d.get_info(rs.camera_info.serial_number) == cfg.serial), None)
+    if cfg.serial is None:
+        chosen = devices[0]
+    if chosen is None:
+        out.error = f"serial {cfg.serial} not connected (found {', '.join(out.serials)})"
+        return out
+
+    def info(key: Any) -> str:
+        return str(chosen.get_info(key)) if chosen.supports(key) else ""
+
+    out.name, out.serial = info(rs.camera_info.name), info(rs.camera_info.serial_number)
+    out.firmware, out.usb = info(rs.camera_info.firmware_version), info(rs.camera_info.usb_type_descriptor)
+    camera = RealSenseCamera(cfg.model_copy(update={"serial": out.serial}))
+    try:
+        profile = camera._start(camera._config())
+        color = profile.get_stream(rs.stream.color).as_video_stream_profile()
+        out.stream = (int(color.width()), int(color.height()), int(color.fps()))
+        frames = camera._pipe.wait_for_frames(int(cfg.frame_timeout_s * 1000) + 2000)  # first frame: auto-exposure
+        pair = _pair(camera._process(frames), camera._scale)
+        if pair is None:
+            out.error = "the first frameset lacks depth or colour"
+        else:
+            out.frame_shape = tuple(pair[0].shape)
+            out.valid_depth_fraction = float(np.count_nonzero(pair[1] > 0) / max(1, pair[1].size))
+    except RuntimeError as exc:
+        out.error = f"cannot stream {cfg.width_px}x{cfg.height_px} at {cfg.fps} fps: {exc}"
+    finally:
+        camera._stop()
+    return out
+
+
+def judge_camera(cfg: CameraConfig, probe: CameraProbe) -> tuple[str, str]:
+    """(PASS / WARN / FAIL, detail) for the pre-flight check: pure, tested without a camera."""
+    if probe.error is not None:
+        return "FAIL", probe.error
+    who = f"{probe.name} {probe.serial}, firmware {probe.firmware or '?'}, USB {probe.usb or '?'}"
+    want = (cfg.width_px, cfg.height_px, cfg.fps)
+    if probe.stream != want:
+        return "FAIL", f"{who}: streams {probe.stream}, config wants {want}"
+    if probe.frame_shape is None or probe.frame_shape[:2] != (cfg.height_px, cfg.width_px):
+        return "FAIL", f"{who}: the frame read is {probe.frame_shape}, not {cfg.height_px}x{cfg.width_px}"
+    if cfg.min_firmware and _version(probe.firmware) < _version(cfg.min_firmware):
+        return "FAIL", f"{who}: firmware older than {cfg.min_firmware}"
+    if probe.valid_depth_fraction < 0.05:
+        return "FAIL", f"{who}: {probe.valid_depth_fraction:.0%} valid depth (lens covered? emitter off?)"
+    if probe.usb.startswith("2"):
+        return "WARN", f"{who}: on USB 2 (frames drop at higher rates: use a USB 3 port and cable)"
+    valid = f"{probe.valid_depth_fraction:.0%} valid depth"
+    return "PASS", f"{who}: {cfg.width_px}x{cfg.height_px} @ {cfg.fps} fps, {valid}"
+
+
+def _version(text: str) -> tuple[int, ...]:
+    parts = []
+    for piece in text.split("."):
+        digits = "".join(ch for ch in piece if ch.isdigit())
+        parts.append(int(digits) if digits else 0)
+    return tuple(parts)
 
 
 class RealSensePlayback(_Base):
