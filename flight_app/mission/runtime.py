@@ -216,7 +216,8 @@ class Mission:
                 log.error("mission.camera_not_ready", error=str(exc))
                 return self.result
             sd_notify("READY=1", f"STATUS=flying: {self.instruction[:80]}")
-            await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, vocabulary {list(plan.vocabulary)}")
+            landmarks = ", ".join(plan.vocabulary) or "none"
+            await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, landmarks: {landmarks}")
             async with anyio.create_task_group() as tg:
                 for name, stage in (
                     ("camera", self._camera_stage),

@@ -201,6 +201,7 @@ class SimPx4:
         # Observations for tests
         self.status_log: list[str] = []
         self.received_status_text: list[str] = []
+        self._status_parts: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the last
         self.setpoints_received = 0
 
     # ------------------------------------------------------------------ lifecycle
@@ -497,7 +498,19 @@ class SimPx4:
             self._fence = []
             self._send(self._mav.mission_ack_encode(*src, mavlink.MAV_MISSION_ACCEPTED, mavlink.MAV_MISSION_TYPE_FENCE))
         elif kind == "STATUSTEXT":
-            self.received_status_text.append(msg.text)
+            self._status_chunk(msg)
+
+    def _status_chunk(self, msg: Any) -> None:
+        """Join STATUSTEXT chunks as a ground station does: ``id`` 0 is a whole message; otherwise
+        chunks with one ``id`` in ``chunk_seq`` order, ended by one shorter than 50 characters."""
+        text, chunk_id = msg.text, getattr(msg, "id", 0)
+        if not chunk_id:
+            self.received_status_text.append(text)
+            return
+        parts = self._status_parts.setdefault(chunk_id, [])
+        parts.append(text)
+        if len(text.encode()) < 50:
+            self.received_status_text.append("".join(self._status_parts.pop(chunk_id)))
 
     def _send_param(self, name: str) -> None:
         if name not in self.params:

@@ -8,11 +8,30 @@ so callers reconcile with ``state()``.
 
 from __future__ import annotations
 
+import unicodedata
 from dataclasses import dataclass
 from typing import Protocol
 
 from flight_app.safety.gate import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
+
+#: The longest ground-station message: three 50-character STATUSTEXT chunks, which MAVSDK sends with
+#: MAVLink's ``id`` / ``chunk_seq`` and QGroundControl shows as one line.
+STATUS_TEXT_MAX_CHARS = 150
+
+
+def gcs_text(text: str, max_chars: int = STATUS_TEXT_MAX_CHARS) -> str:
+    """``text`` as a ground station shows it well: one line of ASCII (accents dropped: a chunk
+    boundary must not split a UTF-8 character), at most ``max_chars``, cut at a word with "..."."""
+    plain = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode()
+    line = " ".join(plain.split())
+    if len(line) <= max_chars:
+        return line
+    cut = line[: max_chars - 3]
+    space = cut.rfind(" ")
+    if space > max_chars // 2:
+        cut = cut[:space]
+    return cut.rstrip(" ,;:.") + "..."
 
 
 class VehicleError(Exception):

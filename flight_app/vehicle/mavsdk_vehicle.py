@@ -32,7 +32,7 @@ from flight_app.clock import Clock, RealClock
 from flight_app.geo import latlon_to_ne
 from flight_app.logs import get_logger, redact
 from flight_app.safety.gate import ApprovedSetpoint
-from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, VehicleError
+from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, VehicleError, gcs_text
 from flight_app.vehicle.state import FLIGHT_MODES, VehicleState, px4_reasons
 
 log = get_logger("vehicle")
@@ -363,10 +363,11 @@ class MavsdkVehicle:
         return Px4Fence(polygons, circles)
 
     async def status_text(self, text: str, severity: str = "info") -> None:
+        """One message to the ground station, whole: MAVSDK sends a text over 50 characters in
+        STATUSTEXT chunks (``id`` / ``chunk_seq``), which QGroundControl joins again."""
         try:
-            await asyncio.wait_for(
-                self._server.send_status_text(_SEVERITY.get(severity, StatusTextType.INFO), redact(text)[:50]), 1.0
-            )
+            level = _SEVERITY.get(severity, StatusTextType.INFO)
+            await asyncio.wait_for(self._server.send_status_text(level, gcs_text(redact(text))), 1.0)
         except Exception as exc:  # telling the ground station must never break the flight
             log.warning("vehicle.status_text_failed", error=repr(exc))
 

@@ -59,6 +59,10 @@ async def test_action_crossing_the_fence_is_rejected_while_the_vehicle_hovers(si
     assert summary.landed and not summary.ok
     assert max(p[0] for p in positions) < 11.5  # it never went on towards the fence
     assert summary.final_position_ned_m[0] == pytest.approx(10.0, abs=1.5)
+    # The ground station gets the reason whole (chunked STATUSTEXT joined again), never an empty line.
+    (told,) = [t for t in px4.received_status_text if "rejected forward 15" in t]
+    assert len(told) > 50 and told == f"flight-app: rejected forward 15: {second.reason}"
+    assert all(px4.received_status_text)
 
 
 async def test_low_battery_returns_home(sim):

@@ -45,3 +45,13 @@ def test_loggers_made_before_configuration_follow_it():
     configure_logging(stream=buf, flight_id="F-2")
     early.info("late.event")
     assert json.loads(buf.getvalue())["flight_id"] == "F-2"
+
+
+def test_ground_station_text_is_one_ascii_line_cut_at_a_word():
+    from flight_app.vehicle.base import STATUS_TEXT_MAX_CHARS, gcs_text
+
+    assert gcs_text("flight-app:  fly to the\n café") == "flight-app: fly to the cafe"
+    long = "rejected forward 20: the end point is 3.2 m outside the geofence " * 4
+    cut = gcs_text(long)
+    assert len(cut) <= STATUS_TEXT_MAX_CHARS and cut.endswith("...") and long.startswith(cut[:-3])
+    assert not cut[:-3].endswith(" ") and cut[:-3].split()[-1] in long.split()  # a whole word
