@@ -71,8 +71,19 @@ def _load(path: str | None, args: argparse.Namespace, *, lookup: bool = True) ->
             raise ConfigError(format_validation_error(exc, source="--llm-url / --llm-model")) from None
         config = config.model_copy(update={"planner": config.planner.model_copy(update={"llm": merged})})
     flight_id = structlog.contextvars.get_contextvars().get("flight_id")
-    configure_logging(level=args.log_level or config.logging.level, fmt=config.logging.format, flight_id=flight_id)
+    configure_logging(level=_log_level(args, config), fmt=config.logging.format, flight_id=flight_id)
     return config
+
+
+def _log_level(args: argparse.Namespace, config: AppConfig) -> str:
+    """``--log-level``, else the config's when it sets one, else ``warning`` for a flight shown in a
+    terminal (the progress lines are the view; info logs would drown them), else ``info``."""
+    if args.log_level:
+        return str(args.log_level)
+    if "level" in config.logging.model_fields_set:
+        return config.logging.level
+    progress_view = getattr(args, "command", "") in ("sim", "run", "fly") and not getattr(args, "json", False)
+    return "warning" if progress_view and sys.stdout.isatty() else config.logging.level
 
 
 def cmd_config_show(args: argparse.Namespace) -> int:

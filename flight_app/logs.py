@@ -7,6 +7,7 @@ Log records go to stderr so that stdout stays free for command output (``--json`
 from __future__ import annotations
 
 import logging
+import os
 import re
 import secrets
 import sys
@@ -83,16 +84,37 @@ def new_flight_id() -> str:
     return time.strftime("%Y%m%dT%H%M%SZ", time.gmtime()) + "-" + secrets.token_hex(2)
 
 
+#: sd-daemon(3) priority prefixes: journald reads ``<N>`` at the start of a line as its priority, so
+#: ``journalctl -p warning`` filters the service's JSON lines.
+_JOURNAL_PRIORITY = {"debug": 7, "info": 6, "warning": 4, "error": 3, "critical": 2, "exception": 3}
+
+
+class _JournalPrefix:
+    """Wraps the renderer: ``<4>{"event": ...}`` for a warning."""
+
+    def __init__(self, renderer: Any) -> None:
+        self.renderer = renderer
+
+    def __call__(self, logger: Any, method: str, event_dict: MutableMapping[str, Any]) -> str:
+        priority = _JOURNAL_PRIORITY.get(str(event_dict.get("level", method)), 6)
+        return f"<{priority}>{self.renderer(logger, method, event_dict)}"
+
+
 def configure_logging(
     level: str = "info",
     fmt: Literal["auto", "json", "console"] = "auto",
     flight_id: str | None = None,
     stream: TextIO | None = None,
+    journal: bool | None = None,
 ) -> str:
-    """Configure structlog for the process and bind ``flight_id`` (a new one if None); returns it."""
+    """Configure structlog for the process and bind ``flight_id`` (a new one if None); returns it.
+    ``journal`` (default: when systemd connected stderr to the journal, ``$JOURNAL_STREAM``) puts
+    each line's syslog priority in front of it."""
     out: Any = stream if stream is not None else _CurrentStderr()
     use_json = fmt == "json" or (fmt == "auto" and not out.isatty())
     renderer: Any = structlog.processors.JSONRenderer() if use_json else structlog.dev.ConsoleRenderer(colors=False)
+    if journal if journal is not None else bool(os.environ.get("JOURNAL_STREAM")):
+        renderer = _JournalPrefix(renderer)
     structlog.configure(
         processors=[
             structlog.contextvars.merge_contextvars,

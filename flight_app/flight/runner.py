@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Iterable
+from collections.abc import AsyncIterator, Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
@@ -100,6 +100,7 @@ class FlightRunner:
         wait_timeout_s: float = 60.0,
         clock: Clock | None = None,
         recorder: Recorder | None = None,
+        on_progress: Callable[[str], None] | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.gate = gate
@@ -110,6 +111,7 @@ class FlightRunner:
         self.wait_timeout_s = wait_timeout_s
         self.clock = clock or RealClock()
         self.recorder = recorder
+        self.on_progress = on_progress  # "take-off: 6.2 m" every few seconds of a climb or a landing
         self.summary = FlightSummary()
         self.send_times: deque[float] = deque(maxlen=100_000)  # clock time of each setpoint sent (benchmarks)
         self._ramp: SetpointRamp | None = None
@@ -145,11 +147,24 @@ class FlightRunner:
         self._event(text)
         await self.vehicle.status_text(f"flight-app: {text}", severity)
 
-    async def _wait_for(self, what: str, predicate: Any, timeout_s: float) -> bool:
+    def _progress(self, what: str, state: VehicleState, last_s: float) -> float:
+        """Tell ``on_progress`` the altitude every 2 s of a long wait; returns when it last told."""
+        now = self._now()
+        altitude = state.altitude_above_home_m
+        if self.on_progress is None or altitude is None or now - last_s < 2.0:
+            return last_s
+        self.on_progress(f"{what}: {altitude:.1f} m")
+        return now
+
+    async def _wait_for(self, what: str, predicate: Any, timeout_s: float, *, progress: bool = False) -> bool:
         deadline = self._now() + timeout_s
+        told = self._now()
         while self._now() < deadline:
-            if predicate(self._state()):
+            state = self._state()
+            if predicate(state):
                 return True
+            if progress:
+                told = self._progress(what, state, told)
             self._check_interrupts()
             await self.clock.sleep(0.05)
         self._event(f"timed out after {timeout_s:g} s waiting for {what}")
@@ -286,7 +301,7 @@ class FlightRunner:
             up = ground_down - s.position_ned_m[2] if s.position_ned_m is not None else 0.0
             return s.flight_mode == "HOLD" and up >= self.takeoff_altitude_m - 1.5
 
-        alt_ok = await self._wait_for(f"take-off to {self.takeoff_altitude_m:g} m", climbed, climb_time)
+        alt_ok = await self._wait_for(f"take-off to {self.takeoff_altitude_m:g} m", climbed, climb_time, progress=True)
         if not alt_ok:
             self._abort("take-off did not complete")
         state = self._state()
@@ -396,11 +411,13 @@ class FlightRunner:
         start = self._now()
         deadline = start + timeout_s
         lowest_down_m = -math.inf
+        told = start
         while self._now() < deadline:
             state = self._state()
             if state.landed_and_disarmed:
                 self._event("landed and disarmed")
                 return
+            told = self._progress("coming down", state, told)
             if state.position_ned_m is not None and state.position_ned_m[2] > lowest_down_m + 0.5:
                 lowest_down_m = state.position_ned_m[2]
                 deadline = max(deadline, self._now() + timeout_s)

@@ -216,7 +216,7 @@ async def fly_mission(
             if close is not None:
                 stack.push_async_callback(close)
         runner = await bringup.build_runner(
-            config, vehicle, camera_required=True, recorder=recorder, **(runner_options or {})
+            config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state, **(runner_options or {})
         )
         if perceptor is None:
             # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.

@@ -107,6 +107,7 @@ class MissionResult:
     plan: list[dict[str, Any]] = field(default_factory=list)
     steps: list[StepRecord] = field(default_factory=list)
     path_ned_m: list[tuple[float, float, float]] = field(default_factory=list)
+    path_t_s: list[float] = field(default_factory=list)  # the mission clock's time of each path point
     fence_violations: int = 0
     stage_errors: list[str] = field(default_factory=list)
     camera: dict[str, int] = field(default_factory=dict)
@@ -249,6 +250,7 @@ class Mission:
         r.detail = "; ".join(r.stage_errors) or f.detail
         if f.final_position_ned_m is not None:
             r.path_ned_m.append(tuple(round(v, 2) for v in f.final_position_ned_m))  # type: ignore[arg-type]
+            r.path_t_s.append(round(self._now(), 2))
         r.plan = [{"description": s.description, "status": s.status} for s in (self.plan.subgoals if self.plan else ())]
         r.camera = dict(self._camera, dropped_by_perception=self.worker.frames_skipped)
         r.perception = self.worker.stats()
@@ -324,6 +326,7 @@ class Mission:
                 if s.in_air and now - last_path_t >= 1.0:
                     last_path_t = now
                     self.result.path_ned_m.append(tuple(round(v, 2) for v in s.position_ned_m))  # type: ignore[arg-type]
+                    self.result.path_t_s.append(round(now, 2))
                 # Horizontal fence and ceiling (below the floor is normal while taking off and landing).
                 outside = s.in_air and (
                     fence.point_clearance(s.position_ned_m[:2]) < 0.0

@@ -9,8 +9,10 @@ SR, OSR, nDTW, SDTW) and a report (PNG + Markdown) and the MCAP recording land i
 
 from __future__ import annotations
 
+import datetime
 import functools
 import socket
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,7 +20,9 @@ from typing import Any
 
 import anyio
 import anyio.to_thread
+import structlog
 
+from flight_app import __version__
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.logs import get_logger
@@ -158,6 +162,8 @@ async def fly_sim(
         widen=px4 is not None,
     )
     recorder = bringup.new_recorder(config, out_dir)
+    started = datetime.datetime.now(datetime.timezone.utc)
+    t0 = time.monotonic()
     mission = None
     try:
         async with bringup.connected(config) as vehicle:
@@ -190,6 +196,14 @@ async def fly_sim(
     outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in report.items]
     outcome.metrics = scenario.score(result.path_ned_m, steps=len(result.steps), step_cap=config.planner.max_steps)
     fence = mission.runner.gate.fence if mission is not None else None
+    about = {
+        "flight": str(structlog.contextvars.get_contextvars().get("flight_id", "-")),
+        "recording": Path(recording).name if recording else "none",
+        "planner": config.planner.kind,
+        "version": __version__,
+        "date": started.strftime("%Y-%m-%d %H:%M UTC"),
+        "duration": f"{time.monotonic() - t0:.0f} s",
+    }
     md, png = await anyio.to_thread.run_sync(
         functools.partial(
             write_report,
@@ -199,6 +213,7 @@ async def fly_sim(
             metrics=outcome.metrics,
             semantic_map=mission.mapping.map if mission is not None else None,
             fence=fence,
+            about=about,
         )
     )
     outcome.report_md, outcome.report_png = str(md), str(png)

@@ -99,3 +99,18 @@ def test_a_reader_that_closes_the_pipe_is_not_an_error(monkeypatch):
     finally:
         monkeypatch.undo()
         closed.close()
+
+
+def test_a_flight_in_a_terminal_logs_warnings_only_unless_asked(monkeypatch):
+    from flight_app.cli import _log_level, build_parser
+    from flight_app.config import AppConfig
+
+    parser = build_parser()
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: True)
+    assert _log_level(parser.parse_args(["sim"]), AppConfig()) == "warning"  # the progress view
+    assert _log_level(parser.parse_args(["sim", "--json"]), AppConfig()) == "info"
+    assert _log_level(parser.parse_args(["sim", "--log-level", "debug"]), AppConfig()) == "debug"  # dev.sh demo ARGS
+    assert _log_level(parser.parse_args(["sim"]), AppConfig(logging={"level": "error"})) == "error"  # the config's
+    assert _log_level(parser.parse_args(["config", "show"]), AppConfig()) == "info"
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: False)
+    assert _log_level(parser.parse_args(["sim"]), AppConfig()) == "info"  # piped, or under systemd

@@ -55,3 +55,21 @@ def test_ground_station_text_is_one_ascii_line_cut_at_a_word():
     cut = gcs_text(long)
     assert len(cut) <= STATUS_TEXT_MAX_CHARS and cut.endswith("...") and long.startswith(cut[:-3])
     assert not cut[:-3].endswith(" ") and cut[:-3].split()[-1] in long.split()  # a whole word
+
+
+def test_under_systemd_each_line_carries_its_journal_priority():
+    import json
+
+    buf = io.StringIO()
+    configure_logging(stream=buf, fmt="json", journal=True)
+    log = get_logger("t")
+    log.info("hello")
+    log.warning("careful")
+    log.error("broken")
+    lines = buf.getvalue().splitlines()
+    assert [ln[:3] for ln in lines] == ["<6>", "<4>", "<3>"]
+    assert json.loads(lines[1][3:])["event"] == "careful"
+    buf = io.StringIO()
+    configure_logging(stream=buf, fmt="json", journal=False)
+    get_logger("t").warning("plain")
+    assert buf.getvalue().startswith("{")
