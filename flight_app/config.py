@@ -387,6 +387,9 @@ class RecorderConfig(_Section):
     jpeg_quality: int = Field(90, ge=10, le=100)
     queue_size: int = Field(256, ge=8, le=65536)
     min_free_disk_mb: int = Field(500, ge=0, le=1_000_000, description="below this, stop recording images")
+    camera_every_n: int = Field(
+        1, ge=1, le=100, description="images of every n-th frame only (size; replay is exact only with 1)"
+    )
 
 
 class LoggingConfig(_Section):

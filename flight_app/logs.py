@@ -6,6 +6,7 @@ Log records go to stderr so that stdout stays free for command output (``--json`
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import re
@@ -100,6 +101,27 @@ class _JournalPrefix:
         return f"<{priority}>{self.renderer(logger, method, event_dict)}"
 
 
+_SINK_LEVELS = frozenset({"warning", "error", "critical", "exception"})
+_SINK_SKIP = frozenset({"event", "level", "timestamp", "component", "flight_id"})
+_sinks: list[Any] = []  # at most one: (level, message, component), e.g. the flight recorder's /log
+
+
+def set_log_sink(sink: Any) -> None:
+    """Send every warning and error logged from now on also to ``sink(level, message, component)``
+    (None: stop). The flight recorder puts them on its /log channel."""
+    _sinks[:] = [sink] if sink is not None else []
+
+
+def _to_sink(_logger: Any, method: str, event_dict: MutableMapping[str, Any]) -> MutableMapping[str, Any]:
+    level = str(event_dict.get("level", method))
+    if _sinks and level in _SINK_LEVELS:
+        details = " ".join(f"{k}={v}" for k, v in event_dict.items() if k not in _SINK_SKIP)
+        message = f"{event_dict.get('event', '')} {details}".strip()
+        with contextlib.suppress(Exception):  # a full or closed recorder never breaks logging
+            _sinks[0]("error" if level == "exception" else level, message, str(event_dict.get("component", "app")))
+    return event_dict
+
+
 def configure_logging(
     level: str = "info",
     fmt: Literal["auto", "json", "console"] = "auto",
@@ -123,6 +145,7 @@ def configure_logging(
             structlog.processors.StackInfoRenderer(),
             structlog.processors.format_exc_info,
             redact_secrets,
+            _to_sink,
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(_LEVELS[level.lower()]),

@@ -1,25 +1,30 @@
 """The flight recorder (one MCAP file per flight) and its reader. The only module that imports mcap.
 
-Channels (JSON message encoding; the images, poses, calibration and logs use Foxglove's schemas so
-the file opens in Foxglove as it is; the others are documented in ``docs/recording.md``):
+Foxglove channels are written with Foxglove's own protobuf schemas (``foxglove-schemas-protobuf``),
+so the file opens in Foxglove as it is (3-D panel, Map, Image, Log); the app's own channels are JSON
+with the JSON Schemas of :mod:`flight_app.recording_schemas`. ``docs/recording.md`` has the details.
 
 | topic | schema | content |
 |---|---|---|
 | /camera/color | foxglove.CompressedImage | JPEG or PNG (config) |
-| /camera/depth | foxglove.CompressedImage | 16-bit PNG, millimetres (lossless) |
-| /perception/labels | foxglove.CompressedImage | 8-bit PNG, landmark label per pixel (the masks' footprint) |
-| /camera/calibration | foxglove.CameraCalibration | intrinsics |
-| /camera/pose | foxglove.PoseInFrame | vehicle pose (NED) the frame was mapped with |
-| /log | foxglove.Log | log records |
-| /camera/frame, /camera/mount, /mission, /stmr | flight_app.* (JSON) | what replay needs |
-| /vehicle/telemetry, /planner/prompt, /planner/reply, /actions | flight_app.* (JSON) | decisions |
-| /safety/decision, /setpoints, /failsafe | flight_app.* (JSON) | decisions |
+| /camera/depth | foxglove.RawImage | ``16UC1``, millimetres (lossless; the MCAP chunks are zstd-compressed) |
+| /perception/labels | foxglove.RawImage | ``mono8``, landmark label per pixel (the masks' footprint) |
+| /camera/calibration | foxglove.CameraCalibration | intrinsics (``plumb_bob`` for RealSense brown_conrady) |
+| /camera/pose | foxglove.PoseInFrame | vehicle pose (NED, frame ``ned``) the frame was mapped with |
+| /tf | foxglove.FrameTransforms | world (ENU) -> base_link (FLU) -> camera_color_optical; world -> ned |
+| /vehicle/location | foxglove.LocationFix | WGS-84 position (the Map panel; the flight geo-referenced) |
+| /stmr/scene | foxglove.SceneUpdate | the STMR window the planner saw, one cube per landmark cell |
+| /log | foxglove.Log | flight events, and every warning and error the app logged |
+| /mission, /camera/frame, /camera/mount, /stmr, /perception | flight_app.* (JSON) | what replay needs |
+| /vehicle/telemetry, /planner/reply, /actions | flight_app.* (JSON) | decisions |
+| /safety/decision, /setpoints, /failsafe, /mission/* | flight_app.* (JSON) | decisions |
 
 Writing never blocks the flight: ``record_*`` put into a bounded queue and return at once; a full
 queue drops the item and counts it (per topic, reported at the end). Encoding and writing happen in
 the recorder's thread. When free disk space falls below ``min_free_disk_mb``, images stop (counted)
-and decisions continue. Chunks are small and written straight to the file descriptor, so a file cut
-short by a crash is readable up to its last complete chunk.
+and decisions continue; ``camera_every_n`` keeps the images of every n-th frame only (the size knob;
+replay rebuilds the map exactly only with every frame). Chunks are small and written straight to the
+file descriptor, so a file cut short by a crash is readable up to its last complete chunk.
 """
 
 from __future__ import annotations
@@ -40,12 +45,30 @@ from typing import Any
 import cv2
 import numpy as np
 import numpy.typing as npt
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
+from foxglove_schemas_protobuf.Log_pb2 import Log
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from google.protobuf.json_format import MessageToDict
+from google.protobuf.message import Message as ProtoMessage
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.schema import build_file_descriptor_set
 
-from flight_app.logs import get_logger, redact
+from flight_app.logs import get_logger, redact, set_log_sink
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
+from flight_app.mapping.stmr import cell_center_ned
+from flight_app.recording_schemas import SCHEMAS
 from flight_app.sources.frames import depth_to_mm
 
 log = get_logger("recorder")
@@ -54,73 +77,23 @@ IMAGE_TOPICS = ("/camera/color", "/camera/depth", "/perception/labels")
 _STOP = object()
 
 
-def _stamp(t_epoch_s: float) -> dict[str, int]:
-    sec = int(t_epoch_s)
-    return {"sec": sec, "nsec": round((t_epoch_s - sec) * 1e9) % 1_000_000_000}
+#: Foxglove's distortion model names for librealsense's: Brown-Conrady with (k1, k2, p1, p2, k3) is
+#: OpenCV's / ROS's plumb_bob; "none" is plumb_bob with zeros. The exact name stays in /camera/frame.
+FOXGLOVE_DISTORTION = {"none": "plumb_bob", "brown_conrady": "plumb_bob", "inverse_brown_conrady": "plumb_bob"}
+#: Landmark colours of the 3-D scene (RGBA 0..1), by label id.
+_SCENE_COLOURS = ((0.12, 0.47, 0.71), (0.58, 0.40, 0.74), (1.0, 0.5, 0.05), (0.55, 0.34, 0.29), (0.89, 0.47, 0.76))
+#: NED -> ENU (Foxglove's world is z-up) and body FRD -> FLU.
+_R_ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_R_FRD_FROM_FLU = np.diag([1.0, -1.0, -1.0])
 
 
-_TIME_SCHEMA = {"type": "object", "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}}}
-_IMAGE_SCHEMA = {
-    "title": "foxglove.CompressedImage",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME_SCHEMA,
-        "frame_id": {"type": "string"},
-        "data": {"type": "string", "contentEncoding": "base64"},
-        "format": {"type": "string"},
-    },
-}
-_CALIBRATION_SCHEMA = {
-    "title": "foxglove.CameraCalibration",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME_SCHEMA,
-        "frame_id": {"type": "string"},
-        "width": {"type": "integer"},
-        "height": {"type": "integer"},
-        "distortion_model": {"type": "string"},
-        "D": {"type": "array", "items": {"type": "number"}},
-        "K": {"type": "array", "items": {"type": "number"}},
-        "R": {"type": "array", "items": {"type": "number"}},
-        "P": {"type": "array", "items": {"type": "number"}},
-    },
-}
-_VEC = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}}
-_POSE_SCHEMA = {
-    "title": "foxglove.PoseInFrame",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME_SCHEMA,
-        "frame_id": {"type": "string"},
-        "pose": {
-            "type": "object",
-            "properties": {
-                "position": _VEC,
-                "orientation": {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}},
-            },
-        },
-    },
-}
-_LOG_SCHEMA = {
-    "title": "foxglove.Log",
-    "type": "object",
-    "properties": {
-        "timestamp": _TIME_SCHEMA,
-        "level": {"type": "integer", "description": "1 debug, 2 info, 3 warning, 4 error, 5 fatal"},
-        "message": {"type": "string"},
-        "name": {"type": "string"},
-        "file": {"type": "string"},
-        "line": {"type": "integer"},
-    },
-}
-_FOXGLOVE = {
-    "/camera/color": ("foxglove.CompressedImage", _IMAGE_SCHEMA),
-    "/camera/depth": ("foxglove.CompressedImage", _IMAGE_SCHEMA),
-    "/perception/labels": ("foxglove.CompressedImage", _IMAGE_SCHEMA),
-    "/camera/calibration": ("foxglove.CameraCalibration", _CALIBRATION_SCHEMA),
-    "/camera/pose": ("foxglove.PoseInFrame", _POSE_SCHEMA),
-    "/log": ("foxglove.Log", _LOG_SCHEMA),
-}
+def _transform(parent: str, child: str, ns: int, xyz: Any, r_parent_from_child: npt.NDArray[np.float64]) -> Any:
+    t = FrameTransform(parent_frame_id=parent, child_frame_id=child)
+    t.timestamp.FromNanoseconds(ns)
+    t.translation.x, t.translation.y, t.translation.z = (float(v) for v in xyz)
+    q = _quaternion(r_parent_from_child)
+    t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z = q
+    return t
 
 
 class _Sink:
@@ -169,11 +142,13 @@ class FlightRecorder:
         queue_size: int = 256,
         min_free_disk_mb: int = 500,
         chunk_size: int = 256 * 1024,
+        camera_every_n: int = 1,
     ) -> None:
         self.path = Path(path)
         self.image_format = image_format
         self.jpeg_quality = jpeg_quality
         self.min_free_disk_mb = min_free_disk_mb
+        self.camera_every_n = max(1, camera_every_n)
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
         self._dropped: Counter[str] = Counter()
         self._disk_low = 0
@@ -184,6 +159,8 @@ class FlightRecorder:
         self._channels: dict[str, int] = {}
         self._last_disk_check = 0.0
         self._disk_ok = True
+        self._frames = 0
+        self._camera_tf: Any = None  # base_link -> camera_color_optical, once the mount is known
         self.report: RecorderReport | None = None
 
     # ------------------------------------------------------------------ producer side (any thread)
@@ -226,6 +203,10 @@ class FlightRecorder:
         levels = {"debug": 1, "info": 2, "warning": 3, "error": 4, "critical": 5}
         self._put("/log", ("log", t_s, levels.get(level, 2), message, name))
 
+    def _from_logging(self, level: str, message: str, name: str) -> None:
+        """The log sink: warnings and errors the app logs go to /log too."""
+        self.record_log(time.monotonic(), level, message, name)
+
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> FlightRecorder:
         self.start()
@@ -242,8 +223,10 @@ class FlightRecorder:
         self._writer.add_metadata("flight_app", {"epoch_minus_monotonic_s": repr(self._epoch_offset)})
         self._thread = threading.Thread(target=self._run, name="recorder", daemon=True)
         self._thread.start()
+        set_log_sink(self._from_logging)
 
     def stop(self) -> RecorderReport:
+        set_log_sink(None)
         if self._thread is not None:
             self._queue.put(_STOP)  # blocks only until the writer has room: the flight is over
             self._thread.join()
@@ -259,18 +242,90 @@ class FlightRecorder:
         return self.report
 
     # ------------------------------------------------------------------ writer thread
-    def _channel(self, topic: str) -> int:
+    def _channel(self, topic: str, proto: type[ProtoMessage] | None = None) -> int:
         if topic not in self._channels:
-            name, schema = _FOXGLOVE.get(topic, (f"flight_app{topic.replace('/', '.')}", {"type": "object"}))
-            sid = self._writer.register_schema(name=name, encoding="jsonschema", data=json.dumps(schema).encode())
-            self._channels[topic] = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            if proto is not None:  # Foxglove's published schema, as a protobuf FileDescriptorSet
+                fds = build_file_descriptor_set(proto).SerializeToString()
+                sid = self._writer.register_schema(name=proto.DESCRIPTOR.full_name, encoding="protobuf", data=fds)
+                cid = self._writer.register_channel(topic=topic, message_encoding="protobuf", schema_id=sid)
+            else:
+                name, schema = SCHEMAS.get(topic, (f"flight_app{topic.replace('/', '.')}", {"type": "object"}))
+                if topic not in SCHEMAS:
+                    log.warning("recorder.topic_without_schema", topic=topic)
+                data = json.dumps(schema).encode()
+                sid = self._writer.register_schema(name=name, encoding="jsonschema", data=data)
+                cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            self._channels[topic] = cid
         return self._channels[topic]
 
+    def _ns(self, t_s: float) -> int:
+        return int((t_s + self._epoch_offset) * 1e9)
+
     def _write(self, topic: str, t_s: float, payload: dict[str, Any]) -> None:
-        ns = int((t_s + self._epoch_offset) * 1e9)
-        data = json.dumps(redact(payload)).encode()  # a secret echoed by an LLM never reaches the file
-        self._writer.add_message(self._channel(topic), log_time=ns, data=data, publish_time=ns)
+        ns = self._ns(t_s)
+        payload = redact(payload)  # a secret echoed by an LLM never reaches the file
+        self._writer.add_message(self._channel(topic), log_time=ns, data=json.dumps(payload).encode(), publish_time=ns)
         self._written += 1
+        if topic == "/vehicle/telemetry":
+            self._vehicle(t_s, payload)
+        elif topic == "/camera/mount":
+            self._mount(payload)
+        elif topic == "/stmr":
+            self._scene(t_s, payload)
+
+    def _write_proto(self, topic: str, t_s: float, msg: ProtoMessage) -> None:
+        ns = self._ns(t_s)
+        self._writer.add_message(
+            self._channel(topic, type(msg)), log_time=ns, data=msg.SerializeToString(), publish_time=ns
+        )
+        self._written += 1
+
+    def _mount(self, p: dict[str, Any]) -> None:
+        mount = CameraMount(tuple(p["offset_frd_m"]), p["yaw_deg"], p["pitch_deg"], p["roll_deg"])
+        r_flu_from_optical = _R_FRD_FROM_FLU.T @ mount.r_body_from_optical()
+        offset_flu = _R_FRD_FROM_FLU.T @ np.asarray(mount.offset_frd_m, float)
+        self._camera_tf = (offset_flu, r_flu_from_optical)
+
+    def _vehicle(self, t_s: float, p: dict[str, Any]) -> None:
+        """/tf (world ENU -> base_link FLU -> camera; world -> ned) and /vehicle/location."""
+        ns = self._ns(t_s)
+        tfs = FrameTransforms()
+        tfs.transforms.append(_transform("world", "ned", ns, (0.0, 0.0, 0.0), _R_ENU_FROM_NED))
+        if p.get("position_ned_m") and p.get("attitude_q_wxyz"):
+            n, e, d = p["position_ned_m"]
+            r_ned_from_frd = Pose.from_quaternion((n, e, d), p["attitude_q_wxyz"]).r_ned_from_body
+            r = _R_ENU_FROM_NED @ r_ned_from_frd @ _R_FRD_FROM_FLU
+            tfs.transforms.append(_transform("world", "base_link", ns, (e, n, -d), r))
+            if self._camera_tf is not None:
+                offset, r_cam = self._camera_tf
+                tfs.transforms.append(_transform("base_link", "camera_color_optical", ns, offset, r_cam))
+        self._write_proto("/tf", t_s, tfs)
+        if p.get("global_latlon_alt"):
+            lat, lon, alt = p["global_latlon_alt"]
+            fix = LocationFix(frame_id="base_link", latitude=lat, longitude=lon, altitude=alt)
+            fix.timestamp.FromNanoseconds(ns)
+            fix.position_covariance_type = LocationFix.PositionCovarianceType.UNKNOWN
+            self._write_proto("/vehicle/location", t_s, fix)
+
+    def _scene(self, t_s: float, p: dict[str, Any]) -> None:
+        """The STMR window as cubes in the world frame: one per landmark cell, coloured by label."""
+        matrix = np.asarray(p["matrix"], np.int32)
+        entity = SceneEntity(frame_id="world", id="stmr", frame_locked=False)
+        entity.timestamp.FromNanoseconds(self._ns(t_s))
+        altitude = -float(p["center_ned"][2])
+        for r, c in np.argwhere(matrix > 0).tolist():
+            n, e = cell_center_ned(p["center_ned"], p["heading_deg"], p["cells"], p["cell_m"], p["orientation"], r, c)
+            cube = CubePrimitive()
+            cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = e, n, altitude / 2
+            cube.pose.orientation.w = 1.0
+            cube.size.x = cube.size.y = float(p["cell_m"]) * 0.9
+            cube.size.z = max(altitude, 0.5)
+            red, green, blue = _SCENE_COLOURS[(int(matrix[r, c]) - 1) % len(_SCENE_COLOURS)]
+            cube.color.CopyFrom(Color(r=red, g=green, b=blue, a=0.35))
+            entity.cubes.append(cube)
+        update = SceneUpdate()
+        update.entities.append(entity)
+        self._write_proto("/stmr/scene", t_s, update)
 
     def _disk_low_now(self) -> bool:
         now = time.monotonic()
@@ -279,72 +334,68 @@ class FlightRecorder:
             self._disk_ok = shutil.disk_usage(self.path.parent).free / 1e6 >= self.min_free_disk_mb
         return not self._disk_ok
 
-    def _image(self, topic: str, t_s: float, img: np.ndarray, fmt: str, frame_id: str) -> None:
-        if fmt == "jpeg":
-            ok, buf = cv2.imencode(
-                ".jpg", cv2.cvtColor(img, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality]
-            )
-        elif img.ndim == 3:
-            ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        else:
-            ok, buf = cv2.imencode(".png", img)
+    def _compressed(self, topic: str, t_s: float, rgb: np.ndarray, frame_id: str) -> None:
+        fmt = self.image_format
+        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
+        params = [cv2.IMWRITE_JPEG_QUALITY, self.jpeg_quality] if fmt == "jpeg" else []
+        ok, buf = cv2.imencode(".jpg" if fmt == "jpeg" else ".png", bgr, params)
         if not ok:
             raise ValueError(f"cannot encode {topic}")
-        payload = {
-            "timestamp": _stamp(t_s + self._epoch_offset),
-            "frame_id": frame_id,
-            "data": base64.b64encode(buf.tobytes()).decode(),
-            "format": fmt,
-        }
-        self._write(topic, t_s, payload)
+        msg = CompressedImage(frame_id=frame_id, data=buf.tobytes(), format=fmt)
+        msg.timestamp.FromNanoseconds(self._ns(t_s))
+        self._write_proto(topic, t_s, msg)
+
+    def _raw(self, topic: str, t_s: float, img: np.ndarray, encoding: str, frame_id: str) -> None:
+        """16UC1 (little-endian millimetres) or mono8, as Foxglove's image panel expects them."""
+        img = np.ascontiguousarray(img, "<u2" if encoding == "16UC1" else np.uint8)
+        h, w = img.shape
+        msg = RawImage(frame_id=frame_id, width=w, height=h, encoding=encoding, step=w * img.itemsize)
+        msg.data = img.tobytes()
+        msg.timestamp.FromNanoseconds(self._ns(t_s))
+        self._write_proto(topic, t_s, msg)
 
     def _frame(
         self, seq: int, t_s: float, rgb: Any, depth_m: Any, intr: Intrinsics, pose: Pose | None, labels: Any
     ) -> None:
-        self._write(
-            "/camera/frame",
-            t_s,
-            {"seq": seq, "t_s": t_s, "width": intr.width, "height": intr.height, "has_pose": pose is not None},
-        )
+        frame: dict[str, Any] = {
+            "seq": seq,
+            "t_s": t_s,
+            "width": intr.width,
+            "height": intr.height,
+            "has_pose": pose is not None,
+        }
+        frame.update(distortion_model=intr.model, distortion_coeffs=list(intr.coeffs))
+        self._write("/camera/frame", t_s, frame)
         fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
-        self._write(
-            "/camera/calibration",
-            t_s,
-            {
-                "timestamp": _stamp(t_s + self._epoch_offset),
-                "frame_id": "camera_color_optical",
-                "width": intr.width,
-                "height": intr.height,
-                "distortion_model": intr.model,
-                "D": list(intr.coeffs),
-                "K": [fx, 0, cx, 0, fy, cy, 0, 0, 1],
-                "R": [1, 0, 0, 0, 1, 0, 0, 0, 1],
-                "P": [fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0],
-            },
+        cal = CameraCalibration(
+            frame_id="camera_color_optical",
+            width=intr.width,
+            height=intr.height,
+            distortion_model=FOXGLOVE_DISTORTION.get(intr.model, intr.model),
+            D=list(intr.coeffs) if any(intr.coeffs) else [0.0] * 5,
+            K=[fx, 0, cx, 0, fy, cy, 0, 0, 1],
+            R=[1, 0, 0, 0, 1, 0, 0, 0, 1],
+            P=[fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0],
         )
+        cal.timestamp.FromNanoseconds(self._ns(t_s))
+        self._write_proto("/camera/calibration", t_s, cal)
         if pose is not None:
             q = _quaternion(pose.r_ned_from_body)
-            n, e, d = pose.position_ned_m
-            self._write(
-                "/camera/pose",
-                t_s,
-                {
-                    "timestamp": _stamp(t_s + self._epoch_offset),
-                    "frame_id": "ned",
-                    "pose": {
-                        "position": {"x": n, "y": e, "z": d},
-                        "orientation": {"w": q[0], "x": q[1], "y": q[2], "z": q[3]},
-                    },
-                    "seq": seq,
-                },
-            )
+            msg = PoseInFrame(frame_id="ned")
+            msg.timestamp.FromNanoseconds(self._ns(t_s))
+            msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = pose.position_ned_m
+            msg.pose.orientation.w, msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z = q
+            self._write_proto("/camera/pose", t_s, msg)
+        self._frames += 1
+        if (self._frames - 1) % self.camera_every_n:
+            return
         if self._disk_low_now():
             self._disk_low += 3
             return
-        self._image("/camera/color", t_s, rgb, self.image_format, "camera_color_optical")
-        self._image("/camera/depth", t_s, depth_to_mm(depth_m), "png", "camera_color_optical")
+        self._compressed("/camera/color", t_s, rgb, "camera_color_optical")
+        self._raw("/camera/depth", t_s, depth_to_mm(depth_m), "16UC1", "camera_color_optical")
         if labels is not None:
-            self._image("/perception/labels", t_s, np.asarray(labels, np.uint8), "png", "camera_color_optical")
+            self._raw("/perception/labels", t_s, np.asarray(labels, np.uint8), "mono8", "camera_color_optical")
 
     def _run(self) -> None:
         while True:
@@ -359,18 +410,9 @@ class FlightRecorder:
                     self._frame(*item[1:])
                 elif kind == "log":
                     _, t_s, level, message, name = item
-                    self._write(
-                        "/log",
-                        t_s,
-                        {
-                            "timestamp": _stamp(t_s + self._epoch_offset),
-                            "level": level,
-                            "message": message,
-                            "name": name,
-                            "file": "",
-                            "line": 0,
-                        },
-                    )
+                    msg = Log(level=level, message=redact(message), name=name)
+                    msg.timestamp.FromNanoseconds(self._ns(t_s))
+                    self._write_proto("/log", t_s, msg)
             except Exception as exc:  # a bad item must not stop the recorder
                 self._dropped[f"error:{type(exc).__name__}"] += 1
                 log.error("recorder.write_failed", error=repr(exc))
@@ -411,11 +453,13 @@ class RecordedMessage:
 
 
 def read_messages(path: Path | str, errors: list[RecordingError] | None = None) -> Iterator[RecordedMessage]:
-    """Every message in file order. A message whose payload is not a JSON object is skipped and
+    """Every message in file order, as a dict (protobuf messages as ``MessageToDict`` gives them:
+    bytes as base64, field names as in the schema). A message that cannot be decoded is skipped and
     reported (channel and offset); a corrupt or truncated file yields everything before the damage.
     Damage is appended to ``errors`` (or raised at the end when ``errors`` is None)."""
     channels: dict[int, Channel] = {}
     schemas: dict[int, Schema] = {}
+    decoders = DecoderFactory()
     found: list[RecordingError] = []
     with open(path, "rb") as f:
         reader = StreamReader(f, record_size_limit=256 * 2**20)
@@ -430,10 +474,21 @@ def read_messages(path: Path | str, errors: list[RecordingError] | None = None) 
                     if ch is None:
                         continue
                     try:
-                        data = json.loads(record.data)
+                        if ch.message_encoding == "protobuf":
+                            decode = decoders.decoder_for(ch.message_encoding, schemas.get(ch.schema_id))
+                            if decode is None:
+                                raise ValueError("no protobuf schema for the channel")
+                            data = MessageToDict(
+                                decode(record.data),
+                                preserving_proto_field_name=True,
+                                always_print_fields_with_no_presence=True,
+                                use_integers_for_enums=True,
+                            )
+                        else:
+                            data = json.loads(record.data)
                         if not isinstance(data, dict):
                             raise ValueError(f"payload is a JSON {type(data).__name__}, not an object")
-                    except (ValueError, RecursionError) as exc:  # one bad payload: skip it, read on
+                    except Exception as exc:  # one bad payload (JSON, protobuf, schema): skip it, read on
                         found.append(RecordingError(f"{ch.topic}: {type(exc).__name__}: {exc}", f.tell()))
                         continue
                     yield RecordedMessage(ch.topic, record.log_time, data, f.tell())
@@ -446,7 +501,16 @@ def read_messages(path: Path | str, errors: list[RecordingError] | None = None) 
 
 
 def decode_image(payload: dict[str, Any]) -> np.ndarray:
-    """A foxglove.CompressedImage payload -> numpy (RGB uint8 for colour, raw for PNG gray / 16-bit)."""
+    """A foxglove.CompressedImage or RawImage payload -> numpy: RGB uint8 for colour, uint16 for
+    ``16UC1``, uint8 for ``mono8`` / gray PNG."""
+    if "encoding" in payload:  # foxglove.RawImage
+        size = {"16UC1": 2, "mono16": 2, "mono8": 1, "8UC1": 1}.get(payload["encoding"])
+        raw = base64.b64decode(payload["data"])
+        h, w = int(payload["height"]), int(payload["width"])
+        if size is None or len(raw) != h * w * size:
+            raise ValueError(f"undecodable image ({payload['encoding']}, {len(raw)} bytes for {w} x {h})")
+        pixels = np.frombuffer(raw, "<u2" if size == 2 else np.uint8).reshape(h, w)
+        return pixels.astype(np.uint16) if size == 2 else pixels.copy()
     buf = np.frombuffer(base64.b64decode(payload["data"]), np.uint8)
     img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     if img is None:

@@ -1,6 +1,6 @@
 """`flight-app replay`: re-run map -> STMR from a flight recording and compare with what was flown.
 
-The recording holds each frame's depth (16-bit PNG), perception labels, intrinsics and pose, the
+The recording holds each frame's depth (16UC1 millimetres), perception labels, intrinsics and pose, the
 mapping parameters (``/mission``) and every STMR the planner saw (``/stmr``). Replay feeds the same
 frames through the same :class:`MappingPipeline`, recomputes each STMR with the recorded window
 parameters, and reports where they differ. The file is untrusted: a message that cannot be used
@@ -15,6 +15,7 @@ heuristic planner reproduces its decisions exactly; an LLM shows how its answers
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -125,14 +126,19 @@ def replay(path: Path | str, perceptor: Perceptor | None = None) -> ReplayReport
         elif msg.topic == "/camera/frame":
             flush_frame()
             frame["seq"] = d["seq"]
+            # The exact librealsense model (the calibration carries Foxglove's name for it).
+            frame["distortion"] = (d.get("distortion_model", "none"), tuple(d.get("distortion_coeffs", ())))
         elif msg.topic == "/camera/calibration":
-            k = d["K"]
-            frame["intr"] = Intrinsics(
-                d["width"], d["height"], k[0], k[4], k[2], k[5], d["distortion_model"], tuple(d["D"])
-            )
+            k = [float(v) for v in d["K"]]
+            model, coeffs = frame.get("distortion", ("none", ()))
+            frame["intr"] = Intrinsics(int(d["width"]), int(d["height"]), k[0], k[4], k[2], k[5], model, coeffs)
         elif msg.topic == "/camera/pose":
             p, o = d["pose"]["position"], d["pose"]["orientation"]
-            frame["pose"] = Pose.from_quaternion((p["x"], p["y"], p["z"]), (o["w"], o["x"], o["y"], o["z"]))
+            q = [float(o[k]) for k in "wxyz"]
+            position = [float(p[k]) for k in "xyz"]
+            if not (math.isfinite(sum(q) + sum(position)) and 0.5 < math.hypot(*q) < 1.5):
+                raise ValueError(f"pose is not a position and a unit quaternion: {position}, {q}")
+            frame["pose"] = Pose.from_quaternion(position, q)
         elif msg.topic == "/camera/depth":
             frame["depth_mm"] = decode_image(d)
         elif msg.topic == "/camera/color" and perceptor is not None:

@@ -210,7 +210,12 @@ async def run_episode(
             recorder.record(
                 "/safety/decision",
                 v.t_s,
-                {"step": step, "action": str(result.action), "kind": decision.kind, "reason": decision.reason},
+                {
+                    "action": str(result.action),
+                    "kind": decision.kind,
+                    "reason": decision.reason,
+                    "target": list(decision.ramp.target) if decision.ramp else None,
+                },
             )
         if not decision.approved:
             res.gate_rejections += 1

@@ -91,6 +91,7 @@ def new_recorder(config: AppConfig, directory: Path | None = None) -> FlightReco
         jpeg_quality=config.recorder.jpeg_quality,
         queue_size=config.recorder.queue_size,
         min_free_disk_mb=config.recorder.min_free_disk_mb,
+        camera_every_n=config.recorder.camera_every_n,
     )
     recorder.start()
     return recorder

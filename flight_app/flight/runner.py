@@ -482,6 +482,8 @@ def telemetry_payload(s: VehicleState) -> dict[str, Any]:
         "position_ned_m": s.position_ned_m,
         "velocity_ned_mps": s.velocity_ned_mps,
         "yaw_deg": s.yaw_deg,
+        "attitude_q_wxyz": s.attitude_q_wxyz,
+        "global_latlon_alt": s.global_latlon_alt,
         "flight_mode": s.flight_mode,
         "armed": s.armed,
         "in_air": s.in_air,

@@ -91,10 +91,17 @@ class Stmr:
 
     def cell_center_ned(self, row: int, col: int) -> tuple[float, float]:
         """(north, east) metres of the centre of cell (row, col)."""
-        fwd = (self.cells // 2 - row) * self.cell_m
-        right = (col - self.cells // 2) * self.cell_m
-        dn, de = _rotate(fwd, right, self.heading_deg if self.orientation == "heading-up" else 0.0)
-        return (self.center_ned[0] + dn, self.center_ned[1] + de)
+        return cell_center_ned(self.center_ned, self.heading_deg, self.cells, self.cell_m, self.orientation, row, col)
+
+
+def cell_center_ned(
+    center_ned: Sequence[float], heading_deg: float, cells: int, cell_m: float, orientation: str, row: int, col: int
+) -> tuple[float, float]:
+    """(north, east) metres of the centre of cell (row, col) of a window centred at ``center_ned``."""
+    fwd = (cells // 2 - row) * cell_m
+    right = (col - cells // 2) * cell_m
+    dn, de = _rotate(fwd, right, heading_deg if orientation == "heading-up" else 0.0)
+    return (center_ned[0] + dn, center_ned[1] + de)
 
 
 _TOKEN_RE = re.compile(r" ?[A-Za-z]+| ?\d{1,3}| ?[^\sA-Za-z\d]+|\s+")

@@ -148,3 +148,47 @@ def watch_the_loop(cpu_limit_s: float = 0.05) -> Iterator[LoopWatch]:
     finally:
         asyncio.events.Handle._run = original_run  # type: ignore[method-assign]
         time.sleep = original_sleep
+
+
+def check_foxglove_recording(path, messages) -> None:
+    """What a Foxglove user gets from a flight recording: every Foxglove channel in Foxglove's own
+    protobuf schema, a frame tree world -> base_link -> camera_color_optical, a LocationFix, the STMR
+    scene, depth as 16UC1; and every app channel valid against its published JSON Schema."""
+    import json
+
+    import jsonschema
+    from mcap.reader import make_reader
+
+    from flight_app.recording_schemas import SCHEMAS
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    channels = {c.topic: c for c in summary.channels.values()}
+    schemas = summary.schemas
+    for topic, channel in channels.items():
+        schema = schemas[channel.schema_id]
+        if channel.message_encoding == "protobuf":
+            assert schema.encoding == "protobuf" and schema.name.startswith("foxglove."), (topic, schema.name)
+        else:
+            assert topic in SCHEMAS, f"{topic} has no JSON Schema"
+            assert json.loads(schema.data) == SCHEMAS[topic][1] and schema.name == SCHEMAS[topic][0]
+    for m in messages:
+        if m.topic in SCHEMAS:
+            jsonschema.validate(m.data, SCHEMAS[m.topic][1])
+    names = {t: schemas[c.schema_id].name for t, c in channels.items()}
+    assert names["/tf"] == "foxglove.FrameTransforms" and names["/vehicle/location"] == "foxglove.LocationFix"
+    assert names["/camera/depth"] == "foxglove.RawImage" and names["/stmr/scene"] == "foxglove.SceneUpdate"
+    edges = {
+        (t["parent_frame_id"], t["child_frame_id"]) for m in messages if m.topic == "/tf" for t in m.data["transforms"]
+    }
+    assert {("world", "base_link"), ("base_link", "camera_color_optical"), ("world", "ned")} <= edges
+    fixes = [m.data for m in messages if m.topic == "/vehicle/location"]
+    assert fixes and all(-90 <= f["latitude"] <= 90 and -180 <= f["longitude"] <= 180 for f in fixes)
+    assert any(f["latitude"] != 0.0 for f in fixes)
+    depth = next(m.data for m in messages if m.topic == "/camera/depth")
+    assert depth["encoding"] == "16UC1" and depth["step"] == 2 * depth["width"]
+    calibration = next(m.data for m in messages if m.topic == "/camera/calibration")
+    assert calibration["distortion_model"] == "plumb_bob" and len(calibration["D"]) == 5
+    scenes = [m.data for m in messages if m.topic == "/stmr/scene"]
+    assert scenes and any(e["cubes"] for s in scenes for e in s["entities"])

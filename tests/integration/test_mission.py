@@ -22,7 +22,7 @@ from flight_app.record import read_messages
 from flight_app.replay import replan, replay
 from flight_app.safety.actions import Action
 from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
-from tests.integration.helpers import FAST_PX4, watch_the_loop
+from tests.integration.helpers import FAST_PX4, check_foxglove_recording, watch_the_loop
 
 pytestmark = pytest.mark.integration
 
@@ -86,8 +86,10 @@ async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_
     assert loop_watch.sleeps == [], loop_watch.sleeps[:3]
     print(f"loop: {loop_watch.callbacks} callbacks, the heaviest {loop_watch.max_cpu_s * 1000:.1f} ms of CPU")
     # The recording holds what replay needs and reproduces every STMR the planner saw.
-    topics = {m.topic for m in read_messages(out.recording)}
+    messages = list(read_messages(out.recording))
+    topics = {m.topic for m in messages}
     assert {"/camera/color", "/camera/depth", "/perception/labels", "/stmr", "/planner/reply", "/mission"} <= topics
+    check_foxglove_recording(out.recording, messages)
     rep = replay(out.recording)
     assert rep.error is None and rep.stmr_compared == r["steps"] and rep.reproduced, rep
     # Asked again with the recomputed STMR and the recorded statuses / pose / history, the

@@ -9,6 +9,9 @@ import sys
 
 import numpy as np
 import pytest
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
@@ -204,15 +207,40 @@ def _json_edit(edit):
     return change
 
 
+def _proto_edit(cls, edit):
+    """Decode a Foxglove protobuf message, change it, encode it again."""
+
+    def change(data):
+        msg = cls.FromString(data)
+        edit(msg)
+        return msg.SerializeToString()
+
+    return change
+
+
+def _set(**fields):
+    def edit(msg):
+        for k, v in fields.items():
+            setattr(msg, k, v)
+
+    return edit
+
+
+def _zero_quaternion(msg):
+    o = msg.pose.orientation
+    o.w = o.x = o.y = o.z = 0.0
+
+
 HOSTILE_RECORDINGS = {
-    "bit-flipped depth image": _on("/camera/depth", 2, _json_edit(lambda d: d.update(data="AAAA" + d["data"][40:]))),
-    "labels undecodable": _on("/perception/labels", 3, _json_edit(lambda d: d.update(data="aGVsbG8="))),
+    "bit-flipped depth image": _on("/camera/depth", 2, _proto_edit(RawImage, lambda m: _set(data=m.data[40:])(m))),
+    "labels undecodable": _on("/perception/labels", 3, _proto_edit(RawImage, _set(encoding="bayer_rggb8"))),
+    "depth not protobuf": _on("/camera/depth", 4, lambda data: b"\xff" * 40),
     "stmr matrix is text": _on("/stmr", 4, _json_edit(lambda d: d.update(matrix="lots"))),
     "stmr cells negative": _on("/stmr", 1, _json_edit(lambda d: d.update(cells=-5))),
     "mission label names a list": _on("/mission", 0, _json_edit(lambda d: d.update(label_names=["a", "b"]))),
     "mission voxel a string": _on("/mission", 0, _json_edit(lambda d: d.update(voxel_m="big"))),
-    "calibration without K": _on("/camera/calibration", 2, _json_edit(lambda d: d.pop("K"))),
-    "pose with strings": _on("/camera/pose", 5, _json_edit(lambda d: d["pose"].update(position="north"))),
+    "calibration without K": _on("/camera/calibration", 2, _proto_edit(CameraCalibration, lambda m: m.ClearField("K"))),
+    "pose with a zero quaternion": _on("/camera/pose", 5, _proto_edit(PoseInFrame, _zero_quaternion)),
     "mount with nulls": _on("/camera/mount", 0, _json_edit(lambda d: d.update(pitch_deg=None))),
     "payload is a list": _on("/stmr", 2, lambda data: b"[1, 2, 3]"),
     "payload is not JSON": _on("/camera/frame", 3, lambda data: b"\xff\xfe not json"),
@@ -251,3 +279,32 @@ def test_the_replay_command_names_the_damage_instead_of_a_traceback(tmp_path):
         check=False,
     )
     assert bad_url.returncode == 2 and "Traceback" not in bad_url.stderr and "http://" in bad_url.stderr
+
+
+def test_log_carries_the_apps_warnings_and_errors_while_recording(tmp_path):
+    import io
+
+    from flight_app.logs import configure_logging, get_logger
+
+    configure_logging(stream=io.StringIO())
+    path = tmp_path / "f.mcap"
+    log = get_logger("camera")
+    with FlightRecorder(path):
+        log.info("camera.started")  # info stays out of /log
+        log.warning("camera.no_frame", error="timeout", failures=2)
+        log.error("planner.crashed")
+    log.warning("after.the.flight")  # the recorder is closed: not recorded, not an error
+    logs = [m.data for m in read_messages(path) if m.topic == "/log"]
+    assert [(entry["level"], entry["name"]) for entry in logs] == [(3, "camera"), (4, "camera")]
+    assert logs[0]["message"] == "camera.no_frame error=timeout failures=2"
+
+
+def test_camera_every_n_keeps_the_decisions_and_every_nth_image(tmp_path):
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, image_format="png", camera_every_n=3) as rec:
+        for k in range(7):
+            rgb, depth = _frame(k)
+            rec.record_frame(k, 100.0 + k, rgb, depth, INTR, Pose.from_euler_deg((k, 0, -10), 0.0))
+    msgs = list(read_messages(path))
+    assert sum(m.topic == "/camera/frame" for m in msgs) == 7 and sum(m.topic == "/camera/pose" for m in msgs) == 7
+    assert sum(m.topic == "/camera/depth" for m in msgs) == 3  # frames 0, 3, 6
