@@ -104,6 +104,12 @@ class PerceptionConfig(_Section):
     tensorrt_cache_dir: Path = Path("/var/cache/flight-app/tensorrt")
     box_threshold: float = Field(0.35, ge=0.0, le=1.0)
     text_threshold: float = Field(0.25, ge=0.0, le=1.0)
+    box_mask_fraction: float = Field(
+        0.6,
+        ge=0.1,
+        le=1.0,
+        description="without a segmenter: the mask is the box's centre, this fraction of its width and height",
+    )
     matcher: Literal["tfidf", "content-words"] = Field("tfidf", description="see `flight-app bench matching`")
     match_threshold: float = Field(0.8, ge=0.0, le=1.0, description="TF-IDF cosine; the paper's 0.8")
     remote_url: str | None = Field(None, description="KServe v2 / Triton HTTP base URL of the ground station")

@@ -86,6 +86,7 @@ def build_perceptor(config: AppConfig, world: World | None = None) -> Perceptor:
             trt_cache_dir=p.tensorrt_cache_dir,
             box_threshold=p.box_threshold,
             text_threshold=p.text_threshold,
+            box_mask_fraction=p.box_mask_fraction,
         )
 
     if p.backend == "onnx":

@@ -121,6 +121,21 @@ def check_tensors(args: Sequence[Any], specs: dict[str, TensorSpec], what: str, 
             raise ManifestError(f"{what}: tensor {spec.name!r} has shape {shape}, the manifest says {list(spec.shape)}")
 
 
+def box_footprint(
+    box_xyxy_px: tuple[float, float, float, float], height_px: int, width_px: int, fraction: float
+) -> npt.NDArray[np.bool_]:
+    """The mask without a segmenter (a manifest with no ``[segmenter]``): the box's centre,
+    ``fraction`` of its width and height. A detector's box around a building also holds ground and
+    sky at its edges; its centre is mostly the object, so fewer wrong depth points get its label."""
+    x0, y0, x1, y1 = box_xyxy_px
+    cx, cy, half_w, half_h = (x0 + x1) / 2, (y0 + y1) / 2, (x1 - x0) * fraction / 2, (y1 - y0) * fraction / 2
+    m = np.zeros((height_px, width_px), np.bool_)
+    c0, c1 = max(0, round(cx - half_w)), min(width_px, round(cx + half_w))
+    r0, r1 = max(0, round(cy - half_h)), min(height_px, round(cy + half_h))
+    m[r0:r1, c0:c1] = True
+    return m
+
+
 def _np_dtype(spec: TensorSpec) -> Any:
     return np.dtype("bool" if spec.dtype == "bool" else spec.dtype)
 
@@ -136,8 +151,10 @@ class OnnxPerceptor:
         trt_cache_dir: Path | None = None,
         box_threshold: float | None = None,
         text_threshold: float | None = None,
+        box_mask_fraction: float = 0.6,
     ) -> None:
         self.manifest_path = Path(manifest_path)
+        self.box_mask_fraction = box_mask_fraction
         self.m: Manifest
         self.m, self.files = load_manifest(self.manifest_path)
         d = self.m.detector
@@ -329,13 +346,8 @@ class OnnxPerceptor:
         t2 = time.perf_counter()
         if self.enc is not None and dets:
             masks = self._segment(frame.rgb, [d.box_xyxy_px for d in dets])
-        else:  # no segmenter: the box is the mask
-            masks = []
-            for d in dets:
-                m = np.zeros((h, w), np.bool_)
-                x0, y0, x1, y1 = (round(v) for v in d.box_xyxy_px)
-                m[y0:y1, x0:x1] = True
-                masks.append(m)
+        else:
+            masks = [box_footprint(d.box_xyxy_px, h, w, self.box_mask_fraction) for d in dets]
         t3 = time.perf_counter()
         times.update(postprocess=round((t2 - t1) * 1000, 2), segmenter=round((t3 - t2) * 1000, 2))
         instances = tuple(
