@@ -14,6 +14,7 @@ from __future__ import annotations
 import statistics
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +23,7 @@ from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.perception.ground_truth import GroundTruthPerceptor
 from flight_app.perception.manifest import ManifestError
 from flight_app.perception.onnx_models import OnnxPerceptor
+from flight_app.perception.processing import IMAGENET_MEAN, IMAGENET_STD, ImageInput, normalized_nchw, sam_image
 from flight_app.perception.types import Perception, Perceptor
 from flight_app.sim.world import CLASSES, generate_world, render
 from flight_app.sources.frames import Frame
@@ -69,6 +71,35 @@ def _time(p: Perceptor, frames: list[Frame], mount: CameraMount) -> dict[str, An
     }
 
 
+def _preprocessing(frames: list[Frame]) -> dict[str, Any]:
+    """Before / after: the reference float arithmetic vs the lookup tables into one buffer, for the
+    detector's input (960 x 544, Grounding DINO's) and SAM's (1024 padded)."""
+    sam_mean, sam_std = (123.675, 116.28, 103.53), (58.395, 57.12, 57.375)
+    det = ImageInput((960, 544), IMAGENET_MEAN, IMAGENET_STD)
+    sam = ImageInput((1024, 1024), sam_mean, sam_std, unit=1.0, pad_square=True)
+    cases: dict[str, tuple[Callable[[Frame], object], Callable[[Frame], object]]] = {
+        "detector": (lambda f: normalized_nchw(f.rgb, (960, 544)), lambda f: det(f.rgb)),
+        "sam": (lambda f: sam_image(f.rgb, 1024, sam_mean, sam_std), lambda f: sam(f.rgb)),
+    }
+    out: dict[str, Any] = {}
+    for name, (before, after) in cases.items():
+        times = []
+        for fn in (before, after):
+            fn(frames[0])
+            samples = []
+            for f in frames:
+                t0 = time.perf_counter()
+                fn(f)
+                samples.append((time.perf_counter() - t0) * 1e3)
+            times.append(statistics.median(samples))
+        out[name] = {
+            "before_ms": round(times[0], 2),
+            "after_ms": round(times[1], 2),
+            "ratio": round(times[0] / times[1], 2),
+        }
+    return out
+
+
 def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
     if manifest is not None and not manifest.is_file():
         raise ManifestError(f"{manifest}: no manifest file there (a TOML file; see models/README.md)")
@@ -76,6 +107,7 @@ def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
     mount = CameraMount(pitch_deg=-30.0)
     world = generate_world(0)
     out: dict[str, Any] = {"frames": frames, "frame_size": "640x480", "vocabulary": list(VOCABULARY)}
+    out["preprocessing"] = _preprocessing(fs)
     gt = GroundTruthPerceptor({i: CLASSES[c] for i, c in world.instance_class.items()})
     out["ground_truth"] = _time(gt, fs, mount)
     with tempfile.TemporaryDirectory() as tmp:
@@ -105,4 +137,9 @@ def format_table(r: dict[str, Any]) -> str:
         lines.append(f"  {s:<18} {fa} {fb}")
     gt = r["ground_truth"]["instances_per_frame"]
     lines.append(f"  instances per frame: onnx {o['instances_per_frame']}, ground truth {gt}")
+    for name, p in r["preprocessing"].items():
+        lines.append(
+            f"  {name} preprocessing: reference {p['before_ms']:.2f} ms -> lookup tables {p['after_ms']:.2f} ms"
+            f" ({p['ratio']:.1f}x)"
+        )
     return "\n".join(lines)

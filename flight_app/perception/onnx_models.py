@@ -29,14 +29,13 @@ from flight_app.logs import get_logger
 from flight_app.perception.manifest import Manifest, ManifestError, TensorSpec, load_manifest
 from flight_app.perception.processing import (
     ClipBpe,
+    ImageInput,
     TextInputs,
     WordPiece,
     grounding_detections,
     grounding_text,
-    normalized_nchw,
     owl_detections,
     sam_box_prompt,
-    sam_image,
     sam_mask,
 )
 from flight_app.perception.types import Instance, Perception
@@ -194,6 +193,18 @@ class OnnxPerceptor:
         self.input_hw = (img[2], img[3])
         if min(self.input_hw) <= 0 or self.max_text_len <= 0:
             raise ManifestError("detector image and the text length must have fixed sizes in the manifest")
+        self._det_input = ImageInput((self.input_hw[1], self.input_hw[0]), d.mean, d.std)
+        self._sam_input = (
+            ImageInput(
+                (self.m.segmenter.image_size,) * 2,
+                self.m.segmenter.mean,
+                self.m.segmenter.std,
+                unit=1.0,
+                pad_square=True,
+            )
+            if self.m.segmenter is not None
+            else None
+        )
         self.providers_in_use: list[str] = list(self.det.get_providers())
         self._vocabulary: tuple[str, ...] = ()
         self._text: TextInputs | None = None
@@ -264,8 +275,7 @@ class OnnxPerceptor:
     ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:
         t0 = time.perf_counter()
         d = self.m.detector
-        h, w = self.input_hw
-        image = normalized_nchw(rgb, (w, h), d.mean, d.std).astype(_np_dtype(d.inputs["image"]))
+        image, _ = self._det_input(rgb)
         values: dict[str, np.ndarray] = {"image": image}
         if self._text is not None:
             t = self._text
@@ -279,7 +289,8 @@ class OnnxPerceptor:
         else:
             assert self._text_embeds is not None
             values["text_embeds"] = self._text_embeds
-        feeds = {spec.name: values[k].astype(_np_dtype(spec)) for k, spec in d.inputs.items() if k in values}
+        # asarray: no copy where the dtype already matches (the 6 MB image buffer)
+        feeds = {spec.name: np.asarray(values[k], _np_dtype(spec)) for k, spec in d.inputs.items() if k in values}
         t1 = time.perf_counter()
         logits, boxes = self.det.run([d.outputs["logits"].name, d.outputs["boxes"].name], feeds)
         if times is not None:
@@ -291,9 +302,10 @@ class OnnxPerceptor:
         self, rgb: npt.NDArray[np.uint8], boxes: Sequence[tuple[float, float, float, float]]
     ) -> list[npt.NDArray[np.bool_]]:
         assert self.enc is not None and self.dec is not None and self.m.segmenter is not None
+        assert self._sam_input is not None
         s = self.m.segmenter
         h, w = rgb.shape[:2]
-        image, scale = sam_image(rgb, s.image_size, s.mean, s.std)
+        image, scale = self._sam_input(rgb)
         (emb,) = self.enc.run([s.encoder_outputs["embeddings"].name], {s.encoder_inputs["image"].name: image})
         masks = []
         names = [s.decoder_outputs["low_res_masks"].name, s.decoder_outputs["iou_predictions"].name]

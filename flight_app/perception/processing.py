@@ -224,7 +224,8 @@ def normalized_nchw(
     mean: Sequence[float] = IMAGENET_MEAN,
     std: Sequence[float] = IMAGENET_STD,
 ) -> npt.NDArray[np.float32]:
-    """Resize (no aspect preservation: the exports take a fixed size), scale to 0-1, normalise."""
+    """Resize (no aspect preservation: the exports take a fixed size), scale to 0-1, normalise. The
+    straightforward form, kept as the reference :class:`ImageInput` is tested and benchmarked against."""
     img: npt.NDArray[np.float32] = cv2.resize(rgb, size_wh, interpolation=cv2.INTER_LINEAR).astype(np.float32)
     scaled = (img / np.float32(255.0) - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
     out: npt.NDArray[np.float32] = np.ascontiguousarray(scaled.transpose(2, 0, 1)[None], dtype=np.float32)
@@ -235,7 +236,7 @@ def sam_image(
     rgb: npt.NDArray[np.uint8], image_size: int, mean: Sequence[float], std: Sequence[float]
 ) -> tuple[npt.NDArray[np.float32], float]:
     """SAM's input: longest side to ``image_size``, normalised in 0-255 units, zero-padded to a
-    square, NCHW; and the scale factor applied."""
+    square, NCHW; and the scale factor applied. The reference form of ``ImageInput(pad_square=True)``."""
     h, w = rgb.shape[:2]
     scale = image_size / max(h, w)
     nh, nw = round(h * scale), round(w * scale)
@@ -244,6 +245,50 @@ def sam_image(
     out = np.zeros((1, 3, image_size, image_size), np.float32)
     out[0, :, :nh, :nw] = scaled.transpose(2, 0, 1)
     return out, scale
+
+
+class ImageInput:
+    """The same preprocessing as :func:`normalized_nchw` (``pad_square=False``) or :func:`sam_image`
+    (``pad_square=True``: longest side to ``size``, zero-padded), fast: one lookup table per channel
+    (uint8 -> normalised float32) written straight into a buffer allocated once, instead of float
+    arithmetic broadcast over the colour axis, a transpose copy and, for SAM, a fresh 12.6 MB zero pad
+    per frame. The returned array is that buffer: use it before the next call."""
+
+    def __init__(
+        self,
+        size_wh: tuple[int, int],
+        mean: Sequence[float],
+        std: Sequence[float],
+        *,
+        unit: float = 1.0 / 255.0,
+        pad_square: bool = False,
+    ) -> None:
+        self.size_wh = size_wh
+        self.pad_square = pad_square
+        levels = np.arange(256, dtype=np.float64)
+        with np.errstate(over="ignore"):  # a normalisation beyond float32 gives inf: the warm-up refuses it
+            self._lut = np.stack(
+                [((levels * unit - m) / s).astype(np.float32) for m, s in zip(mean, std, strict=True)]
+            )  # (3, 256)
+        self._out = np.zeros((1, 3, size_wh[1], size_wh[0]), np.float32)
+        self._last_hw: tuple[int, int] | None = None
+
+    def __call__(self, rgb: npt.NDArray[np.uint8]) -> tuple[npt.NDArray[np.float32], float]:
+        """(the NCHW input, the scale applied: 1.0 unless ``pad_square``)."""
+        w, h = self.size_wh
+        scale = 1.0
+        if self.pad_square:
+            scale = w / max(rgb.shape[:2])
+            nh, nw = round(rgb.shape[0] * scale), round(rgb.shape[1] * scale)
+            if self._last_hw != (nh, nw):  # a new frame size: clear the padding once
+                self._out.fill(0.0)
+                self._last_hw = (nh, nw)
+        else:
+            nh, nw = h, w
+        small = np.asarray(cv2.resize(rgb, (nw, nh), interpolation=cv2.INTER_LINEAR), np.uint8)
+        for c in range(3):
+            np.take(self._lut[c], small[:, :, c], out=self._out[0, c, :nh, :nw])
+        return self._out, scale
 
 
 def sam_box_prompt(box_xyxy: Sequence[float], scale: float) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]:

@@ -77,10 +77,14 @@ def test_empty_vocabulary_and_zero_detections_are_empty_results(perceptor):
 
 
 def test_without_segmenter_the_box_is_the_mask(tmp_path):
-    p = OnnxPerceptor(write_tiny_models(tmp_path, segmenter=False), providers=("cpu",))
+    p = OnnxPerceptor(write_tiny_models(tmp_path, segmenter=False), providers=("cpu",), box_mask_fraction=1.0)
     p.set_vocabulary(["radio tower"])
     (inst,) = p.perceive(_frame()).instances
     assert inst.pixels == 128 * 144
+    p.box_mask_fraction = 0.5  # the default 0.6 shrinks it the same way: the centre of the box
+    (inst,) = p.perceive(_frame()).instances
+    ys, xs = np.nonzero(inst.mask)
+    assert (xs.min(), xs.max() + 1, ys.min(), ys.max() + 1) == (288, 352, 84, 156)
 
 
 def _copy(models, tmp_path):
@@ -239,7 +243,7 @@ def test_safety_check_loads_the_models_and_reports_providers(models, tmp_path):
 def test_owlvit_pair_encodes_text_once_and_finds_the_known_box(tmp_path):
     from flight_app.perception.tiny_models import write_tiny_owl_models
 
-    p = OnnxPerceptor(write_tiny_owl_models(tmp_path), providers=("cpu",))
+    p = OnnxPerceptor(write_tiny_owl_models(tmp_path), providers=("cpu",), box_mask_fraction=1.0)
     assert p.describe()["files"].keys() >= {"text_encoder", "merges"}
     inv = {v: k for k, v in p.clip.vocab.items()}
     assert [inv[i] for i in p.clip.encode("Radio Tower!")] == ["radio</w>", "tower</w>", "!</w>"]

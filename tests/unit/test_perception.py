@@ -197,3 +197,22 @@ async def test_latest_cell_times_out():
         await cell.next_after(0, timeout_s=0.01)
     cell.publish(1, 0.0)
     assert await cell.next_after(0) == (1, 1) and cell.peek() == 1
+
+
+def test_lookup_table_preprocessing_matches_the_reference_and_reuses_its_buffer():
+    from flight_app.perception.processing import IMAGENET_MEAN, IMAGENET_STD, ImageInput, normalized_nchw, sam_image
+
+    rng = np.random.default_rng(3)
+    det = ImageInput((96, 64), IMAGENET_MEAN, IMAGENET_STD)
+    sam_mean, sam_std = (123.675, 116.28, 103.53), (58.395, 57.12, 57.375)
+    sam = ImageInput((128, 128), sam_mean, sam_std, unit=1.0, pad_square=True)
+    first = None
+    for h, w in ((48, 64), (48, 64), (100, 60)):  # a repeat, then another frame size
+        rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+        got, scale = det(rgb)
+        assert scale == 1.0 and np.abs(got - normalized_nchw(rgb, (96, 64))).max() < 1e-6
+        first = got if first is None else first
+        assert got is first  # one buffer, no allocation per frame
+        padded, s = sam(rgb)
+        want, want_s = sam_image(rgb, 128, sam_mean, sam_std)
+        assert s == want_s and np.abs(padded - want).max() < 1e-5  # the padding is cleared on a new size
