@@ -118,6 +118,7 @@ class FlightRunner:
         self._move: MoveProgress | None = None
         self._target: tuple[float, float, float, float] | None = None
         self._pumping = False
+        self._wake: anyio.Event | None = None  # set when the target changes: the pump sends at once
         self._failsafe: Failsafe | None = None
         self._stop_reason: str | None = None
 
@@ -198,7 +199,29 @@ class FlightRunner:
             if self.summary.setpoints_sent % 4 == 0:
                 self._record("/vehicle/telemetry", telemetry_payload(state))
             next_tick += self.period_s
-            await self.clock.sleep(max(0.0, next_tick - self._now()))
+            if await self._sleep_or_wake(max(0.0, next_tick - self._now())):
+                next_tick = self._now()  # a new target went out early: the period counts from here
+
+    async def _sleep_or_wake(self, seconds: float) -> bool:
+        """Sleep until the next tick or until the target changes (True). A new action's first
+        setpoint goes out at once instead of up to one period later. Clocks other than the real one
+        (tests, virtual time) just sleep."""
+        if not isinstance(self.clock, RealClock):
+            await self.clock.sleep(seconds)
+            return False
+        if self._wake is None or self._wake.is_set():
+            woken = self._wake is not None
+            self._wake = anyio.Event()
+            if woken:
+                return True
+        with anyio.move_on_after(seconds):
+            await self._wake.wait()
+            return True
+        return False
+
+    def _target_changed(self) -> None:
+        if self._wake is not None:
+            self._wake.set()
 
     async def _monitor_now(self, now: float, state: VehicleState) -> Failsafe | None:
         """Ask the monitor and act on its decision (tell the ground station the first time)."""
@@ -229,6 +252,7 @@ class FlightRunner:
         if hold.ramp is not None:
             self._ramp = hold.ramp
             self._target = hold.ramp.target
+            self._target_changed()  # stopping takes effect at once
         else:  # no position known at all: send nothing new, PX4's offboard-loss failsafe holds
             log.error("flight.cannot_hold", reason=hold.reason)
             self._ramp = None
@@ -364,6 +388,7 @@ class FlightRunner:
         t0 = self._now()
         self._ramp = ramp
         self._target = ramp.target
+        self._target_changed()
         self._move = MoveProgress(t0, ramp.duration_s, ramp.start[:3], ramp.target[:3])
         outcome = ActionOutcome(str(action), "accepted", decision.reason, target_ned_m=ramp.target[:3])
         self.summary.actions.append(outcome)
