@@ -12,23 +12,15 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
-
-import structlog
-import tomli_w
-from pydantic import ValidationError
+from typing import TYPE_CHECKING, Any
 
 from flight_app import __version__
-from flight_app.config import (
-    AppConfig,
-    ConfigError,
-    LlmConfig,
-    config_to_toml_dict,
-    find_config_file,
-    format_validation_error,
-    load_config,
-)
-from flight_app.logs import configure_logging, get_logger, redact
+
+if TYPE_CHECKING:
+    from flight_app.config import AppConfig
+
+# Nothing heavy at import time: `flight-app --version` and `--help` must not build the pydantic
+# models or structlog (0.45 s before); each command imports what it uses.
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -38,12 +30,16 @@ Handler = Callable[[argparse.Namespace], int]
 
 
 def _out(text: str) -> None:
+    from flight_app.logs import redact
+
     text = redact(text)
     sys.stdout.write(text if text.endswith("\n") else text + "\n")
     sys.stdout.flush()
 
 
 def _err(text: str) -> None:
+    from flight_app.logs import redact
+
     text = redact(text)
     sys.stderr.write(text if text.endswith("\n") else text + "\n")
     sys.stderr.flush()
@@ -59,6 +55,12 @@ def _load(path: str | None, args: argparse.Namespace, *, lookup: bool = True) ->
     """Load the config (``path``, else the default lookup unless ``lookup`` is off), apply the
     ``--llm-url`` / ``--llm-model`` overrides and the logging section (``--log-level`` still wins).
     ``args.config_source`` names the file used."""
+    import structlog
+    from pydantic import ValidationError
+
+    from flight_app.config import ConfigError, LlmConfig, find_config_file, format_validation_error, load_config
+    from flight_app.logs import configure_logging
+
     resolved = Path(path) if path else (find_config_file() if lookup else None)
     args.config_source = str(resolved) if resolved else "built-in defaults"
     config = load_config(resolved)
@@ -89,6 +91,10 @@ def _log_level(args: argparse.Namespace, config: AppConfig) -> str:
 def cmd_config_show(args: argparse.Namespace) -> int:
     config = _load(args.config, args)
     _out(f"# effective flight-app configuration ({args.config_source} + FLIGHT_APP_* env)")
+    import tomli_w
+
+    from flight_app.config import config_to_toml_dict
+
     _out(tomli_w.dumps(config_to_toml_dict(config)))
     return EXIT_OK
 
@@ -134,6 +140,7 @@ _BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]
 
 def cmd_bench_mapping(args: argparse.Namespace) -> int:
     from flight_app.bench import mapping
+    from flight_app.logs import get_logger
 
     log = get_logger("bench")
     results = mapping.run(
@@ -152,6 +159,8 @@ def cmd_sim_px4(args: argparse.Namespace) -> int:
     from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 
     params = dict(args.param or [])
+    from flight_app.logs import get_logger
+
     log = get_logger("sim-px4")
     try:
         sim = SimPx4(args.target, params=params)
@@ -422,6 +431,7 @@ def cmd_bench_all(args: argparse.Namespace) -> int:
     import platform
 
     from flight_app.bench import mapping, matching, perception, pipeline, prompt, render, soak
+    from flight_app.logs import get_logger
 
     log = get_logger("bench")
     doc: dict[str, object] = {
@@ -523,6 +533,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     planner = None
     close = None
     if args.planner:
+        from pydantic import ValidationError
+
+        from flight_app.config import AppConfig, format_validation_error
         from flight_app.mission.app import build_planner
 
         data: dict[str, Any] = {"planner": {"kind": args.planner}}
@@ -812,6 +825,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if handler is None:  # no command, or a group without its action (`flight-app config`)
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    from flight_app.config import ConfigError
+    from flight_app.logs import configure_logging
+
     configure_logging(level=args.log_level or "info")
     try:
         return handler(args)

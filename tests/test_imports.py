@@ -13,3 +13,21 @@ def test_every_module_imports():
     assert names
     for name in names:
         importlib.import_module(name)
+
+
+def test_the_command_line_starts_without_the_heavy_libraries():
+    """`flight-app --version` / `--help` must not build the pydantic models or structlog: a fresh
+    interpreter imports the CLI and nothing heavy comes with it (each command imports its own)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, flight_app.cli; "
+        "print(sorted(m for m in ('pydantic', 'structlog', 'numpy', 'mavsdk', 'cv2', 'httpx') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+    version = subprocess.run(
+        [sys.executable, "-m", "flight_app", "--version"], capture_output=True, text=True, check=False
+    )
+    assert version.returncode == 0 and version.stdout.startswith("flight-app ")
