@@ -79,7 +79,9 @@ class CameraConfig(_Section):
     fps: Literal[6, 15, 30, 60, 90] = 30
     depth_min_m: float = Field(0.3, ge=0.0, le=10.0)
     depth_max_m: float = Field(20.0, gt=0.0, le=65.0)
-    decimation: int = Field(1, ge=1, le=8, description="map every n-th pixel in each direction")
+    decimation: int | None = Field(
+        None, ge=1, le=8, description="every n-th pixel into the map; unset: 2 at >= 640 px and voxels >= 0.5 m, else 1"
+    )
     spatial_filter: bool = False
     temporal_filter: bool = False
     hole_filling: bool = False

@@ -108,6 +108,7 @@ def prefill(m: SemanticMap, target_voxels: int) -> float:
 def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> dict[str, Any]:
     intr = BENCH_INTRINSICS.scaled(stride)
     backproject_ms, integrate_ms, stmr_ms, whole_ms, points = [], [], [], [], []
+    matrices = []
     for f in frames:
         depth = f.depth_m[::stride, ::stride]
         labels_img = f.labels.reshape(480, 640)[::stride, ::stride].ravel()
@@ -118,8 +119,9 @@ def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> d
         m.integrate(pts, labels)
         m.mark_visited(f.pose.position_ned_m)
         t2 = time.perf_counter()
-        m.stmr(f.pose.position_ned_m, heading_deg=f.pose.yaw_deg, priority_labels=(2,))
+        s = m.stmr(f.pose.position_ned_m, heading_deg=f.pose.yaw_deg, priority_labels=(2,))
         t3 = time.perf_counter()
+        matrices.append(s.matrix)
         backproject_ms.append((t1 - t0) * 1e3)
         integrate_ms.append((t2 - t1) * 1e3)
         stmr_ms.append((t3 - t2) * 1e3)
@@ -131,6 +133,7 @@ def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> d
         "integrate": _stats(integrate_ms),
         "stmr": _stats(stmr_ms),
         "whole": _stats(whole_ms),
+        "_matrices": matrices,
     }
 
 
@@ -186,12 +189,26 @@ def run(
         results[f"empty_{name}"]["voxels_after"] = empty.voxel_count
         results[f"empty_{name}"]["bytes_per_voxel"] = round(empty.nbytes() / max(1, empty.voxel_count), 2)
     full_ratio = results["large_full"]["whole"]["median_ms"] / results["empty_full"]["whole"]["median_ms"]
+    # What decimation costs in map quality: the STMR windows the planner would get, cell by cell.
+    same = [
+        float(np.mean(a == b))
+        for a, b in zip(results["empty_full"]["_matrices"], results["empty_decimated_2x"]["_matrices"], strict=True)
+    ]
+    for case in ("empty_full", "large_full", "empty_decimated_2x", "large_decimated_2x"):
+        del results[case]["_matrices"]
     results["summary"] = {
         "whole_full_median_ms": results["empty_full"]["whole"]["median_ms"],
         "whole_decimated_median_ms": results["empty_decimated_2x"]["whole"]["median_ms"],
         "stmr_median_ms": results["empty_full"]["stmr"]["median_ms"],
         "large_over_empty_ratio": round(full_ratio, 3),
         "bytes_per_voxel": results["large_full"]["bytes_per_voxel"],
+    }
+    results["decimation_2x"] = {
+        "speedup": round(
+            results["empty_full"]["whole"]["median_ms"] / results["empty_decimated_2x"]["whole"]["median_ms"], 2
+        ),
+        "stmr_cells_unchanged_pct_min": round(100 * min(same), 2),
+        "stmr_cells_unchanged_pct_mean": round(100 * float(np.mean(same)), 2),
     }
     results["open3d"] = _open3d_ratio(flight)
     return results
@@ -218,6 +235,11 @@ def format_table(results: dict[str, Any]) -> str:
     for key, target in TARGETS.items():
         ok = s[key] <= target
         lines.append(f"  {key:<28} {s[key]:>8} target <= {target:<6} {'ok' if ok else 'MISSED'}")
+    d = results["decimation_2x"]
+    lines.append(
+        f"  decimation 2 (the default at 640 x 480 with voxels >= 0.5 m): {d['speedup']:.2f}x faster, STMR "
+        f"cells unchanged {d['stmr_cells_unchanged_pct_mean']:.2f} % (worst {d['stmr_cells_unchanged_pct_min']:.2f} %)"
+    )
     o3d = results.get("open3d")
     if o3d:
         ratio = o3d["open3d_median_ms"] / o3d["ours_integrate_median_ms"]

@@ -62,9 +62,19 @@ def mapping_pipeline(config: AppConfig) -> MappingPipeline:
         voxel_m=config.mapping.voxel_m,
         min_range_m=config.camera.depth_min_m,
         max_range_m=config.camera.depth_max_m,
-        decimation=config.camera.decimation,
+        decimation=mapping_decimation(config),
     )
     return MappingPipeline(params, camera_mount(config))
+
+
+def mapping_decimation(config: AppConfig) -> int:
+    """``camera.decimation``, else 2 for frames 640 px wide or more and voxels of 0.5 m and more: a
+    640 x 480 frame puts 13-25 points into each 1 m voxel, so every other pixel in each direction
+    gives the same map (bench mapping prints the speed-up and the share of STMR cells unchanged);
+    else every pixel (the simulator's 320 x 240)."""
+    if config.camera.decimation is not None:
+        return config.camera.decimation
+    return 2 if config.mapping.voxel_m >= 0.5 and config.camera.width_px >= 640 else 1
 
 
 def build_perceptor(config: AppConfig, world: World | None = None) -> Perceptor:

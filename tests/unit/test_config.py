@@ -42,7 +42,7 @@ def test_defaults_connect_to_sitl_with_the_default_fence():
 
 def test_shipped_example_is_valid_and_sets_values():
     c = load_config(EXAMPLE)
-    assert c.camera.source == "realsense" and c.camera.decimation == 2
+    assert c.camera.source == "realsense" and c.camera.decimation is None  # the automatic choice
     assert c.planner.kind == "llm"
     assert c.px4_profile.params["GF_ACTION"] == 3 and isinstance(c.px4_profile.params["GF_ACTION"], int)
     assert isinstance(c.px4_profile.params["COM_OF_LOSS_T"], float)
@@ -225,3 +225,12 @@ def test_px4_values_are_shown_with_their_meaning():
     assert px4_value_meaning("GF_ACTION", 3) == "3 (Return)"
     assert px4_value_meaning("NAV_DLL_ACT", 0) == "0 (not allowed)"
     assert px4_value_meaning("MPC_XY_VEL_MAX", 5.0) == "5"
+
+
+def test_mapping_decimation_is_2_only_where_frames_are_dense():
+    from flight_app.mission.app import mapping_decimation
+
+    assert mapping_decimation(AppConfig(camera={"width_px": 640, "height_px": 480})) == 2
+    assert mapping_decimation(AppConfig(camera={"width_px": 320, "height_px": 240})) == 1  # the simulator's
+    assert mapping_decimation(AppConfig(mapping={"voxel_m": 0.25})) == 1
+    assert mapping_decimation(AppConfig(camera={"decimation": 3})) == 3
