@@ -108,7 +108,7 @@ def prefill(m: SemanticMap, target_voxels: int) -> float:
 def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> dict[str, Any]:
     intr = BENCH_INTRINSICS.scaled(stride)
     backproject_ms, integrate_ms, stmr_ms, whole_ms, points = [], [], [], [], []
-    matrices = []
+    matrices, merge_ms = [], []
     for f in frames:
         depth = f.depth_m[::stride, ::stride]
         labels_img = f.labels.reshape(480, 640)[::stride, ::stride].ravel()
@@ -116,9 +116,12 @@ def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> d
         pts, pix = depth_to_ned(depth, intr, f.pose, BENCH_MOUNT, min_range_m=0.3, max_range_m=MAX_RANGE_M)
         labels = labels_img[pix]
         t1 = time.perf_counter()
-        m.integrate(pts, labels)
+        reduced = m.reduce(pts, labels)
+        t_merge = time.perf_counter()
+        m.merge(reduced)  # what the mission holds the map lock for
         m.mark_visited(f.pose.position_ned_m)
         t2 = time.perf_counter()
+        merge_ms.append((t2 - t_merge) * 1e3)
         s = m.stmr(f.pose.position_ned_m, heading_deg=f.pose.yaw_deg, priority_labels=(2,))
         t3 = time.perf_counter()
         matrices.append(s.matrix)
@@ -133,6 +136,7 @@ def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> d
         "integrate": _stats(integrate_ms),
         "stmr": _stats(stmr_ms),
         "whole": _stats(whole_ms),
+        "merge": _stats(merge_ms),
         "_matrices": matrices,
     }
 
@@ -235,6 +239,13 @@ def format_table(results: dict[str, Any]) -> str:
     for key, target in TARGETS.items():
         ok = s[key] <= target
         lines.append(f"  {key:<28} {s[key]:>8} target <= {target:<6} {'ok' if ok else 'MISSED'}")
+    e = results["empty_full"]
+    held_before = e["backproject"]["median_ms"] + e["integrate"]["median_ms"]  # the whole add_frame
+    held_now = e["merge"]["median_ms"]
+    lines.append(
+        f"  map lock held per frame: {held_before:.2f} ms before (back-projection + integrate) -> "
+        f"{held_now:.2f} ms now (the merge only), {held_before / max(held_now, 1e-6):.1f}x shorter"
+    )
     d = results["decimation_2x"]
     lines.append(
         f"  decimation 2 (the default at 640 x 480 with voxels >= 0.5 m): {d['speedup']:.2f}x faster, STMR "

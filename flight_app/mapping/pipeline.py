@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, depth_to_ned
-from flight_app.mapping.semantic_map import IntegrateStats, SemanticMap
+from flight_app.mapping.semantic_map import FrameVoxels, IntegrateStats, SemanticMap
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,22 @@ class MappingPipeline:
         labels: npt.NDArray[np.integer] | None = None,
     ) -> IntegrateStats:
         """Integrate one frame; ``labels`` (HxW, 0 = unlabelled) are the perception result."""
+        return self.commit(self.prepare(depth_m, intrinsics, labels, pose), pose)
+
+    def commit(self, frame: FrameVoxels, pose: Pose) -> IntegrateStats:
+        """Merge a :meth:`prepare` result into the map (the only part that writes it)."""
+        stats = self.map.merge(frame)
+        self.map.mark_visited(pose.position_ned_m)
+        return stats
+
+    def prepare(
+        self,
+        depth_m: npt.NDArray[np.floating],
+        intrinsics: Intrinsics,
+        labels: npt.NDArray[np.integer] | None,
+        pose: Pose,
+    ) -> FrameVoxels:
+        """Back-project and reduce one frame to voxels without touching the map (no lock needed)."""
         s = self.params.decimation
         depth = depth_m[::s, ::s]
         intr = intrinsics.scaled(s)
@@ -54,6 +70,4 @@ class MappingPipeline:
             if labels is None
             else np.asarray(labels)[::s, ::s].reshape(-1)[pix].astype(np.int64)
         )
-        stats = self.map.integrate(pts, lab)
-        self.map.mark_visited(pose.position_ned_m)
-        return stats
+        return self.map.reduce(pts, lab)

@@ -40,6 +40,19 @@ _MAX_CONNECT_M = 100.0  # mark_visited joins consecutive positions closer than t
 
 
 @dataclass(frozen=True)
+class FrameVoxels:
+    """One frame reduced to voxels (:meth:`SemanticMap.reduce`), ready to :meth:`SemanticMap.merge`.
+    ``voxels`` (M, 3) indices, ``hits`` (M,) point counts, ``pairs`` (voxel, label, count) of the
+    labelled points; None when no point survived."""
+
+    voxels: npt.NDArray[np.int64] | None
+    hits: npt.NDArray[np.int64] | None
+    pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None
+    points_in: int
+    dropped: int
+
+
+@dataclass(frozen=True)
 class IntegrateStats:
     """What one :meth:`SemanticMap.integrate` call did (for logs and the recorder)."""
 
@@ -196,8 +209,14 @@ class SemanticMap:
         Points with a NaN or inf coordinate are dropped and counted. A label outside 0..255, a
         non-integer label array, mismatched shapes or a coordinate beyond the representable range
         (``2**20`` voxels from the origin on any axis) raise ValueError naming the offending value;
-        nothing is written then.
+        nothing is written then. The same as ``merge(reduce(points, labels))``.
         """
+        return self.merge(self.reduce(points_ned, labels))
+
+    def reduce(self, points_ned: npt.ArrayLike, labels: npt.ArrayLike) -> FrameVoxels:
+        """The frame's points counted per voxel (and per voxel and label), without touching the map:
+        the expensive part of :meth:`integrate`, which a caller can run outside the lock that guards
+        the map and then :meth:`merge` under it (the STMR waits only for the merge)."""
         pts = np.asarray(points_ned, dtype=np.float64)
         lab = np.asarray(labels)
         if pts.ndim != 2 or pts.shape[1] != 3:
@@ -206,7 +225,7 @@ class SemanticMap:
             raise ValueError(f"labels must have shape ({pts.shape[0]},), got {lab.shape}")
         n_in = pts.shape[0]
         if n_in == 0:
-            return IntegrateStats(0, 0, 0, 0, 0)
+            return FrameVoxels(None, None, None, 0, 0)
         if lab.dtype == np.bool_ or not np.issubdtype(lab.dtype, np.integer):
             raise ValueError(f"labels must be integers 0..{MAX_LABEL}, got dtype {lab.dtype}")
         lo, hi = int(lab.min()), int(lab.max())
@@ -218,7 +237,7 @@ class SemanticMap:
             n_bad = n_in - int(np.count_nonzero(finite))
             pts, lab = pts[finite], lab[finite]
             if pts.shape[0] == 0:
-                return IntegrateStats(n_in, n_bad, 0, 0, 0)
+                return FrameVoxels(None, None, None, n_in, n_bad)
         # Work on contiguous 1-D arrays per axis: numpy reduces (N, 3) along axis 0 several times slower.
         inv = 1.0 / self.voxel_m
         axes = (np.floor(pts[:, 0] * inv), np.floor(pts[:, 1] * inv), np.floor(pts[:, 2] * -inv))
@@ -237,16 +256,13 @@ class SemanticMap:
             span[axis] = int(hi_f) - int(lo_f) + 1
         idx = tuple(f.astype(np.int64) - b for f, b in zip(axes, base, strict=True))
         voxels, hits, pairs = _reduce_frame(idx, base, span, lab.astype(np.int64, copy=False), hi)
-        return self._merge(voxels, hits, pairs, n_in, n_bad)
+        return FrameVoxels(voxels, hits, pairs, n_in, n_bad)
 
-    def _merge(
-        self,
-        voxels: npt.NDArray[np.int64],
-        hits: npt.NDArray[np.int64],
-        pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None,
-        n_in: int,
-        n_bad: int,
-    ) -> IntegrateStats:
+    def merge(self, frame: FrameVoxels) -> IntegrateStats:
+        """Add a :meth:`reduce` result to the map (of this map's voxel size)."""
+        voxels, hits, pairs, n_in, n_bad = frame.voxels, frame.hits, frame.pairs, frame.points_in, frame.dropped
+        if voxels is None or hits is None:
+            return IntegrateStats(n_in, n_bad, 0, 0, 0)
         n_new = 0
         tiles_touched = 0
         for (ti, tj), sel in _group_by_tile(voxels):

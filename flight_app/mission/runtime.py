@@ -289,22 +289,26 @@ class Mission:
             self.runner.monitor.camera_frame(self._now())
             self.frames.publish(frame, frame.t_s)
 
-    def _integrate(self, frame: Frame, labels: Any) -> None:
+    def _integrate(self, frame: Frame, perception: Perception) -> Any:
+        """In a worker thread: the label image, back-projection and the per-voxel reduction outside
+        the map lock; only the merge holds it, so an STMR read waits for the merge alone."""
         assert frame.pose is not None
+        h, w = frame.intrinsics.height, frame.intrinsics.width
+        try:
+            labels = perception.label_image(h, w)
+        except ValueError as exc:  # a model gave masks of the wrong size: map the depth, unlabelled
+            log.warning("perception.bad_masks", error=str(exc), seq=frame.seq)
+            labels = None
+        reduced = self.mapping.prepare(frame.depth_m, frame.intrinsics, labels, frame.pose)
         with self._map_lock:
-            self.mapping.add_frame(frame.depth_m, frame.intrinsics, frame.pose, labels)
+            self.mapping.commit(reduced, frame.pose)
+        return labels
 
     async def _mapping_stage(self) -> None:
         seen = 0
         while True:
             seen, (frame, perception) = await self.percepts.next_after(seen)
-            h, w = frame.intrinsics.height, frame.intrinsics.width
-            try:
-                labels = perception.label_image(h, w)
-            except ValueError as exc:  # a model gave masks of the wrong size: map the depth, unlabelled
-                log.warning("perception.bad_masks", error=str(exc), seq=frame.seq)
-                labels = None
-            await anyio.to_thread.run_sync(self._integrate, frame, labels)
+            labels = await anyio.to_thread.run_sync(self._integrate, frame, perception)
             if self.recorder is not None:
                 self.recorder.record_frame(
                     frame.seq, frame.t_s, frame.rgb, frame.depth_m, frame.intrinsics, frame.pose, labels

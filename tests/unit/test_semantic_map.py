@@ -188,3 +188,18 @@ def test_matches_a_brute_force_reference(seed, voxel_m, batches):
         assert td.label[i - lo, j - lo] == label
         assert td.height_m[i - lo, j - lo] == pytest.approx((u + 1) * voxel_m)
     assert int(np.count_nonzero(~np.isnan(td.height_m))) == len(ref)
+
+
+def test_reduce_then_merge_is_integrate():
+    """The mission reduces a frame outside the map lock and merges under it: the same map."""
+    rng = np.random.default_rng(7)
+    pts = rng.uniform(-30.0, 30.0, (5000, 3))
+    labels = rng.integers(0, 4, 5000)
+    a, b = SemanticMap(), SemanticMap()
+    stats = a.integrate(pts, labels)
+    reduced = b.reduce(pts, labels)
+    assert b.voxel_count == 0  # reduce writes nothing
+    assert b.merge(reduced) == stats
+    ta, tb = a.topdown((-40, 40), (-40, 40)), b.topdown((-40, 40), (-40, 40))
+    assert np.array_equal(ta.label, tb.label) and np.array_equal(ta.height_m, tb.height_m, equal_nan=True)
+    assert b.merge(b.reduce(np.zeros((0, 3)), np.zeros(0, np.int64))).points_in == 0
