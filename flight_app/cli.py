@@ -132,8 +132,8 @@ _BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]
     "render": ("render", lambda m, a: m.run(frames=a.frames), "format_table"),
     "matching": ("matching", lambda m, a: m.run(), "format_table"),
     "perception": ("perception", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
-    "pump": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay), "format_pump"),
-    "e2e": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay), "format_e2e"),
+    "pump": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_pump"),
+    "e2e": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_e2e"),
     "soak": ("soak", lambda m, a: m.run(sim_hours=a.sim_hours), "format_table"),
 }
 
@@ -187,8 +187,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.flight import bringup
+    from flight_app.flight.preflight import CheckReport
     from flight_app.safety.actions import ActionParseError, parse_actions
-    from flight_app.safety.checks import CheckReport
     from flight_app.safety.geofence import FenceError
     from flight_app.vehicle.base import VehicleError
 
@@ -301,10 +301,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.flight import bringup
+    from flight_app.flight.preflight import CheckReport
     from flight_app.mission.app import fly_mission, observe
     from flight_app.perception.types import PerceptionError
     from flight_app.planning.llm_client import LlmError
-    from flight_app.safety.checks import CheckReport
     from flight_app.vehicle.base import VehicleError
 
     config = _load(args.config, args)
@@ -750,6 +750,7 @@ def build_parser() -> argparse.ArgumentParser:
         b = bench_sub.add_parser(name, parents=[common], help=help_text)
         b.add_argument("--json", action="store_true", help="print one JSON document (pump and e2e together)")
         b.add_argument("--planner-delay", type=float, default=1.0, metavar="S", help="planner wait per step")
+        b.add_argument("--load", type=int, default=0, metavar="N", help="N busy processes hog the CPU meanwhile")
         b.set_defaults(handler=cmd_bench)
     bs = bench_sub.add_parser(
         "soak", parents=[common], help="an accelerated long flight: memory, threads, tasks, recorder drops"

@@ -418,6 +418,22 @@ class FlightRecorder:
                 log.error("recorder.write_failed", error=repr(exc))
 
 
+def stmr_payload(s: Any, *, step: int, priority_labels: tuple[int, ...]) -> dict[str, Any]:
+    """The /stmr message for an STMR the planner was given (what replay compares against)."""
+    return {
+        "step": step,
+        "center_ned": list(s.center_ned),
+        "heading_deg": s.heading_deg,
+        "cells": s.cells,
+        "cell_m": s.cell_m,
+        "orientation": s.orientation,
+        "priority_labels": list(priority_labels),
+        "matrix": s.matrix.tolist(),
+        "text": s.text,
+        "legend": {str(k): v for k, v in s.legend.items()},
+    }
+
+
 def _quaternion(r: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:
     """Rotation matrix -> unit quaternion (w, x, y, z)."""
     tr = float(np.trace(r))

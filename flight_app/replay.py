@@ -228,19 +228,3 @@ def _compare(pipeline: MappingPipeline, d: dict[str, Any], report: ReplayReport)
         report.max_cells_differing = max(report.max_cells_differing, diff)
         report.differences.append({"step": d.get("step"), "cells_differing": diff})
     return s
-
-
-def stmr_payload(s: Any, *, step: int, priority_labels: tuple[int, ...]) -> dict[str, Any]:
-    """The /stmr message for an STMR the planner was given (what replay compares against)."""
-    return {
-        "step": step,
-        "center_ned": list(s.center_ned),
-        "heading_deg": s.heading_deg,
-        "cells": s.cells,
-        "cell_m": s.cell_m,
-        "orientation": s.orientation,
-        "priority_labels": list(priority_labels),
-        "matrix": s.matrix.tolist(),
-        "text": s.text,
-        "legend": {str(k): v for k, v in s.legend.items()},
-    }

@@ -31,3 +31,106 @@ def test_the_command_line_starts_without_the_heavy_libraries():
         [sys.executable, "-m", "flight_app", "--version"], capture_output=True, text=True, check=False
     )
     assert version.returncode == 0 and version.stdout.startswith("flight-app ")
+
+
+# ---------------------------------------------------------------------- the layers
+#: Each package (or top-level module) of flight_app and its layer: imports may point to the same
+#: layer's own package or to lower layers only. Cores at the bottom, adapters above them, the
+#: composition (flight, mission) above those, the commands at the top.
+LAYERS = {
+    "": 0, "clock": 0, "geo": 0, "logs": 0, "cells": 0, "recording_schemas": 0, "metrics": 0,
+    "config": 1,
+    "mapping": 2, "vehicle": 2,
+    "sources": 3, "safety": 3,
+    "perception": 4, "planning": 4, "sim": 4,
+    "record": 5,
+    "flight": 7,
+    "mission": 8,
+    "testing": 9, "replay": 9, "eval": 9, "bench": 10,
+    "cli": 11, "__main__": 12,
+}  # fmt: skip
+
+
+def _import_graph():
+    """module -> the flight_app modules it imports (at module level or in a function; not under
+    ``if TYPE_CHECKING``)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(flight_app.__file__).parent
+
+    def name_of(path):
+        parts = ["flight_app", *path.relative_to(root).with_suffix("").parts]
+        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+    def nodes(tree):
+        for child in ast.iter_child_nodes(tree):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                continue
+            yield child
+            yield from nodes(child)
+
+    graph = {}
+    for path in root.rglob("*.py"):
+        targets = set()
+        for n in nodes(ast.parse(path.read_text())):
+            if isinstance(n, ast.ImportFrom) and n.module and n.module.startswith("flight_app"):
+                targets.add(n.module)
+            elif isinstance(n, ast.Import):
+                targets.update(a.name for a in n.names if a.name.startswith("flight_app"))
+        graph[name_of(path)] = targets
+    return graph
+
+
+def _layer(module):
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else ""
+
+
+def test_imports_point_down_only():
+    graph = _import_graph()
+    upward = []
+    for module, targets in graph.items():
+        for target in targets:
+            a, b = _layer(module), _layer(target)
+            if a != b and LAYERS[b] >= LAYERS[a]:
+                upward.append(f"{module} -> {target}")
+    assert not upward, upward
+    assert set(LAYERS) >= {_layer(m) for m in graph}, "a new package needs its layer here"
+
+
+def test_no_production_module_imports_the_test_equipment():
+    allowed = ("flight_app.testing", "flight_app.bench", "flight_app.cli")  # benchmarks may use the fakes
+    offenders = [
+        f"{m} -> {t}"
+        for m, ts in _import_graph().items()
+        if not m.startswith(allowed)
+        for t in ts
+        if t.startswith("flight_app.testing")
+    ]
+    assert not offenders, offenders
+
+
+def test_no_import_cycles_between_modules():
+    graph = _import_graph()
+    state, stack, cycles = {}, [], []
+
+    def visit(m):
+        state[m] = 1
+        stack.append(m)
+        for t in graph.get(m, ()):
+            if t not in graph:
+                continue
+            if state.get(t) == 1:
+                cycles.append([*stack[stack.index(t) :], t])
+            elif t not in state:
+                visit(t)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+    # A package's __init__ re-exporting its own modules is not a cycle of meaning.
+    real = [c for c in cycles if not any(x == c[0].rsplit(".", 1)[0] for x in c)]
+    assert not real, real

@@ -25,10 +25,14 @@ from flight_app.perception.manifest import ManifestError
 from flight_app.perception.onnx_models import OnnxPerceptor
 from flight_app.perception.processing import IMAGENET_MEAN, IMAGENET_STD, ImageInput, normalized_nchw, sam_image
 from flight_app.perception.types import Perception, Perceptor
+from flight_app.sim.camera import d435_like_intrinsics
 from flight_app.sim.world import CLASSES, generate_world, render
 from flight_app.sources.frames import Frame
-from flight_app.sources.sim_camera import d435_like_intrinsics
 
+NO_MODELS = (
+    "no models timed: pass --manifest FILE (your exported models, see models/README.md), or install "
+    "flight-app[testing] for the generated stand-in models"
+)
 STAGES = ("preprocess", "detector", "postprocess", "segmenter", "labels_to_points", "total")
 VOCABULARY = ("red brick building", "radio tower", "parking lot")
 
@@ -114,8 +118,11 @@ def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
         if manifest is not None:
             path, models = manifest, "manifest"
         else:
-            from flight_app.perception.tiny_models import write_tiny_models
-
+            try:  # test equipment: needs the onnx package (flight-app[testing]), not on a Jetson install
+                from flight_app.testing.models import write_tiny_models
+            except ModuleNotFoundError:
+                out["onnx"] = {"skipped": NO_MODELS}
+                return out
             path, models = write_tiny_models(Path(tmp)), "tiny generated models (real tensor shapes)"
         onnx = OnnxPerceptor(path, providers=("tensorrt", "cuda", "cpu"))
         out["onnx"] = {**_time(onnx, fs, mount), "models": models, **onnx.describe()}
@@ -124,6 +131,8 @@ def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
 
 def format_table(r: dict[str, Any]) -> str:
     o = r["onnx"]
+    if "skipped" in o:
+        o = {"models": o["skipped"], "providers": [], "warmup_ms": 0.0, "median_ms": {}, "instances_per_frame": "-"}
     lines = [
         f"perception benchmark: {r['frames']} frames {r['frame_size']}, vocabulary {r['vocabulary']}",
         f"  onnx: {o['models']}, providers {o['providers']}, warm-up {o['warmup_ms']:g} ms",

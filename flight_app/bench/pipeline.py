@@ -30,7 +30,13 @@ from flight_app.mission.runtime import StepRecord
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
 
-TARGETS = {"rate_hz_min": 10.0, "p99_over_nominal_max": 1.5, "max_stall_ms": 50.0, "e2e_ms_max": 100.0}
+TARGETS = {
+    "rate_hz_min": 10.0,
+    "p99_over_nominal_max": 1.5,
+    "max_interval_ms": 250.0,  # PX4's offboard-loss time is 1 s; the app's own monitor runs in the pump
+    "max_stall_ms": 50.0,
+    "e2e_ms_max": 100.0,
+}
 # A quick airframe so that the benchmark takes about a minute, not three.
 _FAST = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 3.0, "MPC_Z_VEL_MAX_DN": 3.0, "MPC_XY_VEL_MAX": 8.0}
 
@@ -56,7 +62,32 @@ def _pct(values: list[float], q: float) -> float:
     return round(float(np.percentile(values, q)), 2) if values else float("nan")
 
 
-def run(planner_delay_s: float = 1.0, seed: int = 0) -> dict[str, Any]:
+def _hog(stop: Any) -> None:
+    """A process that keeps one core busy until ``stop`` is set (the CPU load of ``--load``)."""
+    x = 0
+    while not stop.is_set():
+        for _ in range(100_000):
+            x += 1
+
+
+def run(planner_delay_s: float = 1.0, seed: int = 0, load: int = 0) -> dict[str, Any]:
+    """One mission; with ``load`` that many busy processes share the CPU with it meanwhile (the
+    pump shares the event loop and the cores with every stage: this is how much it suffers)."""
+    import multiprocessing
+
+    stop = multiprocessing.Event()
+    hogs = [multiprocessing.Process(target=_hog, args=(stop,), daemon=True) for _ in range(load)]
+    for h in hogs:
+        h.start()
+    try:
+        return _run(planner_delay_s, seed, load)
+    finally:
+        stop.set()
+        for h in hogs:
+            h.join(5.0)
+
+
+def _run(planner_delay_s: float, seed: int, load: int) -> dict[str, Any]:
     from flight_app.mission.sim import fly_sim
 
     base = AppConfig(
@@ -77,6 +108,7 @@ def run(planner_delay_s: float = 1.0, seed: int = 0) -> dict[str, Any]:
     return {
         "mission": {"outcome": m.outcome, "steps": len(m.steps), "sr": outcome.metrics.get("sr")},
         "planner_delay_s": planner_delay_s,
+        "cpu_load_processes": load,
         "targets": TARGETS,
         # The runner's own send times (the autopilot also receives MAVSDK's background re-sends of
         # the last setpoint, which would hide a stalled pump).
@@ -138,13 +170,15 @@ def format_pump(r: dict[str, Any]) -> str:
     p, t = r["pump"], r["targets"]
     return "\n".join(
         [
-            f"setpoint pump during a mission (planner delay {r['planner_delay_s']:g} s; {r['mission']})",
+            f"setpoint pump during a mission (planner delay {r['planner_delay_s']:g} s, "
+            f"{r['cpu_load_processes']} CPU hog processes; {r['mission']})",
             f"  rate          {p['rate_hz']:7.2f} Hz   target >= {t['rate_hz_min']:g}  "
             f"{_ok(p['rate_hz'] >= t['rate_hz_min'])}",
             f"  interval p50  {p['p50_ms']:7.2f} ms   (nominal {p['nominal_interval_ms']:g} ms)",
             f"  interval p99  {p['p99_ms']:7.2f} ms   {p['p99_over_nominal']:.2f}x nominal, target <= "
             f"{t['p99_over_nominal_max']:g}x  {_ok(p['p99_over_nominal'] <= t['p99_over_nominal_max'])}",
-            f"  interval max  {p['max_ms']:7.2f} ms",
+            f"  interval max  {p['max_ms']:7.2f} ms   target < {t['max_interval_ms']:g}  "
+            f"{_ok(p['max_ms'] < t['max_interval_ms'])}",
             f"  loop stall    {p['max_loop_stall_ms']:7.2f} ms   target <= {t['max_stall_ms']:g}  "
             f"{_ok(p['max_loop_stall_ms'] <= t['max_stall_ms'])}",
         ]

@@ -15,12 +15,12 @@ import numpy as np
 
 from flight_app.config import LlmConfig
 from flight_app.mapping import SemanticMap, estimate_tokens
-from flight_app.planning.fake_llm import FakeLlmServer, step_reply
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
 from flight_app.planning.prompts import FORMATS, PROMPT_VERSION, navigator_messages
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import HistoryEntry, PlanRequest
+from flight_app.testing.llm import FakeLlmServer, step_reply
 
 INSTRUCTION = "Follow the road to the red brick building, turn left at the intersection, then land by the white car."
 

@@ -7,8 +7,8 @@ import time
 from typing import Any
 
 from flight_app.mapping.geometry import CameraMount, Pose
+from flight_app.sim.camera import d435_like_intrinsics
 from flight_app.sim.world import DepthNoise, generate_world, render
-from flight_app.sources.sim_camera import d435_like_intrinsics
 
 TARGETS_MS = {"320x240": 30.0, "640x480": 120.0}
 

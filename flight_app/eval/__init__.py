@@ -1,1 +1,2 @@
-"""Evaluation: navigation metrics (pure) and, later, the closed-loop evaluator."""
+"""Evaluation: task suites, the closed-loop evaluator and the runner over many episodes (the
+navigation metrics themselves are the pure core `flight_app.metrics`)."""

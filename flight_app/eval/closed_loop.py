@@ -32,10 +32,10 @@ from flight_app.perception.matching import make_matcher
 from flight_app.planning.types import ActionBounds, HistoryEntry, Planner, PlanRequest, PlanResult
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
+from flight_app.sim.camera import d435_like_intrinsics
 from flight_app.sim.scenario import Scenario, widen_fence
 from flight_app.sim.world import CLASSES, DepthNoise, World, generate_world, render
 from flight_app.sources.frames import Frame
-from flight_app.sources.sim_camera import d435_like_intrinsics
 from flight_app.vehicle.state import VehicleState
 
 

@@ -18,11 +18,18 @@ from typing import Any
 import structlog
 
 from flight_app.config import AppConfig
+from flight_app.flight.preflight import (
+    CheckReport,
+    app_fence,
+    apply_profile,
+    profile_changes,
+    run_checks,
+    settled_state,
+)
 from flight_app.flight.runner import FlightRunner, FlightSummary
 from flight_app.logs import get_logger, new_flight_id
 from flight_app.record import FlightRecorder
 from flight_app.safety.actions import Action
-from flight_app.safety.checks import CheckReport, app_fence, apply_profile, profile_changes, run_checks, settled_state
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.monitor import Monitor
 from flight_app.vehicle.base import Vehicle, VehicleError

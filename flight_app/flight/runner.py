@@ -24,9 +24,10 @@ import anyio
 from flight_app.clock import Clock, RealClock
 from flight_app.logs import get_logger
 from flight_app.safety.actions import Action
-from flight_app.safety.gate import ApprovedSetpoint, GateDecision, SafetyGate, SetpointRamp
+from flight_app.safety.gate import GateDecision, SafetyGate, SetpointRamp
 from flight_app.safety.monitor import Failsafe, Monitor, MoveProgress
 from flight_app.vehicle.base import CommandResult, Vehicle
+from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
 
 log = get_logger("flight")

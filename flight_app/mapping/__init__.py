@@ -1,8 +1,8 @@
 """The mapping core: frames and back-projection, the semantic voxel map, and STMR encoding. Pure numpy."""
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, backproject, depth_to_ned
-from flight_app.mapping.semantic_map import IntegrateStats, SemanticMap, TopDown
-from flight_app.mapping.stmr import Stmr, estimate_tokens
+from flight_app.mapping.semantic_map import IntegrateStats, SemanticMap
+from flight_app.mapping.stmr import Stmr, TopDown, estimate_tokens
 
 __all__ = [
     "CameraMount",

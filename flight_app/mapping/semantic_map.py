@@ -22,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.mapping import stmr as stmr_mod
+from flight_app.mapping.stmr import TopDown
 
 TILE_BITS = 5
 TILE = 1 << TILE_BITS  # voxel columns per tile side
@@ -61,20 +62,6 @@ class IntegrateStats:
     voxels_touched: int
     voxels_new: int
     tiles_touched: int
-
-
-@dataclass(frozen=True)
-class TopDown:
-    """A top-down raster of the map over voxel columns ``i0 .. i0+H-1`` (north) x ``j0 .. j0+W-1``
-    (east). ``label``: winning label per column (0 = none); ``height_m``: top of the highest occupied
-    voxel above the NED origin (NaN where nothing was seen); ``visited``: the UAV flew over it."""
-
-    i0: int
-    j0: int
-    voxel_m: float
-    label: npt.NDArray[np.int16]
-    height_m: npt.NDArray[np.float32]
-    visited: npt.NDArray[np.bool_]
 
 
 class _Tile:

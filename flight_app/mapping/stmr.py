@@ -22,13 +22,10 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import TYPE_CHECKING, Any, Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 import numpy.typing as npt
-
-if TYPE_CHECKING:
-    from flight_app.mapping.semantic_map import TopDown
 
 Orientation = Literal["north-up", "heading-up"]
 ORIENTATIONS: tuple[str, ...] = ("north-up", "heading-up")
@@ -44,6 +41,20 @@ _COMPASS = (
     "west",
     "north-west",
 )
+
+
+@dataclass(frozen=True)
+class TopDown:
+    """A top-down raster of the map over voxel columns ``i0 .. i0+H-1`` (north) x ``j0 .. j0+W-1``
+    (east). ``label``: winning label per column (0 = none); ``height_m``: top of the highest occupied
+    voxel above the NED origin (NaN where nothing was seen); ``visited``: the UAV flew over it."""
+
+    i0: int
+    j0: int
+    voxel_m: float
+    label: npt.NDArray[np.int16]
+    height_m: npt.NDArray[np.float32]
+    visited: npt.NDArray[np.bool_]
 
 
 class TopDownSource(Protocol):

@@ -18,6 +18,7 @@ from typing import Any
 
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
+from flight_app.flight.preflight import CheckReport, run_checks, settled_state
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
@@ -27,7 +28,6 @@ from flight_app.perception.matching import make_matcher
 from flight_app.perception.types import PerceptionError, Perceptor
 from flight_app.planning.types import ActionBounds, Planner
 from flight_app.record import FlightRecorder
-from flight_app.safety.checks import CheckReport, run_checks, settled_state
 from flight_app.sim.world import CLASSES, DepthNoise, World
 from flight_app.sources.frames import FrameSource
 from flight_app.vehicle.base import Vehicle
@@ -147,7 +147,7 @@ def build_source(config: AppConfig, vehicle: Vehicle, world: World | None = None
     if cam.source == "sim":
         if world is None:
             raise ValueError("camera source 'sim' needs the simulated world")
-        from flight_app.sources.sim_camera import SimCamera, d435_like_intrinsics
+        from flight_app.sim.camera import SimCamera, d435_like_intrinsics
 
         def pose_now() -> Pose | None:
             s = vehicle.state()

@@ -40,7 +40,7 @@ from flight_app.perception.types import Perception, PerceptionError, Perceptor
 from flight_app.perception.worker import PerceptionWorker
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, PlanResult
-from flight_app.replay import stmr_payload
+from flight_app.record import stmr_payload
 from flight_app.safety.actions import Action
 from flight_app.sources.frames import EndOfStream, Frame, FrameSource, PoseHistory, SourceTimeout
 from flight_app.vehicle.base import Vehicle

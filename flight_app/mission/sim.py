@@ -25,12 +25,12 @@ import structlog
 from flight_app import __version__
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
+from flight_app.flight.preflight import apply_profile, settled_state
 from flight_app.logs import get_logger
 from flight_app.mission.app import fly_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.planning.types import Planner
-from flight_app.safety.checks import apply_profile, settled_state
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from flight_app.sim.scenario import Scenario, builtin_scenario, widen_fence
 from flight_app.sim.world import generate_world

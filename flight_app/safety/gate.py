@@ -31,38 +31,11 @@ from typing import Literal
 from flight_app.config import AppConfig
 from flight_app.safety.actions import MOVES, TURNS, VERTICAL, Action
 from flight_app.safety.geofence import AppFence
+from flight_app.vehicle.setpoint import ApprovedSetpoint, claim_minting_key
 from flight_app.vehicle.state import VehicleState
 
-_TOKEN = object()
-
-
-class ApprovedSetpoint:
-    """A local NED position + yaw setpoint that passed the gate. Construct only through the gate."""
-
-    __slots__ = ("down_m", "east_m", "north_m", "yaw_deg")
-
-    def __init__(self, token: object, north_m: float, east_m: float, down_m: float, yaw_deg: float) -> None:
-        if token is not _TOKEN:
-            raise TypeError("ApprovedSetpoint is created only by the safety gate")
-        values = (north_m, east_m, down_m, yaw_deg)
-        if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"non-finite setpoint {values}")
-        self.north_m, self.east_m, self.down_m = float(north_m), float(east_m), float(down_m)
-        self.yaw_deg = float(yaw_deg) % 360.0
-
-    def __setattr__(self, name: str, value: object) -> None:
-        if hasattr(self, "yaw_deg"):
-            raise AttributeError("ApprovedSetpoint is immutable")
-        object.__setattr__(self, name, value)
-
-    @property
-    def position(self) -> tuple[float, float, float]:
-        return (self.north_m, self.east_m, self.down_m)
-
-    def __repr__(self) -> str:
-        return (
-            f"ApprovedSetpoint(n={self.north_m:.2f}, e={self.east_m:.2f}, d={self.down_m:.2f}, yaw={self.yaw_deg:.1f})"
-        )
+#: The only key that mints an ApprovedSetpoint: claimed here, once, at import.
+_TOKEN = claim_minting_key()
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from flight_app.eval.metrics import resample_path, score_episode
+from flight_app.metrics import resample_path, score_episode
 from flight_app.sim.world import CLASS_IDS, SceneObject, World, generate_world
 
 Ned = tuple[float, float, float]

@@ -12,7 +12,7 @@ import unicodedata
 from dataclasses import dataclass
 from typing import Protocol
 
-from flight_app.safety.gate import ApprovedSetpoint
+from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
 
 #: The longest ground-station message: three 50-character STATUSTEXT chunks, which MAVSDK sends with

@@ -31,8 +31,8 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from flight_app.clock import Clock, RealClock
 from flight_app.geo import latlon_to_ne
 from flight_app.logs import get_logger, redact
-from flight_app.safety.gate import ApprovedSetpoint
 from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, VehicleError, gcs_text
+from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import FLIGHT_MODES, VehicleState, px4_reasons
 
 log = get_logger("vehicle")

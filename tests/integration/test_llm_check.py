@@ -8,8 +8,8 @@ import json
 import pytest
 
 from flight_app.config import AppConfig
-from flight_app.planning.fake_llm import FakeLlmServer, FakeReply
-from flight_app.safety.checks import llm_items
+from flight_app.flight.preflight import llm_items
+from flight_app.testing.llm import FakeLlmServer, FakeReply
 
 pytestmark = pytest.mark.integration
 

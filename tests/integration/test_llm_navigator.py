@@ -10,7 +10,6 @@ import pytest
 
 from flight_app.config import AppConfig, FailsafeConfig, GeofenceConfig, LlmConfig
 from flight_app.mapping import SemanticMap
-from flight_app.planning.fake_llm import HOSTILE_BODIES, HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
 from flight_app.planning.subgoals import rule_based_plan
@@ -18,6 +17,7 @@ from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
 from flight_app.safety.monitor import Monitor
+from flight_app.testing.llm import HOSTILE_BODIES, HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
 from flight_app.vehicle.state import VehicleState
 from tests.unit.planning_helpers import landmark, request
 

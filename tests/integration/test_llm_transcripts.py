@@ -18,7 +18,6 @@ import pytest
 
 from flight_app.config import AppConfig, FailsafeConfig, GeofenceConfig, LlmConfig
 from flight_app.mapping import SemanticMap
-from flight_app.planning.fake_llm import FakeLlmServer, FakeReply
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
 from flight_app.planning.prompts import navigator_schema
@@ -27,6 +26,7 @@ from flight_app.planning.types import ActionBounds
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
 from flight_app.safety.monitor import Monitor
+from flight_app.testing.llm import FakeLlmServer, FakeReply
 from flight_app.vehicle.state import VehicleState
 from tests.shared import shared_path
 from tests.unit.planning_helpers import request

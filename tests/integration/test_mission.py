@@ -14,7 +14,6 @@ import pytest
 
 from flight_app.config import AppConfig
 from flight_app.mission.sim import fly_sim
-from flight_app.planning.fake_llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import PlanResult
@@ -22,6 +21,7 @@ from flight_app.record import read_messages
 from flight_app.replay import replan, replay
 from flight_app.safety.actions import Action
 from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
+from flight_app.testing.llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
 from tests.integration.helpers import FAST_PX4, check_foxglove_recording, watch_the_loop
 
 pytestmark = pytest.mark.integration

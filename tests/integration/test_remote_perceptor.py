@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from flight_app.mapping.geometry import Intrinsics
-from flight_app.perception.fake_station import FakeGroundStation, StationDetection
 from flight_app.perception.kserve import ProtocolError, Tensor, decode, encode
 from flight_app.perception.onnx_models import OnnxPerceptor
 from flight_app.perception.remote import RemotePerceptor
-from flight_app.perception.tiny_models import write_tiny_models
 from flight_app.sources.frames import Frame
+from flight_app.testing.ground_station import FakeGroundStation, StationDetection
+from flight_app.testing.models import write_tiny_models
 
 pytestmark = pytest.mark.integration
 INTR = Intrinsics(320, 240, 250.0, 250.0, 160.0, 120.0)

@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from flight_app.planning.fake_llm import FakeLlmServer, FakeReply
+from flight_app.testing.llm import FakeLlmServer, FakeReply
 from tests.integration.helpers import run_app
 
 pytestmark = [pytest.mark.px4_sitl, pytest.mark.timeout(420)]

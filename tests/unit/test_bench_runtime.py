@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from flight_app.bench import soak
-from flight_app.bench.pipeline import e2e_stats, format_e2e, format_pump, pump_stats
+from flight_app.bench.pipeline import TARGETS, e2e_stats, format_e2e, format_pump, pump_stats
 from flight_app.mission.runtime import StepRecord
 
 
@@ -26,10 +26,13 @@ def test_e2e_excludes_the_planner_and_skips_steps_without_a_new_setpoint():
     e = e2e_stats(steps, sends)
     # frame 10.00 -> first send after the decision 11.05, minus 1.0 s of planning = 50 ms
     assert e["steps"] == 1 and e["median_ms"] == pytest.approx(50.0) and e["planner_median_ms"] == pytest.approx(1000.0)
+    # decided at 11.02 -> the first setpoint after it at 11.05
+    assert e["decision_to_setpoint_median_ms"] == pytest.approx(30.0)
     doc = {
         "planner_delay_s": 1.0,
+        "cpu_load_processes": 0,
         "mission": {},
-        "targets": {"rate_hz_min": 10, "p99_over_nominal_max": 1.5, "max_stall_ms": 50, "e2e_ms_max": 100},
+        "targets": TARGETS,
         "pump": {**pump_stats(sends, 50.0), "max_loop_stall_ms": 3.0},
         "e2e": e,
     }

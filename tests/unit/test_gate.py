@@ -10,8 +10,9 @@ from hypothesis import strategies as st
 
 from flight_app.config import AppConfig, GeofenceConfig
 from flight_app.safety.actions import Action
-from flight_app.safety.gate import ApprovedSetpoint, GateLimits, SafetyGate, SetpointRamp
+from flight_app.safety.gate import GateLimits, SafetyGate, SetpointRamp
 from flight_app.safety.geofence import AppFence
+from flight_app.vehicle.setpoint import ApprovedSetpoint, claim_minting_key
 from flight_app.vehicle.state import VehicleState
 
 NOW = 100.0
@@ -119,6 +120,8 @@ def test_base_is_used_only_when_the_vehicle_is_on_it():
 def test_approved_setpoints_cannot_be_forged():
     with pytest.raises(TypeError, match="only by the safety gate"):
         ApprovedSetpoint(object(), 0.0, 0.0, -10.0, 0.0)
+    with pytest.raises(RuntimeError, match="held by the safety gate"):
+        claim_minting_key()  # the gate claimed it at import: nobody else gets it
     with pytest.raises(TypeError, match="only by the safety gate"):
         SetpointRamp((0, 0, 0, 0), (500, 0, 0, 0), 0.0, 1.0)
     sp = _gate().hold(_state())

@@ -6,7 +6,7 @@ from functools import cache
 import numpy as np
 import pytest
 
-from flight_app.eval.metrics import aggregate, dtw, ndtw, path_length_m, resample_path, score_episode
+from flight_app.metrics import aggregate, dtw, ndtw, path_length_m, resample_path, score_episode
 
 
 def test_dtw_hand_computed():

@@ -25,8 +25,8 @@ from flight_app.perception.processing import (
     sam_mask,
     unpack_masks,
 )
-from flight_app.perception.tiny_models import VOCAB, write_tiny_models
 from flight_app.sources.frames import Frame
+from flight_app.testing.models import VOCAB, write_tiny_models
 
 INTR = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
 TOK = WordPiece.from_lines(VOCAB)
@@ -229,7 +229,7 @@ def test_sam_geometry_and_mask_packing():
 
 def test_safety_check_loads_the_models_and_reports_providers(models, tmp_path):
     from flight_app.config import AppConfig
-    from flight_app.safety.checks import _model_item
+    from flight_app.flight.preflight import _model_item
 
     item = _model_item(AppConfig(perception={"backend": "onnx", "manifest": str(models)}))
     assert item.status == "WARN" and "CPUExecutionProvider" in item.detail and "warm-up" in item.detail
@@ -241,7 +241,7 @@ def test_safety_check_loads_the_models_and_reports_providers(models, tmp_path):
 
 
 def test_owlvit_pair_encodes_text_once_and_finds_the_known_box(tmp_path):
-    from flight_app.perception.tiny_models import write_tiny_owl_models
+    from flight_app.testing.models import write_tiny_owl_models
 
     p = OnnxPerceptor(write_tiny_owl_models(tmp_path), providers=("cpu",), box_mask_fraction=1.0)
     assert p.describe()["files"].keys() >= {"text_encoder", "merges"}
@@ -257,7 +257,7 @@ def test_owlvit_pair_encodes_text_once_and_finds_the_known_box(tmp_path):
 
 
 def test_owlvit_manifest_needs_its_text_encoder_and_merges(tmp_path):
-    from flight_app.perception.tiny_models import write_tiny_owl_models
+    from flight_app.testing.models import write_tiny_owl_models
 
     m = write_tiny_owl_models(tmp_path)
     data = tomli.loads(m.read_text())

@@ -2,9 +2,9 @@
 
 import pytest
 
-from flight_app.planning.fake_llm import HOSTILE_CONTENT, step_reply
 from flight_app.planning.llm_planner import parse_navigator_reply
 from flight_app.safety.actions import Action
+from flight_app.testing.llm import HOSTILE_CONTENT, step_reply
 from tests.unit.planning_helpers import PLAN
 
 

@@ -15,11 +15,11 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
-from flight_app.record import FlightRecorder, decode_image, read_messages
-from flight_app.replay import replay, stmr_payload
+from flight_app.record import FlightRecorder, decode_image, read_messages, stmr_payload
+from flight_app.replay import replay
+from flight_app.sim.camera import SimCamera, d435_like_intrinsics
 from flight_app.sim.world import generate_world
 from flight_app.sources.frames import depth_to_mm
-from flight_app.sources.sim_camera import SimCamera, d435_like_intrinsics
 
 INTR = Intrinsics(32, 24, 25.0, 25.0, 16.0, 12.0)
 
@@ -154,7 +154,7 @@ def test_replay_runs_perception_again_with_another_model(tmp_path):
     """Recorded with nothing labelled; replayed through the (tiny) ONNX detector, whose box lands in
     the map, so the STMR differs from what was flown, and the report says so."""
     from flight_app.perception.onnx_models import OnnxPerceptor
-    from flight_app.perception.tiny_models import write_tiny_models
+    from flight_app.testing.models import write_tiny_models
 
     intr = Intrinsics(64, 48, 40.0, 40.0, 32.0, 24.0)
     path = tmp_path / "f.mcap"

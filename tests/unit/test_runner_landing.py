@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from typing import Any, cast
 
-from flight_app.clock import FakeClock
 from flight_app.flight.runner import FlightRunner
+from flight_app.testing.clock import FakeClock
 from flight_app.vehicle.state import VehicleState
 
 

@@ -5,11 +5,9 @@ detections) or from a hostile ``mode`` (error, garbage, slow, wrong_mask_size, b
 from __future__ import annotations
 
 import contextlib
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import cv2
 import numpy as np
@@ -17,6 +15,7 @@ import numpy.typing as npt
 
 from flight_app.perception.kserve import HEADER_LENGTH, Tensor, decode, encode
 from flight_app.perception.processing import pack_masks
+from flight_app.testing.http import LoopbackServer, QuietHandler
 
 
 @dataclass(frozen=True)
@@ -30,28 +29,13 @@ class StationDetection:
 Responder = Callable[[npt.NDArray[np.uint8], Sequence[str]], list[StationDetection]]
 
 
-class FakeGroundStation:
+class FakeGroundStation(LoopbackServer):
     def __init__(self, responder: Responder | None = None, *, mode: str = "ok", delay_s: float = 0.0) -> None:
         self.responder = responder or (lambda rgb, vocab: [])
         self.mode = mode
         self.delay_s = delay_s
         self.requests = 0
-        self._server = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
-        self._server.daemon_threads = True
-        self._thread = threading.Thread(target=self._server.serve_forever, name="fake-station", daemon=True)
-
-    @property
-    def base_url(self) -> str:
-        host, port = self._server.server_address[:2]
-        return f"http://{host!s}:{port}"
-
-    def __enter__(self) -> FakeGroundStation:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._server.shutdown()
-        self._server.server_close()
+        super().__init__(self._handler(), "fake-station")
 
     def answer(self, body: bytes, header_length: int | None) -> tuple[int, bytes, dict[str, str]]:
         self.requests += 1
@@ -90,15 +74,10 @@ class FakeGroundStation:
         )
         return 200, out, {HEADER_LENGTH: str(head)}
 
-    def _handler(self) -> type[BaseHTTPRequestHandler]:
+    def _handler(self) -> type[QuietHandler]:
         station = self
 
-        class Handler(BaseHTTPRequestHandler):
-            protocol_version = "HTTP/1.1"
-
-            def log_message(self, format: str, *args: object) -> None:  # quiet
-                return
-
+        class Handler(QuietHandler):
             def do_POST(self) -> None:
                 length = int(self.headers.get("Content-Length", "0"))
                 body = self.rfile.read(length)

@@ -16,8 +16,9 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
+
+from flight_app.testing.http import LoopbackServer, QuietHandler
 
 _ENDLESS_CAP_S = 30.0  # an "endless" body still stops by itself
 
@@ -80,8 +81,10 @@ HOSTILE_BODIES: dict[str, str] = {
 }
 
 
-class FakeLlmServer:
+class FakeLlmServer(LoopbackServer):
     """``with FakeLlmServer([...]) as llm: ... llm.base_url ...`` (OpenAI path prefix ``/v1``)."""
+
+    url_path = "/v1"
 
     def __init__(
         self,
@@ -99,22 +102,7 @@ class FakeLlmServer:
         self._responder = responder
         self.requests: list[dict[str, Any]] = []
         self._lock = threading.Lock()
-        self._server = ThreadingHTTPServer(("127.0.0.1", 0), self._handler())
-        self._server.daemon_threads = True
-        self._thread = threading.Thread(target=self._server.serve_forever, name="fake-llm", daemon=True)
-
-    @property
-    def base_url(self) -> str:
-        host, port = self._server.server_address[:2]
-        return f"http://{host!s}:{port}/v1"
-
-    def __enter__(self) -> FakeLlmServer:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._server.shutdown()
-        self._server.server_close()
+        super().__init__(self._handler(), "fake-llm")
 
     def _next(self, request: dict[str, Any]) -> FakeReply:
         with self._lock:
@@ -124,15 +112,11 @@ class FakeLlmServer:
             index = min(len(self.requests) - 1, len(self._script) - 1)
             return self._script[index]
 
-    def _handler(self) -> type[BaseHTTPRequestHandler]:
+    def _handler(self) -> type[QuietHandler]:
         server = self
 
-        class Handler(BaseHTTPRequestHandler):
-            protocol_version = "HTTP/1.1"
+        class Handler(QuietHandler):
             disable_nagle_algorithm = True  # headers and body go out as separate writes
-
-            def log_message(self, format: str, *args: object) -> None:  # quiet
-                return
 
             def _refused(self) -> bool:
                 if server.api_key is None or self.headers.get("Authorization") == f"Bearer {server.api_key}":
