@@ -48,7 +48,7 @@ FLOAT = mavlink.MAV_PARAM_TYPE_REAL32
 INT32 = mavlink.MAV_PARAM_TYPE_INT32
 
 #: PX4's own defaults as PX4 1.18 SITL (SIH) starts with them, for every parameter the app reads or the
-#: emulator uses (checked against ../shared/px4-sitl; its start-up script sets COM_LOW_BAT_ACT 3).
+#: emulator uses (checked against a real PX4 1.18 SITL; its start-up script sets COM_LOW_BAT_ACT 3).
 PX4_DEFAULT_PARAMS: dict[str, tuple[float, int]] = {
     "COM_OF_LOSS_T": (1.0, FLOAT),
     "COM_OBL_RC_ACT": (0, INT32),
