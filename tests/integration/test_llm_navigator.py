@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from flight_app.config import AppConfig, FailsafeConfig, GeofenceConfig, LlmConfig
+from flight_app.config import AppConfig, LlmConfig
 from flight_app.mapping import SemanticMap
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
@@ -16,10 +16,9 @@ from flight_app.planning.subgoals import rule_based_plan
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
-from flight_app.safety.monitor import Monitor
 from flight_app.testing.llm import HOSTILE_BODIES, HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
 from flight_app.vehicle.state import VehicleState
-from tests.unit.planning_helpers import landmark, request
+from tests.unit.planning_helpers import escalating_monitor, landmark, request
 
 pytestmark = pytest.mark.integration
 
@@ -137,16 +136,8 @@ async def test_hostile_subgoal_replies_fall_back_to_the_rule_based_split(reply):
 
 
 async def test_repeated_failures_hover_then_escalate():
-    monitor = Monitor(
-        FailsafeConfig(planner_escalate_after_n=3, planner_escalate_action="return"),
-        AppFence.from_config(GeofenceConfig(), (0.0, 0.0, 0.0)),
-        telemetry_max_age_s=0.5,
-    )
     now = 100.0
-    state = VehicleState(
-        connected=True, position_ned_m=(0, 0, -10), position_t_s=now, flight_mode="OFFBOARD", mode_t_s=now,
-        gps_fix_type=3, gps_satellites=12, gps_t_s=now,
-    )  # fmt: skip
+    monitor, state = escalating_monitor(now)
     decisions = []
     with FakeLlmServer([FakeReply(HOSTILE_CONTENT["garbage"])]) as llm:
         planner = _planner(llm)

@@ -16,7 +16,7 @@ from typing import Any
 import jsonschema
 import pytest
 
-from flight_app.config import AppConfig, FailsafeConfig, GeofenceConfig, LlmConfig
+from flight_app.config import AppConfig, LlmConfig
 from flight_app.mapping import SemanticMap
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
@@ -25,11 +25,10 @@ from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import ActionBounds
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
-from flight_app.safety.monitor import Monitor
 from flight_app.testing.llm import FakeLlmServer, FakeReply
 from flight_app.vehicle.state import VehicleState
 from tests.shared import shared_path
-from tests.unit.planning_helpers import request
+from tests.unit.planning_helpers import escalating_monitor, request
 
 pytestmark = pytest.mark.integration
 
@@ -138,16 +137,8 @@ async def test_json_schema_configured_on_this_server_fails_each_call_once_and_es
     server refuses costs one request per call, the sub-goals fall back to the rule-based split, and
     the monitor escalates at the third failed answer."""
     replay = Replay()
-    monitor = Monitor(
-        FailsafeConfig(planner_escalate_after_n=3, planner_escalate_action="return"),
-        AppFence.from_config(GeofenceConfig(), (0.0, 0.0, 0.0)),
-        telemetry_max_age_s=0.5,
-    )
     now = 100.0
-    state = VehicleState(
-        connected=True, position_ned_m=(0, 0, -10), position_t_s=now, flight_mode="OFFBOARD", mode_t_s=now,
-        gps_fix_type=3, gps_satellites=12, gps_t_s=now,
-    )  # fmt: skip
+    monitor, state = escalating_monitor(now)
     with FakeLlmServer(responder=replay, models=replay.models) as llm:
         planner = _planner(llm, output_mode="json_schema")
         plan, results = await _fly_steps(planner, 3)

@@ -22,3 +22,23 @@ def request(m: SemanticMap, plan: MissionPlan, pos=(0.0, 0.0, -10.0), heading=0.
 
 
 PLAN = rule_based_plan("fly to the red building, then go to the white car")
+
+
+def escalating_monitor(now: float = 100.0):
+    """A monitor that escalates to return at the third failed planner answer, and a healthy flying
+    state at ``now`` for it to judge."""
+    from flight_app.config import FailsafeConfig, GeofenceConfig
+    from flight_app.safety.geofence import AppFence
+    from flight_app.safety.monitor import Monitor
+    from flight_app.vehicle.state import VehicleState
+
+    monitor = Monitor(
+        FailsafeConfig(planner_escalate_after_n=3, planner_escalate_action="return"),
+        AppFence.from_config(GeofenceConfig(), (0.0, 0.0, 0.0)),
+        telemetry_max_age_s=0.5,
+    )
+    state = VehicleState(
+        connected=True, position_ned_m=(0, 0, -10), position_t_s=now, flight_mode="OFFBOARD", mode_t_s=now,
+        gps_fix_type=3, gps_satellites=12, gps_t_s=now,
+    )  # fmt: skip
+    return monitor, state
