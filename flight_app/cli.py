@@ -422,6 +422,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         _out(json.dumps({k: report[k] for k in ("split", "run", "options", "summary")}))
     else:
         _out(markdown_table([report]))
+        s = report["summary"]
+        if s.get("speedup_x"):
+            _out(f"flew {s['simulated_s']:.0f} s of simulated flight {s['speedup_x']:g}x faster than real time")
         _out(f"details: {args.out}/results-{split}-{opts.run_name}.json, .md, trajectories and metrics .png")
     return EXIT_OK
 

@@ -183,11 +183,17 @@ def evaluate(
             for fut in as_completed(futures):
                 done(futures[fut], fut.result())
     ordered = [results[e.name] for e in episodes]
+    summary = summarize(ordered)
+    elapsed_s = time.perf_counter() - t0
+    simulated_s = float(sum(r.get("sim_time_s", 0.0) for r in ordered if r["name"] in {e.name for e in todo}))
+    # How much faster than real time this run flew its episodes (resumed ones not counted).
+    summary["simulated_s"] = round(simulated_s, 1)
+    summary["speedup_x"] = round(simulated_s / elapsed_s, 1) if simulated_s and elapsed_s > 0 else None
     report = {
         "split": split,
         "run": opts.run_name,
         "options": asdict(opts),
-        "summary": summarize(ordered),
+        "summary": summary,
         "episodes": ordered,
     }
     (out_dir / f"results-{split}-{opts.run_name}.json").write_text(json.dumps(report, indent=1))
