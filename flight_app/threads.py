@@ -1,0 +1,27 @@
+"""Thread priorities: the heavy workers (inference, mapping, rendering, recording) run below the event
+loop's thread, which streams the setpoints and runs the monitor, so a busy CPU slows the workers
+first, not the pump. Linux schedules each thread as a task with its own nice value; elsewhere (or
+without permission) this does nothing."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+#: How much nicer than the process the workers are (the pump's thread keeps the process's value).
+WORKER_NICENESS = 10
+_lowered: set[int] = set()
+
+
+def lower_this_thread() -> None:
+    """Make the calling worker thread nicer by :data:`WORKER_NICENESS`, once per thread. Never call
+    it on the event loop's thread."""
+    tid = threading.get_native_id()
+    if tid in _lowered or not hasattr(os, "setpriority"):
+        return
+    _lowered.add(tid)
+    try:
+        current = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, current + WORKER_NICENESS))
+    except OSError:  # not permitted, or not a Linux thread id: keep the priority
+        pass
