@@ -130,7 +130,8 @@ def report_figure(
     prof.set_ylabel("altitude above the origin (m)")
     prof.set_title("altitude profile")
     prof.grid(True, alpha=0.3)
-    prof.legend(loc="lower right", fontsize=8)
+    if prof.get_lines():
+        prof.legend(loc="lower right", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()

@@ -103,6 +103,8 @@ async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_
 
 def _llm_responder(steps: list[FakeReply]):
     def respond(request: dict) -> FakeReply:
+        if request.get("max_tokens") == 1:  # the pre-flight check's output-mode probe
+            return FakeReply("{")
         if request.get("response_format", {}).get("json_schema", {}).get("name") == "subgoals":
             return FakeReply(
                 json.dumps(
