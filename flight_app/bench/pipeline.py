@@ -140,7 +140,7 @@ def pump_stats(send_times_s: list[float], nominal_ms: float) -> dict[str, Any]:
 def e2e_stats(steps: list[StepRecord], send_times_s: list[float]) -> dict[str, Any]:
     """Per accepted step: newest mapped frame's capture -> first setpoint sent after the decision,
     minus the planner's time."""
-    e2e, planner_ms, to_setpoint = [], [], []
+    e2e, planner_ms, to_setpoint, to_mapped, to_stmr = [], [], [], [], []
     for s in steps:
         if s.frame_t_s is None or s.action is None or s.verdict != "accepted":
             continue
@@ -150,6 +150,9 @@ def e2e_stats(steps: list[StepRecord], send_times_s: list[float]) -> dict[str, A
             e2e.append((send_times_s[k] - s.frame_t_s - think) * 1000.0)
             planner_ms.append(think * 1000.0)
             to_setpoint.append((send_times_s[k] - s.decided_t_s) * 1000.0)
+            if s.mapped_t_s is not None and s.stmr_t_s:
+                to_mapped.append((s.mapped_t_s - s.frame_t_s) * 1000.0)
+                to_stmr.append((s.stmr_t_s - s.mapped_t_s) * 1000.0)
     return {
         "steps": len(e2e),
         "median_ms": _pct(e2e, 50),
@@ -159,6 +162,10 @@ def e2e_stats(steps: list[StepRecord], send_times_s: list[float]) -> dict[str, A
         # decision -> first setpoint: the pump's share (woken at once, it no longer waits for a tick)
         "decision_to_setpoint_median_ms": _pct(to_setpoint, 50),
         "decision_to_setpoint_max_ms": round(max(to_setpoint), 1) if to_setpoint else float("nan"),
+        # per stage (medians): capture -> in the map (perception + mapping), in the map -> the STMR
+        # ready for the planner (the planner loop's wait for that frame, then the STMR itself)
+        "capture_to_mapped_median_ms": _pct(to_mapped, 50),
+        "mapped_to_stmr_median_ms": _pct(to_stmr, 50),
     }
 
 
@@ -192,6 +199,9 @@ def format_e2e(r: dict[str, Any]) -> str:
             f"frame -> setpoint latency, planner time excluded ({e['steps']} steps; {r['mission']})",
             f"  median {e['median_ms']:7.1f} ms  p90 {e['p90_ms']:7.1f} ms  max {e['max_ms']:7.1f} ms  "
             f"target <= {t['e2e_ms_max']:g} ms  {_ok(e['median_ms'] <= t['e2e_ms_max'])}",
+            f"  stages (medians): capture -> mapped {e['capture_to_mapped_median_ms']:.1f} ms, mapped -> STMR "
+            f"{e['mapped_to_stmr_median_ms']:.1f} ms, planner excluded, decision -> first setpoint "
+            f"{e['decision_to_setpoint_median_ms']:.1f} ms",
             f"  decision -> first setpoint median {e['decision_to_setpoint_median_ms']:.1f} ms, max "
             f"{e['decision_to_setpoint_max_ms']:.1f} ms (the pump wakes when the target changes)",
             f"  (planner time median {e['planner_median_ms']:.0f} ms, excluded)",

@@ -83,6 +83,8 @@ class StepRecord:
     frame_t_s: float | None = None  # capture time (host monotonic) of the newest frame in the map
     planned_t_s: float = 0.0  # when the planner was asked
     decided_t_s: float = 0.0  # when the action went to the runner
+    mapped_t_s: float | None = None  # when that newest frame went into the map
+    stmr_t_s: float = 0.0  # when the STMR the planner got was ready
 
 
 #: What a mission's outcome can be. Only "goal reached" (the planner stopped) is a success.
@@ -399,8 +401,10 @@ class Mission:
                 yield Action(kind="hover")  # the monitor handles stale telemetry
                 continue
             frame_t = self.mapped.peek()  # the newest frame in the map this STMR is made from
+            mapped_t = self.mapped.t_s  # when that frame went into the map
             priority = plan.current_labels()
             stmr = await anyio.to_thread.run_sync(self._stmr, s.position_ned_m, s.yaw_deg, priority)
+            stmr_t = time.monotonic()
             # Recorded before anything else can run on the loop: every frame recorded so far is in
             # this STMR and none after it, which is what replay reproduces.
             self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=priority))
@@ -435,6 +439,8 @@ class Mission:
                 frame_t,
                 planned_t,
                 time.monotonic(),
+                mapped_t_s=mapped_t,
+                stmr_t_s=stmr_t,
             )
             self.result.steps.append(rec)
             self._record(

@@ -18,7 +18,18 @@ def test_pump_stats_find_the_stall():
 
 def test_e2e_excludes_the_planner_and_skips_steps_without_a_new_setpoint():
     steps = [
-        StepRecord(0, "x", "forward 5", "accepted", "", frame_t_s=10.0, planned_t_s=10.02, decided_t_s=11.02),
+        StepRecord(
+            0,
+            "x",
+            "forward 5",
+            "accepted",
+            "",
+            frame_t_s=10.0,
+            planned_t_s=10.02,
+            decided_t_s=11.02,
+            mapped_t_s=10.012,
+            stmr_t_s=10.015,
+        ),
         StepRecord(1, "x", None, "no action", "", frame_t_s=12.0, planned_t_s=12.0, decided_t_s=12.1),
         StepRecord(2, "x", "turn_left 90", "rejected", "", frame_t_s=13.0, planned_t_s=13.0, decided_t_s=13.1),
     ]
@@ -28,6 +39,9 @@ def test_e2e_excludes_the_planner_and_skips_steps_without_a_new_setpoint():
     assert e["steps"] == 1 and e["median_ms"] == pytest.approx(50.0) and e["planner_median_ms"] == pytest.approx(1000.0)
     # decided at 11.02 -> the first setpoint after it at 11.05
     assert e["decision_to_setpoint_median_ms"] == pytest.approx(30.0)
+    assert e["capture_to_mapped_median_ms"] == pytest.approx(12.0) and e["mapped_to_stmr_median_ms"] == pytest.approx(
+        3.0
+    )
     doc = {
         "planner_delay_s": 1.0,
         "cpu_load_processes": 0,
