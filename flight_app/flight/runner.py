@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import AsyncIterator, Callable, Iterable
+from collections.abc import AsyncGenerator, AsyncIterator, Callable, Iterable
 from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
@@ -347,8 +347,20 @@ class FlightRunner:
         self.summary.outcome = "aborted"
         raise MissionEnded(why)
 
-    async def _actions_iter(self, actions: Iterable[Action] | AsyncIterator[Action]) -> AsyncIterator[Action]:
-        if hasattr(actions, "__aiter__"):
+    async def _actions_iter(
+        self, actions: Iterable[Action] | AsyncIterator[Action]
+    ) -> AsyncGenerator[Action, ActionOutcome | None]:
+        """Any action source as a generator that is told each action's outcome: a source that can
+        receive (an async generator, ``outcome = yield action``) gets it; the others just iterate."""
+        if isinstance(actions, AsyncGenerator):
+            outcome: ActionOutcome | None = None
+            while True:
+                try:
+                    action = await actions.asend(outcome)
+                except StopAsyncIteration:
+                    return
+                outcome = yield action
+        elif hasattr(actions, "__aiter__"):
             async for a in actions:
                 yield a
         else:
@@ -356,32 +368,49 @@ class FlightRunner:
                 yield a
 
     async def _run_actions(self, actions: Iterable[Action] | AsyncIterator[Action]) -> str:
-        """Fly each action; what ended the loop: "land" / "return" (an action) or "source"."""
-        async for action in self._actions_iter(actions):
-            self._check_interrupts()
-            decision = self.gate.evaluate(action, self._state(), self._now(), self._target)
-            self._record(
-                "/safety/decision",
-                {
-                    "action": str(action),
-                    "kind": decision.kind,
-                    "reason": decision.reason,
-                    "target": list(decision.ramp.target) if decision.ramp else None,
-                },
-            )
-            if not decision.approved:
-                self.summary.actions.append(ActionOutcome(str(action), "rejected", decision.reason))
-                await self._say(f"rejected {action}: {decision.reason}", "warning")
-                self.monitor.action_rejected()
-                await self._monitor_now(self._now(), self._state())  # escalation acts before the next ask
-                continue
-            self.monitor.action_accepted()
-            if decision.kind in ("land", "return"):
-                self.summary.actions.append(ActionOutcome(str(action), "accepted", decision.reason))
-                await self._finish(decision.kind, f"{action} requested")
-                return decision.kind
-            await self._fly_ramp(action, decision)
-        return "source"
+        """Fly each action; what ended the loop: "land" / "return" (an action) or "source". Each
+        action leaves exactly one ActionOutcome in the summary, which the source is sent back."""
+        source = self._actions_iter(actions)
+        outcome: ActionOutcome | None = None
+        try:
+            while True:
+                try:
+                    action = await source.asend(outcome)
+                except StopAsyncIteration:
+                    return "source"
+                ended = await self._one_action(action)
+                if ended is not None:
+                    return ended
+                outcome = self.summary.actions[-1]
+        finally:
+            await source.aclose()
+
+    async def _one_action(self, action: Action) -> str | None:
+        """Judge and fly one action; "land" / "return" when it ends the flight."""
+        self._check_interrupts()
+        decision = self.gate.evaluate(action, self._state(), self._now(), self._target)
+        self._record(
+            "/safety/decision",
+            {
+                "action": str(action),
+                "kind": decision.kind,
+                "reason": decision.reason,
+                "target": list(decision.ramp.target) if decision.ramp else None,
+            },
+        )
+        if not decision.approved:
+            self.summary.actions.append(ActionOutcome(str(action), "rejected", decision.reason))
+            await self._say(f"rejected {action}: {decision.reason}", "warning")
+            self.monitor.action_rejected()
+            await self._monitor_now(self._now(), self._state())  # escalation acts before the next ask
+            return None
+        self.monitor.action_accepted()
+        if decision.kind in ("land", "return"):
+            self.summary.actions.append(ActionOutcome(str(action), "accepted", decision.reason))
+            await self._finish(decision.kind, f"{action} requested")
+            return decision.kind
+        await self._fly_ramp(action, decision)
+        return None
 
     async def _fly_ramp(self, action: Action, decision: GateDecision) -> None:
         assert decision.ramp is not None

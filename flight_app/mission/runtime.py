@@ -30,7 +30,7 @@ import anyio
 import anyio.to_thread
 
 from flight_app.cells import LatestCell
-from flight_app.flight.runner import FlightRunner, FlightSummary
+from flight_app.flight.runner import ActionOutcome, FlightRunner, FlightSummary
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import CameraMount
 from flight_app.mapping.pipeline import MappingPipeline
@@ -390,7 +390,9 @@ class Mission:
         except TimeoutError:
             return PlanResult(None, f"planner timed out after {self.opts.plan_timeout_s:g} s")
 
-    async def _actions(self) -> AsyncGenerator[Action, None]:
+    async def _actions(self) -> AsyncGenerator[Action, ActionOutcome | None]:
+        """The planner loop as the runner's action source: it yields each action and is sent back
+        how it ended (accepted and flown, rejected by the gate, ...)."""
         assert self.plan is not None
         plan = self.plan
         monitor = self.runner.monitor
@@ -477,8 +479,7 @@ class Mission:
                 await anyio.sleep(self.opts.retry_after_failure_s)
                 continue
             monitor.planner_ok()
-            yield result.action
-            outcome = self.runner.summary.actions[-1] if self.runner.summary.actions else None
+            outcome = yield result.action
             rec.verdict = outcome.verdict if outcome else "accepted"
             if outcome is not None and outcome.verdict != "accepted":
                 rec.reason = f"{rec.reason}; {outcome.reason}"
