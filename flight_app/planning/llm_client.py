@@ -131,18 +131,23 @@ class ChatClient:
     async def list_models(self) -> list[str]:
         """The model ids the server offers (``GET /models``), within the connect + read timeouts."""
         try:
-            resp = await asyncio.wait_for(self._client.get("/models"), self.cfg.deadline_s)
+            status, body = await asyncio.wait_for(self._get_capped("/models"), self.cfg.deadline_s)
         except (httpx.HTTPError, asyncio.TimeoutError) as exc:
             raise LlmError("connection", f"GET /models: {type(exc).__name__}: {exc}") from None
-        if resp.status_code in (401, 403):
-            raise LlmError("auth", f"GET /models: HTTP {resp.status_code}: the API key was refused")
-        if resp.status_code >= 400:
-            raise LlmError("http_status", f"GET /models: HTTP {resp.status_code}: {resp.content[:200]!r}")
+        if status in (401, 403):
+            raise LlmError("auth", f"GET /models: HTTP {status}: the API key was refused")
+        if status >= 400:
+            raise LlmError("http_status", f"GET /models: HTTP {status}: {_error_message(body)}")
         try:
-            data = json.loads(resp.content)["data"]
+            data = json.loads(body)["data"]
             return [str(m["id"]) for m in data if isinstance(m, dict) and "id" in m]
         except Exception as exc:
             raise LlmError("bad_body", f"GET /models: not a model list ({type(exc).__name__})") from None
+
+    async def _get_capped(self, path: str) -> tuple[int, bytes]:
+        """GET with the same body size cap as the completions (the reply is untrusted)."""
+        async with self._client.stream("GET", path) as resp:
+            return resp.status_code, await self._read_capped(resp)
 
     async def model(self) -> str:
         """The configured model, else the server's only one (asked once)."""

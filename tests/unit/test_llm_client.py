@@ -274,3 +274,14 @@ async def test_max_tokens_can_be_limited_per_call():
     async with _client(_models("m", chat=chat)) as c:
         await c.complete(MSGS, max_tokens=1)
     assert chat[0]["max_tokens"] == 1
+
+
+async def test_a_huge_model_list_is_refused_by_the_size_cap():
+    def handler(req):
+        return httpx.Response(200, content=b'{"data": [' + b'{"id": "m"},' * 200_000 + b'{"id": "m"}]}')
+
+    async with _client(handler, model=None) as c:
+        c.max_body_bytes = 100_000
+        with pytest.raises(LlmError) as exc:
+            await c.list_models()
+    assert exc.value.kind == "too_large"
