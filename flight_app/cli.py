@@ -239,25 +239,26 @@ def _progress(quiet_stdout: bool) -> Callable[[str], None]:
 def cmd_sim(args: argparse.Namespace) -> int:
     import asyncio
 
+    from flight_app.clock import run_virtual
     from flight_app.mission.sim import fly_sim
     from flight_app.planning.llm_client import LlmError
     from flight_app.vehicle.base import VehicleError
 
     config = _load(args.config, args)
     say = _progress(args.json)
-    say(f"simulated mission, world seed {args.seed}, planner {args.planner or config.planner.kind}")
+    say(f"simulated mission, world seed {args.seed}, planner {args.planner or config.planner.kind}, {args.vehicle}")
+    mission = fly_sim(
+        config,
+        seed=args.seed,
+        planner=args.planner,
+        vehicle=args.vehicle,
+        out_dir=Path(args.out),
+        px4_params=dict(args.px4_param or []),
+        on_state=say,
+    )
     try:
-        outcome = asyncio.run(
-            fly_sim(
-                config,
-                seed=args.seed,
-                planner=args.planner,
-                vehicle_url=args.vehicle,
-                out_dir=Path(args.out),
-                px4_params=dict(args.px4_param or []),
-                on_state=say,
-            )
-        )
+        # The kinematic vehicle flies in virtual time: the same mission, as fast as the CPU allows.
+        outcome = run_virtual(mission) if args.vehicle == "kinematic" else asyncio.run(mission)
     except (VehicleError, ValueError, LlmError) as exc:
         _err(f"flight-app: {exc}")
         return EXIT_CHECK_FAILED
@@ -651,7 +652,12 @@ def build_parser() -> argparse.ArgumentParser:
     msim.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
     msim.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the config's")
     msim.add_argument(
-        "--vehicle", metavar="URL", help="an external autopilot (e.g. PX4 SITL) instead of the simulated PX4"
+        "--vehicle",
+        type=_vehicle_kind,
+        default="mavlink",
+        metavar="KIND|URL",
+        help="mavlink (the built-in simulated PX4 over MAVLink, real time; default), kinematic (in-process, "
+        "virtual time: seconds a mission) or an external autopilot's URL, e.g. PX4 SITL",
     )
     msim.add_argument("--out", metavar="DIR", default="sim-out", help="report and recording folder (default sim-out)")
     msim.add_argument(
@@ -673,15 +679,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--cells", type=_positive_int, default=20, help="STMR matrix size (default 20)")
     ev.add_argument(
         "--vehicle",
-        type=_eval_vehicle,
+        type=_vehicle_kind,
         default="kinematic",
         metavar="kinematic|mavlink|URL",
-        help="kinematic (simulated time), mavlink (the built-in simulated PX4) or an autopilot URL such as "
-        "udpin://0.0.0.0:14540 (PX4 SITL: episodes one after another, profile and fence applied each time)",
+        help="kinematic (in-process, virtual time; default), mavlink (the built-in simulated PX4, real time) or "
+        "an autopilot URL such as udpin://0.0.0.0:14540 (PX4 SITL: episodes one after another, profile and fence "
+        "applied each time); every one flies the whole mission runtime",
     )
     ev.add_argument("--max-steps", type=_positive_int, default=80)
     ev.add_argument(
-        "--px4-param", action="append", type=_px4_param, metavar="NAME=VALUE", help="with --vehicle mavlink"
+        "--px4-param", action="append", type=_px4_param, metavar="NAME=VALUE", help="simulated PX4 parameter"
     )
     ev.add_argument("--seed", type=int, default=0, help="seed of the random / sampling baselines")
     ev.add_argument("--workers", type=_positive_int, default=2, help="worker processes (default 2)")
@@ -804,7 +811,7 @@ def _px4_param(text: str) -> tuple[str, float]:
     return name.strip().upper(), number
 
 
-def _eval_vehicle(text: str) -> str:
+def _vehicle_kind(text: str) -> str:
     if text in ("kinematic", "mavlink") or text.startswith(
         ("udpin://", "udpout://", "tcpin://", "tcpout://", "serial://")
     ):

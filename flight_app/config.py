@@ -70,6 +70,7 @@ class MountConfig(_Section):
 class CameraConfig(_Section):
     source: Literal["realsense", "playback", "sim"] = "sim"
     sim_world_seed: int = Field(0, ge=0, description="source 'sim': the built-in world rendered (e.g. with PX4 SITL)")
+    sim_fps: float = Field(5.0, gt=0.0, le=30.0, description="source 'sim': frames per second rendered")
     serial: str | None = Field(None, description="RealSense serial number; None = the first one found")
     min_firmware: str | None = Field(None, description="the pre-flight check fails on older firmware, e.g. '5.13.0.50'")
     playback_file: Path | None = None

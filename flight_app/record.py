@@ -65,6 +65,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import build_file_descriptor_set
 
+from flight_app.clock import Clock, RealClock
 from flight_app.logs import get_logger, redact, set_log_sink
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.stmr import cell_center_ned
@@ -144,8 +145,10 @@ class FlightRecorder:
         min_free_disk_mb: int = 500,
         chunk_size: int = 256 * 1024,
         camera_every_n: int = 1,
+        clock: Clock | None = None,
     ) -> None:
         self.path = Path(path)
+        self.clock = clock or RealClock()  # what the app stamps its messages with
         self.image_format = image_format
         self.jpeg_quality = jpeg_quality
         self.min_free_disk_mb = min_free_disk_mb
@@ -155,7 +158,7 @@ class FlightRecorder:
         self._disk_low = 0
         self._written = 0
         self._chunk_size = chunk_size
-        self._epoch_offset = time.time() - time.monotonic()
+        self._epoch_offset = time.time() - self.clock.monotonic()
         self._thread: threading.Thread | None = None
         self._channels: dict[str, int] = {}
         self._last_disk_check = 0.0
@@ -206,7 +209,7 @@ class FlightRecorder:
 
     def _from_logging(self, level: str, message: str, name: str) -> None:
         """The log sink: warnings and errors the app logs go to /log too."""
-        self.record_log(time.monotonic(), level, message, name)
+        self.record_log(self.clock.monotonic(), level, message, name)
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> FlightRecorder:

@@ -7,6 +7,15 @@ from __future__ import annotations
 
 import os
 import threading
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import anyio
+import anyio.to_thread
+
+from flight_app.clock import computing
+
+T = TypeVar("T")
 
 #: How much nicer than the process the workers are (the pump's thread keeps the process's value).
 WORKER_NICENESS = 10
@@ -25,3 +34,11 @@ def lower_this_thread() -> None:
         os.setpriority(os.PRIO_PROCESS, tid, min(19, current + WORKER_NICENESS))
     except OSError:  # not permitted, or not a Linux thread id: keep the priority
         pass
+
+
+async def run_sync(func: Callable[..., T], *args: Any, limiter: anyio.CapacityLimiter | None = None) -> T:
+    """The app's one way to run blocking work (numpy, inference, rendering, file I/O) off the event
+    loop: ``anyio.to_thread.run_sync``, and under virtual time the clock waits for it
+    (:func:`flight_app.clock.computing`)."""
+    with computing():
+        return await anyio.to_thread.run_sync(func, *args, limiter=limiter)

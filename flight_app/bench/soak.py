@@ -1,15 +1,16 @@
 """`flight-app bench soak`: an accelerated long flight; does anything grow that should not?
 
-One continuous flight of ``sim_hours`` simulated hours in the seed-0 world with the kinematic
-vehicle of the evaluator (simulated time: an hour takes a few minutes), a wandering planner that
-never stops (random turns, 20 m legs; the fence turns it back), every frame perceived, mapped and
-recorded to MCAP through the flight recorder. Sampled along the way: resident memory, Python
+One continuous mission of ``sim_hours`` simulated hours in the seed-0 world: the whole mission
+runtime (pump, monitor, perception, mapping, recorder) with the evaluation's kinematic vehicle in
+virtual time (an hour takes minutes), a wandering planner that stops only when the time is up
+(random turns, 20 m legs; the fence turns it back), every frame perceived, mapped and recorded to
+MCAP through the flight recorder. Sampled along the way: resident memory, Python
 threads and asyncio tasks, the map's voxels and bytes. Reported: memory growth from the end of
 the first 10 % to the end (target < 10 %; the map itself is allowed to grow and is shown apart),
 threads / tasks at start and end, recorder messages and drops.
 
-What it does not cover: the real-time MAVLink runtime (its pump and tasks are measured by
-`bench pump` over a mission). Printed, never asserted.
+What it does not cover: MAVLink and MAVSDK (`bench pump` measures a mission over them).
+Printed, never asserted.
 """
 
 from __future__ import annotations
@@ -17,16 +18,20 @@ from __future__ import annotations
 import asyncio
 import tempfile
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from flight_app.eval.closed_loop import LoopOptions, run_episode
-from flight_app.mapping.semantic_map import SemanticMap
+from flight_app.clock import Clock, current_clock, run_virtual
+from flight_app.config import AppConfig
+from flight_app.eval.runner import EVAL_CAMERA_FPS, KINEMATIC_AIRFRAME
+from flight_app.mission.app import mapping_pipeline
+from flight_app.mission.sim import fly_sim, sim_config
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
-from flight_app.record import FlightRecorder
 from flight_app.safety.actions import Action
 from flight_app.sim.scenario import builtin_scenario
 
@@ -46,16 +51,25 @@ def rss_mb() -> float:
 
 
 class Wander:
+    """Never done: random turns and 20 m legs (a rejected leg turns it), until ``until_s`` on
+    ``clock``, then stop; ``on_step`` is called before each answer (the soak samples there)."""
+
     name = "wander"
 
-    def __init__(self, seed: int = 0) -> None:
+    def __init__(self, clock: Clock, until_s: float, on_step: Callable[[], None], seed: int = 0) -> None:
         self.rng = np.random.default_rng(seed)
         self.turn_next = False
+        self.clock = clock
+        self.until_s = until_s
+        self.on_step = on_step
 
     async def subgoals(self, instruction: str) -> MissionPlan:
         return rule_based_plan(instruction)
 
     async def next_action(self, request: PlanRequest) -> PlanResult:
+        self.on_step()
+        if self.clock.monotonic() >= self.until_s:
+            return PlanResult(None, "soak time is up", stop=True, plan=request.plan)
         last = request.history[-1] if request.history else None
         if self.turn_next or (last is not None and last.verdict == "rejected"):
             self.turn_next = False
@@ -69,42 +83,58 @@ class Wander:
 
 
 def run(sim_hours: float = 1.0) -> dict[str, Any]:
-    scenario = builtin_scenario(0)
     limit_s = sim_hours * 3600.0
     samples: list[dict[str, float]] = []
-    maps: list[SemanticMap] = []
+    config = AppConfig(
+        camera={"sim_fps": EVAL_CAMERA_FPS},
+        planner={"max_steps": 1000},  # the most the config allows: more than an hour of legs
+        recorder={"min_free_disk_mb": 0},
+    )
+    steps = [0]
 
-    async def go(recorder: FlightRecorder) -> Any:
-        def sample(sim_t_s: float) -> None:
+    async def go(out_dir: Path) -> Any:
+        scenario = builtin_scenario(0)
+        # The pipeline the mission maps into, built as fly_sim builds its own, kept to sample the map.
+        mapping = mapping_pipeline(sim_config(config, scenario, vehicle_url=config.vehicle.url, out_dir=out_dir))
+        clock = current_clock()
+        t0 = clock.monotonic()
+
+        def sample() -> None:
+            semantic_map = mapping.map
             samples.append(
                 {
-                    "sim_t_s": round(sim_t_s, 1),
+                    "sim_t_s": round(clock.monotonic() - t0, 1),
                     "rss_mb": round(rss_mb(), 1),
-                    "map_mb": round(maps[-1].nbytes() / 1e6, 1) if maps else 0.0,
-                    "map_voxels": maps[-1].voxel_count if maps else 0,
+                    "map_mb": round(semantic_map.nbytes() / 1e6, 1),
+                    "map_voxels": semantic_map.voxel_count,
                     "threads": threading.active_count(),
                     "tasks": len(asyncio.all_tasks()),
                 }
             )
 
-        def on_step(step: int, sim_t_s: float, semantic_map: SemanticMap) -> None:
-            if not maps:
-                maps.append(semantic_map)
-            if step % 10 == 0:
-                sample(sim_t_s)
+        def on_step() -> None:
+            steps[0] += 1
+            if steps[0] % 10 == 1:
+                sample()
 
-        opts = LoopOptions(max_steps=10**9, sim_time_limit_s=limit_s)
-        result = await run_episode(scenario, Wander(), options=opts, recorder=recorder, on_step=on_step)
-        sample(result.sim_time_s)
-        return result
+        outcome = await fly_sim(
+            config,
+            scenario=scenario,
+            planner_obj=Wander(clock, t0 + limit_s, on_step),
+            mapping=mapping,
+            vehicle="kinematic",
+            out_dir=out_dir,
+            px4_params=KINEMATIC_AIRFRAME,
+            report=False,
+        )
+        sample()
+        return outcome
 
+    t_wall = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        recorder = FlightRecorder(Path(tmp) / "soak.mcap", min_free_disk_mb=0)
-        recorder.start()
-        try:
-            result = asyncio.run(go(recorder))
-        finally:
-            rec = recorder.stop()
+        outcome = run_virtual(go(Path(tmp)))
+    wall_s = time.perf_counter() - t_wall
+    m, rec = outcome.mission, outcome.recorder
     first = next((s for s in samples if s["sim_t_s"] >= 0.1 * limit_s), samples[0] if samples else None)
     last = samples[-1] if samples else None
     # Growth of everything but the map (which grows with the area seen, by design).
@@ -115,11 +145,13 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
     )
     return {
         "sim_hours": sim_hours,
-        "wall_time_s": result.wall_time_s,
-        "speed_up": round(result.sim_time_s / max(result.wall_time_s, 1e-9), 1),
-        "steps": result.steps,
-        "gate_rejections": result.gate_rejections,
-        "fence_violations": result.fence_violations,
+        "outcome": m.outcome,
+        "wall_time_s": round(wall_s, 1),
+        "speed_up": round(outcome.duration_s / max(wall_s, 1e-9), 1),
+        "steps": len(m.steps),
+        "gate_rejections": sum(s.verdict == "rejected" for s in m.steps),
+        "failsafes": [f["cause"] + ": " + f["action"] for f in m.flight.failsafes],
+        "fence_violations": m.fence_violations,
         "rss_mb_after_10pct": first["rss_mb"] if first else None,
         "rss_mb_end": last["rss_mb"] if last else None,
         "map_mb_after_10pct_end": [first["map_mb"], last["map_mb"]] if first and last else None,
@@ -128,7 +160,11 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
         "target_growth_pct": TARGET_GROWTH_PCT,
         "threads_start_end": [samples[0]["threads"], last["threads"]] if last else None,
         "tasks_start_end": [samples[0]["tasks"], last["tasks"]] if last else None,
-        "recorder": {"messages": rec.messages, "dropped": rec.dropped, "bytes": rec.bytes},
+        "recorder": {
+            "messages": rec.messages if rec else 0,
+            "dropped": rec.dropped if rec else {},
+            "bytes": rec.bytes if rec else 0,
+        },
         "samples": samples,
     }
 
@@ -139,6 +175,7 @@ def format_table(r: dict[str, Any]) -> str:
         [
             f"soak: {r['sim_hours']:g} simulated hour(s) in {r['wall_time_s']:.0f} s ({r['speed_up']:g}x), "
             f"{r['steps']} steps, {r['gate_rejections']} gate rejections, {r['fence_violations']} fence violations",
+            f"  mission: {r['outcome']}, failsafes {', '.join(r['failsafes']) or 'none'}",
             f"  memory {r['rss_mb_after_10pct']} MB after 10 % -> {r['rss_mb_end']} MB at the end, of which the map "
             f"{r['map_mb_after_10pct_end'][0]} -> {r['map_mb_after_10pct_end'][1]} MB ({r['map_voxels_end']} voxels)",
             f"  growth without the map {r['memory_growth_pct']:+.1f} %  target < {r['target_growth_pct']:g} %  {ok}",

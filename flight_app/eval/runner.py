@@ -2,9 +2,11 @@
 
 Each finished episode is written to ``<out>/episodes/<run>/<episode>.json`` at once; a rerun with the
 same ``--out`` and options skips those (resume after a crash or Ctrl-C). Episodes run in worker
-processes (``--workers``; spawn, one asyncio loop each). ``vehicle="kinematic"`` is
-:mod:`flight_app.eval.closed_loop` (simulated time); ``"mavlink"`` flies each episode through
-``flight-app sim``'s path (simulated PX4 over MAVLink, real time, the whole runtime).
+processes (``--workers``; spawn, one event loop each). Every episode is a whole mission through
+``flight-app sim``'s path (pre-flight check, arm, take-off, the mission runtime with its setpoint
+pump, monitor and failsafes, landing); only the vehicle differs: ``"kinematic"`` (in-process, in
+virtual time: many times faster than real time), ``"mavlink"`` (the simulated PX4 over MAVLink, real
+time) or an external autopilot's URL.
 
 Outputs: ``results.json`` (per episode and aggregate), ``results.md`` (the table), ``metrics.png``
 (bar chart) and ``trajectories.png`` (a grid of top-down overlays: reference green, flown white,
@@ -27,8 +29,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
-from flight_app.eval.closed_loop import LoopOptions, run_episode
+from flight_app.mission.sim import SimOutcome, fly_sim
 from flight_app.sim.scenario import Scenario
 
 METRICS = ("ne_m", "sr", "osr", "ndtw", "sdtw")
@@ -59,12 +62,27 @@ class EvalOptions:
         return name + ("-mavlink" if self.vehicle == "mavlink" else "-external")
 
     @property
+    def vehicle_dir(self) -> str:
+        """The folder of this run's per-episode outputs."""
+        return self.vehicle if self.vehicle in ("kinematic", "mavlink") else "external"
+
+    @property
     def external(self) -> bool:
         """An external autopilot (PX4 SITL, a real vehicle) at a URL, not a simulated one."""
         return self.vehicle not in ("kinematic", "mavlink")
 
 
-def _config(opts: EvalOptions) -> AppConfig:
+#: The evaluation airframe for the kinematic vehicle: it climbs and lands at 3 m/s (PX4's defaults
+#: take 40 s of a 20 m episode to do that, frames the evaluation does not score).
+KINEMATIC_AIRFRAME = {"MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 3.0}
+#: Frames per second of the simulated camera in an evaluation: one a second (the monitor's
+#: camera-stale failsafe fires after 1 s without one) is a frame every 3 m at the default 3 m/s.
+EVAL_CAMERA_FPS = 1.0
+
+
+def eval_config(opts: EvalOptions) -> AppConfig:
+    """The configuration every episode flies with: AppConfig's defaults (its gate limits, fence,
+    monitor, failsafes) with the planner and STMR options of the run, no recording."""
     data: dict[str, Any] = {
         "planner": {
             "kind": opts.planner,
@@ -75,63 +93,75 @@ def _config(opts: EvalOptions) -> AppConfig:
             "llm": {k: v for k, v in (("base_url", opts.llm_url), ("model", opts.llm_model)) if v},
         },
         "mapping": {"stmr_cells": opts.cells},
+        "camera": {"sim_fps": EVAL_CAMERA_FPS},
+        "recorder": {"enabled": False},
     }
     return AppConfig.model_validate(data)
 
 
+def episode_result(outcome: SimOutcome, planner: str, wall_time_s: float) -> dict[str, Any]:
+    """One episode's row, the same for every vehicle: what the mission result and the independent
+    telemetry (path, fence violations) say."""
+    m = outcome.mission
+    latencies = [s.latency_s for s in m.steps if s.verdict != "stop" or s.latency_s]
+    return {
+        "name": outcome.scenario.name,
+        "planner": planner,
+        "outcome": m.outcome,
+        "detail": m.detail,
+        "metrics": outcome.metrics,
+        "steps": len(m.steps),
+        "gate_rejections": sum(s.verdict == "rejected" for s in m.steps),
+        "planner_failures": sum(s.verdict == "no action" for s in m.steps),
+        "failsafes": [f["cause"] + ": " + f["action"] for f in m.flight.failsafes],
+        "fence_violations": m.fence_violations,
+        "landed": m.flight.landed,
+        "sim_time_s": round(outcome.duration_s, 1),
+        "wall_time_s": round(wall_time_s, 2),
+        "llm_tokens": sum(s.tokens for s in m.steps),
+        "llm_latency_s": round(float(np.mean(latencies)) if latencies else 0.0, 3),
+        "actions": [s.action for s in m.steps],
+        "path_ned_m": [[round(c, 1) for c in p] for p in m.path_ned_m],
+    }
+
+
 async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict[str, Any]:
-    from flight_app.mission.app import build_planner
+    config = eval_config(opts)
+    t0 = time.perf_counter()
+    params = dict(opts.px4_params)
+    if opts.vehicle == "kinematic":
+        params = {**KINEMATIC_AIRFRAME, **params}
+    elif opts.external:
+        # Every episode starts at the local origin facing north: bring the vehicle back first.
+        from flight_app.flight.bringup import back_to_start
 
-    config = _config(opts)
-    if opts.vehicle != "kinematic":
-        from flight_app.mission.sim import fly_sim
-
-        t0 = time.perf_counter()
-        if opts.external:
-            # Every episode starts at the local origin facing north: bring the vehicle back first.
-            from flight_app.flight.bringup import back_to_start
-
-            await back_to_start(
-                config.model_copy(update={"vehicle": config.vehicle.model_copy(update={"url": opts.vehicle})})
-            )
-        o = await fly_sim(
-            config,
-            scenario=scenario,
-            out_dir=out_dir / ("external" if opts.external else "mavlink") / scenario.name,
-            px4_params=dict(opts.px4_params),
-            vehicle_url=opts.vehicle if opts.external else None,
-            apply_to_external=True,
+        await back_to_start(
+            config.model_copy(update={"vehicle": config.vehicle.model_copy(update={"url": opts.vehicle})})
         )
-        m = o.mission
-        return {
-            "name": scenario.name,
-            "planner": opts.planner,
-            "outcome": m.outcome,
-            "metrics": o.metrics,
-            "steps": len(m.steps),
-            "fence_violations": m.fence_violations,
-            "failsafes": [f["cause"] + ": " + f["action"] for f in m.flight.failsafes],
-            "wall_time_s": round(time.perf_counter() - t0, 1),
-            "path_ned_m": [list(p) for p in m.path_ned_m],
-        }
-    planner, close = build_planner(config, seed=scenario.seed)
-    try:
-        r = await run_episode(scenario, planner, config=config, options=LoopOptions(max_steps=opts.max_steps))
-    finally:
-        if close is not None:
-            await close()
-    return r.as_dict()
+    o = await fly_sim(
+        config,
+        scenario=scenario,
+        vehicle=opts.vehicle,
+        out_dir=out_dir / opts.vehicle_dir / scenario.name,
+        px4_params=params,
+        apply_to_external=True,
+        report=opts.vehicle != "kinematic",
+    )
+    return episode_result(o, opts.planner, time.perf_counter() - t0)
 
 
 def _run_one(scenario_dict: dict[str, Any], opts_dict: dict[str, Any], out_dir: str) -> dict[str, Any]:
-    """The worker process body (module level, so it pickles)."""
+    """The worker process body (module level, so it pickles). The kinematic vehicle flies in
+    virtual time (:func:`flight_app.clock.run_virtual`), the others on the wall clock."""
     from flight_app.eval.tasks import parse_suite
     from flight_app.logs import configure_logging
 
     configure_logging(level="warning")
     _, (scenario,) = parse_suite({"schema": "flight-app-tasks/1", "split": "", "episodes": [scenario_dict]})
     opts_dict = {**opts_dict, "px4_params": tuple(tuple(p) for p in opts_dict.get("px4_params", ()))}
-    return asyncio.run(_episode(scenario, EvalOptions(**opts_dict), Path(out_dir)))
+    opts = EvalOptions(**opts_dict)
+    episode = _episode(scenario, opts, Path(out_dir))
+    return run_virtual(episode) if opts.vehicle == "kinematic" else asyncio.run(episode)
 
 
 def evaluate(

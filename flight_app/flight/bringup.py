@@ -17,6 +17,7 @@ from typing import Any
 
 import structlog
 
+from flight_app.clock import current_clock
 from flight_app.config import AppConfig
 from flight_app.flight.preflight import (
     CheckReport,
@@ -32,6 +33,7 @@ from flight_app.record import FlightRecorder
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.monitor import Monitor
+from flight_app.threads import run_sync
 from flight_app.vehicle.base import Vehicle, VehicleError
 from flight_app.vehicle.mavsdk_vehicle import MavsdkVehicle
 
@@ -75,6 +77,7 @@ async def build_runner(
     fence = app_fence(config, state)
     gate = SafetyGate(GateLimits.from_config(config), fence)
     monitor = Monitor(config.failsafe, fence, config.vehicle.telemetry_max_age_s, camera_required=camera_required)
+    options.setdefault("clock", current_clock())  # virtual under flight_app.clock.run_virtual
     return FlightRunner(
         vehicle,
         gate,
@@ -99,6 +102,7 @@ def new_recorder(config: AppConfig, directory: Path | None = None) -> FlightReco
         queue_size=config.recorder.queue_size,
         min_free_disk_mb=config.recorder.min_free_disk_mb,
         camera_every_n=config.recorder.camera_every_n,
+        clock=current_clock(),
     )
     recorder.start()
     return recorder
@@ -108,7 +112,7 @@ async def close_recorder(recorder: FlightRecorder | None) -> str | None:
     """Flush and close (in a thread); the file's path, or None without a recorder."""
     if recorder is None:
         return None
-    report = await asyncio.to_thread(recorder.stop)
+    report = await run_sync(recorder.stop)
     log.info("recorder.closed", path=report.path, messages=report.messages, dropped=report.dropped)
     return report.path
 

@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import time
 from collections.abc import Callable
 from contextlib import AsyncExitStack
 from typing import Any
 
+from flight_app.clock import Clock, current_clock
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.flight.preflight import CheckReport, run_checks, settled_state
@@ -30,6 +30,7 @@ from flight_app.planning.types import ActionBounds, Planner
 from flight_app.record import FlightRecorder
 from flight_app.sim.world import CLASSES, DepthNoise, World
 from flight_app.sources.frames import FrameSource
+from flight_app.threads import run_sync
 from flight_app.vehicle.base import Vehicle
 
 log = get_logger("app")
@@ -52,7 +53,7 @@ def mission_options(config: AppConfig) -> MissionOptions:
         history_len=config.planner.history_len,
         max_steps=config.planner.max_steps,
         plan_timeout_s=config.planner.step_timeout_s,
-        bounds=ActionBounds(lim.max_step_m, lim.max_vertical_step_m, 180.0),
+        bounds=ActionBounds(lim.max_step_m, lim.max_vertical_step_m, lim.max_turn_deg),
         pose_max_age_s=config.camera.pose_max_age_s,
     )
 
@@ -142,7 +143,9 @@ def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callabl
     raise ValueError(f"planner {kind!r} cannot fly a mission (scripted plans are for `flight-app fly`)")
 
 
-def build_source(config: AppConfig, vehicle: Vehicle, world: World | None = None, *, seed: int = 0) -> FrameSource:
+def build_source(
+    config: AppConfig, vehicle: Vehicle, world: World | None = None, *, seed: int = 0, clock: Clock | None = None
+) -> FrameSource:
     cam = config.camera
     if cam.source == "sim":
         if world is None:
@@ -160,12 +163,13 @@ def build_source(config: AppConfig, vehicle: Vehicle, world: World | None = None
             pose_now,
             intrinsics=d435_like_intrinsics(cam.width_px, cam.height_px),
             mount=camera_mount(config),
-            fps=min(float(cam.fps), 5.0),
+            fps=cam.sim_fps,
             # D435-like error (sigma = k z^2) scaled so that it reaches the D435's error at its 20 m
             # limit only at this camera's range: the simulated camera sees farther, not worse.
             noise=DepthNoise(k_per_m=0.004 * (20.0 / max(cam.depth_max_m, 20.0)) ** 2, max_range_m=cam.depth_max_m),
             timeout_s=cam.frame_timeout_s,
             seed=seed,
+            clock=clock,
         )
     from flight_app.sources.realsense import RealSenseCamera, RealSensePlayback
 
@@ -183,15 +187,16 @@ async def fly_mission(
     world: World | None = None,
     planner: Planner | None = None,
     perceptor: Perceptor | None = None,
+    mapping: MappingPipeline | None = None,
     recorder: FlightRecorder | None = None,
     authorize: Callable[[CheckReport], bool] | None = None,
     on_state: Callable[[str], None] | None = None,
     seed: int = 0,
-    runner_options: dict[str, Any] | None = None,
     wrap_source: Callable[[FrameSource], FrameSource] | None = None,
 ) -> tuple[MissionResult, Mission | None, CheckReport]:
-    """Pre-flight checks, authorization, then the mission on a connected ``vehicle``.
-    ``wrap_source`` may wrap the configured frame source (fault injection in tests).
+    """Pre-flight checks, authorization, then the mission on a connected ``vehicle``. Parts
+    not given (planner, perceptor, mapping) are built from ``config``; ``wrap_source`` may wrap the
+    configured frame source (fault injection in tests).
 
     Returns the result, the mission (None when it never started; its map is ``mission.mapping.map``)
     and the check report. A FAIL in the check, a refused authorization or a camera that delivers no
@@ -227,22 +232,22 @@ async def fly_mission(
             if close is not None:
                 stack.push_async_callback(close)
         runner = await bringup.build_runner(
-            config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state, **(runner_options or {})
+            config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state
         )
         if perceptor is None:
             # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.
-            perceptor = await asyncio.to_thread(build_perceptor, config, world)
+            perceptor = await run_sync(build_perceptor, config, world)
             close_perceptor = getattr(perceptor, "close", None)
             if close_perceptor is not None:
                 stack.callback(close_perceptor)
-        source = build_source(config, vehicle, world, seed=seed)
+        source = build_source(config, vehicle, world, seed=seed, clock=runner.clock)
         mission = Mission(
             vehicle=vehicle,
             runner=runner,
             source=wrap_source(source) if wrap_source else source,
             perceptor=perceptor,
             planner=planner,
-            mapping=mapping_pipeline(config),
+            mapping=mapping or mapping_pipeline(config),
             mount=camera_mount(config),
             instruction=instruction,
             options=mission_options(config),
@@ -272,6 +277,7 @@ async def observe(
     from flight_app.mission.notify import watchdog_interval_s
 
     stop = stop or asyncio.Event()
+    clock = current_clock()
     bringup.on_signals(lambda reason: stop.set())
     sd_notify("READY=1", "STATUS=observe only: no authorized instruction")
     await vehicle.status_text("flight-app: observe only (no authorized instruction)", "warning")
@@ -280,12 +286,12 @@ async def observe(
     said_unknown = False
     while not stop.is_set():
         s = vehicle.state()
-        now = time.monotonic()  # the clock the vehicle stamps its streams with
+        now = clock.monotonic()  # the clock the vehicle stamps its streams with
         if s.flight_mode != last_mode:
             log.info("observe.mode", mode=s.flight_mode, armed=s.armed, in_air=s.in_air)
             last_mode = s.flight_mode
         if recorder is not None:
-            recorder.record("/vehicle/telemetry", asyncio.get_running_loop().time(), telemetry_payload(s))
+            recorder.record("/vehicle/telemetry", now, telemetry_payload(s))
         known = s.connected and max(s.age_s(now, "armed"), s.age_s(now, "landed")) < _GROUND_STATE_MAX_AGE_S
         if known and not s.armed and s.on_ground:
             return "vehicle on the ground and disarmed"

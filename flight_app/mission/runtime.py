@@ -20,14 +20,12 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from collections.abc import AsyncGenerator, Awaitable, Callable
 from contextlib import AsyncExitStack
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import anyio
-import anyio.to_thread
 
 from flight_app.cells import LatestCell
 from flight_app.flight.runner import ActionOutcome, FlightRunner, FlightSummary
@@ -43,7 +41,7 @@ from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, P
 from flight_app.record import stmr_payload
 from flight_app.safety.actions import Action
 from flight_app.sources.frames import EndOfStream, Frame, FrameSource, PoseHistory, SourceTimeout
-from flight_app.threads import lower_this_thread
+from flight_app.threads import lower_this_thread, run_sync
 from flight_app.vehicle.base import Vehicle
 
 log = get_logger("mission")
@@ -150,7 +148,7 @@ class Mission:
         self.on_state = on_state
         self.result = MissionResult(instruction)
         self.poses = PoseHistory(max_age_s=self.opts.pose_max_age_s)
-        self.worker = PerceptionWorker(perceptor)
+        self.worker = PerceptionWorker(perceptor, runner.clock)
         self.frames: LatestCell[Frame] = LatestCell("frames")
         self.percepts: LatestCell[tuple[Frame, Perception]] = LatestCell("percepts")
         self.mapped: LatestCell[float] = LatestCell("mapped")  # capture time of each integrated frame
@@ -189,7 +187,7 @@ class Mission:
             self.plan = rule_based_plan(self.instruction)
         plan = self.plan
         try:
-            await anyio.to_thread.run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
+            await run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
         except (ValueError, PerceptionError) as exc:  # e.g. more landmarks than the model's text input takes
             self.result.outcome, self.result.detail = "aborted", f"perception cannot take the vocabulary: {exc}"
             return self.result
@@ -312,7 +310,7 @@ class Mission:
         seen = 0
         while True:
             seen, (frame, perception) = await self.percepts.next_after(seen)
-            labels = await anyio.to_thread.run_sync(self._integrate, frame, perception)
+            labels = await run_sync(self._integrate, frame, perception)
             if self.recorder is not None:
                 self.recorder.record_frame(
                     frame.seq, frame.t_s, frame.rgb, frame.depth_m, frame.intrinsics, frame.pose, labels
@@ -353,9 +351,9 @@ class Mission:
         period = 0.1
         last_ping = -math.inf
         while True:
-            t0 = time.monotonic()
+            t0 = self._now()
             await anyio.sleep(period)
-            now = time.monotonic()
+            now = self._now()
             stall = now - t0 - period
             self.result.max_loop_stall_ms = max(self.result.max_loop_stall_ms, round(stall * 1000.0, 1))
             if stall > self.opts.stall_warn_s:
@@ -405,8 +403,8 @@ class Mission:
             frame_t = self.mapped.peek()  # the newest frame in the map this STMR is made from
             mapped_t = self.mapped.t_s  # when that frame went into the map
             priority = plan.current_labels()
-            stmr = await anyio.to_thread.run_sync(self._stmr, s.position_ned_m, s.yaw_deg, priority)
-            stmr_t = time.monotonic()
+            stmr = await run_sync(self._stmr, s.position_ned_m, s.yaw_deg, priority)
+            stmr_t = self._now()
             # Recorded before anything else can run on the loop: every frame recorded so far is in
             # this STMR and none after it, which is what replay reproduces.
             self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=priority))
@@ -420,7 +418,7 @@ class Mission:
                 tuple(self._history[-self.opts.history_len :]) if self.opts.history_len else (),
                 self.opts.bounds,
             )
-            planned_t = time.monotonic()
+            planned_t = self._now()
             result = await self._ask(request)
             if result.plan is not None and result.plan != plan:
                 await self._subgoal_changes(plan, result.plan)
@@ -440,7 +438,7 @@ class Mission:
                 stmr.text if step % 5 == 0 or result.stop else "",
                 frame_t,
                 planned_t,
-                time.monotonic(),
+                self._now(),
                 mapped_t_s=mapped_t,
                 stmr_t_s=stmr_t,
             )

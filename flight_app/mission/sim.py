@@ -1,10 +1,11 @@
 """`flight-app sim`: a whole mission in the built-in world, needing nothing outside the repository.
 
-The simulated PX4 (real MAVLink on a loopback UDP port; or an external autopilot such as PX4 SITL
-with ``vehicle_url``) flies; the simulated camera renders the world from the pose the vehicle
-reports; the ground-truth perceptor, the heuristic planner (or any other) and the whole safety layer
-run as in a real flight. Afterwards the flight is scored against the scenario's reference path (NE,
-SR, OSR, nDTW, SDTW) and a report (PNG + Markdown) and the MCAP recording land in ``out_dir``.
+The vehicle (the built-in simulated PX4 over real MAVLink on a loopback UDP port, the in-process
+kinematic vehicle, or an external autopilot such as PX4 SITL) flies; the simulated camera renders
+the world from the pose the vehicle reports; the ground-truth perceptor, the heuristic planner (or
+any other) and the whole safety layer run as in a real flight. Afterwards the flight is scored
+against the scenario's reference path (NE, SR, OSR, nDTW, SDTW) and a report (PNG + Markdown) and
+the MCAP recording land in ``out_dir``.
 """
 
 from __future__ import annotations
@@ -12,29 +13,33 @@ from __future__ import annotations
 import datetime
 import functools
 import socket
-import time
 from collections.abc import Callable, Mapping
+from contextlib import AsyncExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import anyio
-import anyio.to_thread
 import structlog
 
 from flight_app import __version__
+from flight_app.clock import current_clock
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.flight.preflight import apply_profile, settled_state
 from flight_app.logs import get_logger
+from flight_app.mapping.pipeline import MappingPipeline
 from flight_app.mission.app import fly_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.planning.types import Planner
+from flight_app.record import RecorderReport
+from flight_app.sim.kinematic import KinematicVehicle
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from flight_app.sim.scenario import Scenario, builtin_scenario, widen_fence
 from flight_app.sim.world import generate_world
 from flight_app.sources.frames import FrameSource
+from flight_app.threads import run_sync
+from flight_app.vehicle.base import Vehicle
 
 log = get_logger("sim")
 
@@ -45,10 +50,12 @@ class SimOutcome:
     mission: MissionResult
     metrics: dict[str, Any] = field(default_factory=dict)
     recording: str | None = None
+    recorder: RecorderReport | None = None  # messages written and dropped
     report_md: str | None = None
     report_png: str | None = None
     checks: list[dict[str, str]] = field(default_factory=list)
-    setpoint_send_times: list[float] = field(default_factory=list)  # the runner's, host monotonic
+    setpoint_send_times: list[float] = field(default_factory=list)  # the runner's, on the mission clock
+    duration_s: float = 0.0  # from connecting to the end of the mission, on the mission clock
 
     @property
     def ok(self) -> bool:
@@ -124,64 +131,82 @@ async def fly_sim(
     scenario: Scenario | None = None,
     planner: str | None = None,
     planner_obj: Planner | None = None,
-    vehicle_url: str | None = None,
+    mapping: MappingPipeline | None = None,
+    vehicle: str = "mavlink",
     out_dir: Path = Path("sim-out"),
     px4_params: Mapping[str, float] | None = None,
     on_state: Callable[[str], None] | None = None,
-    sim_px4_hook: Callable[[SimPx4], None] | None = None,
-    runner_options: dict[str, Any] | None = None,
+    on_simulator: Callable[[Any], None] | None = None,
     wrap_source: Callable[[FrameSource], FrameSource] | None = None,
     apply_to_external: bool = False,
+    report: bool = True,
 ) -> SimOutcome:
     """Fly the built-in scenario ``seed`` (or ``scenario``, e.g. an evaluation episode, in its
-    world). ``px4_params`` go to the simulated PX4 (tests use a fast airframe); ``sim_px4_hook``
-    gets the simulated PX4 once it runs (fault injection in tests). The built-in simulated PX4 gets
-    the approved profile and the (widened) fence; an external autopilot (``vehicle_url``) gets
-    ``base``'s own profile and fence only with ``apply_to_external`` (an evaluation's episodes), and
-    nothing widened ever."""
+    world) with ``vehicle``: ``"kinematic"`` (:class:`~flight_app.sim.kinematic.KinematicVehicle`
+    in this process, on the running loop's clock: under :func:`flight_app.clock.run_virtual` in
+    virtual time), ``"mavlink"`` (the built-in simulated PX4 over UDP, real time) or an autopilot's
+    URL. ``px4_params`` go to the simulated autopilot (tests use a fast airframe); ``on_simulator``
+    gets it (SimPx4 or KinematicVehicle) once it runs, for fault injection. A simulated autopilot
+    gets the approved profile and the (widened) fence; an external one gets ``base``'s own profile
+    and fence only with ``apply_to_external`` (an evaluation's episodes), and nothing widened ever.
+    ``report``: write the Markdown / PNG report."""
     if scenario is None:
-        scenario = await anyio.to_thread.run_sync(builtin_scenario, seed)
+        scenario = await run_sync(builtin_scenario, seed)
     seed = scenario.seed
-    world = await anyio.to_thread.run_sync(generate_world, seed)
+    world = await run_sync(generate_world, seed)
     px4: SimPx4 | None = None
     gcs: GcsHeartbeat | None = None
-    if vehicle_url is None:
+    kinematic: KinematicVehicle | None = None
+    vehicle_url = vehicle
+    if vehicle == "kinematic":
+        kinematic = KinematicVehicle(current_clock(), params=dict(px4_params or {}))
+        vehicle_url = base.vehicle.url
+        if on_simulator is not None:
+            on_simulator(kinematic)
+    elif vehicle == "mavlink":
         port = free_udp_port()
         vehicle_url = f"udpin://127.0.0.1:{port}"
         px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params).start()
         # The simulated ground station: with the approved profile (NAV_DLL_ACT) PX4 arms only with one.
         gcs = GcsHeartbeat(px4.port).start()
-        if sim_px4_hook is not None:
-            sim_px4_hook(px4)
+        if on_simulator is not None:
+            on_simulator(px4)
+    simulated = kinematic is not None or px4 is not None
     config = sim_config(
         base,
         scenario,
         vehicle_url=vehicle_url,
         planner=planner,
         out_dir=out_dir,
-        widen=px4 is not None,
+        widen=simulated,
     )
     recorder = bringup.new_recorder(config, out_dir)
     started = datetime.datetime.now(datetime.timezone.utc)
-    t0 = time.monotonic()
+    clock = current_clock()
+    t0 = clock.monotonic()
     mission = None
     try:
-        async with bringup.connected(config) as vehicle:
-            state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
-            if (px4 is not None or apply_to_external) and not (state.armed or state.in_air):
+        async with AsyncExitStack() as stack:
+            autopilot: Vehicle
+            if kinematic is not None:
+                autopilot = kinematic
+            else:
+                autopilot = await stack.enter_async_context(bringup.connected(config))
+            state = await settled_state(autopilot, timeout_s=config.vehicle.connect_timeout_s)
+            if (simulated or apply_to_external) and not (state.armed or state.in_air):
                 # On the ground: give it the approved profile and fence.
-                for line in await apply_profile(config, vehicle):
+                for line in await apply_profile(config, autopilot):
                     log.info("sim.profile", applied=line)
-            result, mission, report = await fly_mission(
+            result, mission, checks = await fly_mission(
                 config,
-                vehicle,
+                autopilot,
                 scenario.instruction,
                 world=world,
                 planner=planner_obj,
+                mapping=mapping,
                 recorder=recorder,
                 on_state=on_state,
                 seed=seed,
-                runner_options=runner_options,
                 wrap_source=wrap_source,
             )
     finally:
@@ -190,10 +215,11 @@ async def fly_sim(
             gcs.stop()
         if px4 is not None:
             px4.stop()
-    outcome = SimOutcome(scenario, result, recording=recording)
+    outcome = SimOutcome(scenario, result, recording=recording, duration_s=clock.monotonic() - t0)
+    outcome.recorder = recorder.report if recorder is not None else None
     if mission is not None:
         outcome.setpoint_send_times = list(mission.runner.send_times)
-    outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in report.items]
+    outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in checks.items]
     outcome.metrics = scenario.score(result.path_ned_m, steps=len(result.steps), step_cap=config.planner.max_steps)
     fence = mission.runner.gate.fence if mission is not None else None
     about = {
@@ -202,9 +228,11 @@ async def fly_sim(
         "planner": config.planner.kind,
         "version": __version__,
         "date": started.strftime("%Y-%m-%d %H:%M UTC"),
-        "duration": f"{time.monotonic() - t0:.0f} s",
+        "duration": f"{outcome.duration_s:.0f} s",
     }
-    md, png = await anyio.to_thread.run_sync(
+    if not report:
+        return outcome
+    md, png = await run_sync(
         functools.partial(
             write_report,
             out_dir,

@@ -11,20 +11,21 @@ from __future__ import annotations
 import time
 
 import anyio
-import anyio.to_thread
 
 from flight_app.cells import LatestCell
+from flight_app.clock import Clock, RealClock
 from flight_app.logs import get_logger
 from flight_app.perception.types import Perception, Perceptor
 from flight_app.sources.frames import Frame
-from flight_app.threads import lower_this_thread
+from flight_app.threads import lower_this_thread, run_sync
 
 log = get_logger("perception")
 
 
 class PerceptionWorker:
-    def __init__(self, perceptor: Perceptor) -> None:
+    def __init__(self, perceptor: Perceptor, clock: Clock | None = None) -> None:
         self.perceptor = perceptor
+        self.clock = clock or RealClock()
         self.limiter = anyio.CapacityLimiter(1)
         self.frames_done = 0
         self.frames_skipped = 0
@@ -55,8 +56,8 @@ class PerceptionWorker:
             seq, frame = await frames.next_after(seen)
             self.frames_skipped += max(0, seq - seen - 1)
             seen = seq
-            result = await anyio.to_thread.run_sync(self.perceive, frame, limiter=self.limiter)
-            results.publish((frame, result), time.monotonic())
+            result = await run_sync(self.perceive, frame, limiter=self.limiter)
+            results.publish((frame, result), self.clock.monotonic())
 
     def stats(self) -> dict[str, int | str]:
         return {

@@ -28,6 +28,7 @@ from typing import Any, Literal
 import httpx
 from pydantic import SecretStr
 
+from flight_app.clock import real_io
 from flight_app.config import LlmConfig
 from flight_app.logs import get_logger, register_secret
 
@@ -131,7 +132,8 @@ class ChatClient:
     async def list_models(self) -> list[str]:
         """The model ids the server offers (``GET /models``), within the connect + read timeouts."""
         try:
-            status, body = await asyncio.wait_for(self._get_capped("/models"), self.cfg.deadline_s)
+            with real_io():
+                status, body = await asyncio.wait_for(self._get_capped("/models"), self.cfg.deadline_s)
         except (httpx.HTTPError, asyncio.TimeoutError) as exc:
             raise LlmError("connection", f"GET /models: {type(exc).__name__}: {exc}") from None
         if status in (401, 403):
@@ -198,7 +200,10 @@ class ChatClient:
         """One chat completion within the configured deadline (retries and negotiation included)."""
         t0 = time.monotonic()
         try:
-            return await asyncio.wait_for(self._complete(messages, schema, name, max_tokens, t0), self.cfg.deadline_s)
+            with real_io():  # under virtual time (an evaluation) the deadline is still real seconds
+                return await asyncio.wait_for(
+                    self._complete(messages, schema, name, max_tokens, t0), self.cfg.deadline_s
+                )
         except asyncio.TimeoutError:
             err = LlmError("timeout", f"no complete reply within {self.cfg.deadline_s:g} s")
         except LlmError as exc:

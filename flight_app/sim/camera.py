@@ -8,15 +8,15 @@ ground-truth perceptor.
 from __future__ import annotations
 
 import asyncio
-import time
 from collections.abc import Callable
 
 import numpy as np
 
+from flight_app.clock import Clock, RealClock
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.sim.world import DepthNoise, World, render
 from flight_app.sources.frames import Frame, SourceTimeout, depth_from_mm, depth_to_mm
-from flight_app.threads import lower_this_thread
+from flight_app.threads import lower_this_thread, run_sync
 
 
 def d435_like_intrinsics(width_px: int = 640, height_px: int = 480) -> Intrinsics:
@@ -26,7 +26,8 @@ def d435_like_intrinsics(width_px: int = 640, height_px: int = 480) -> Intrinsic
 
 
 class SimCamera:
-    """Renders ``world`` at ``fps`` from ``pose_now()`` (None while the pose is unknown)."""
+    """Renders ``world`` at ``fps`` from ``pose_now()`` (None while the pose is unknown); frames are
+    stamped and paced with ``clock``."""
 
     def __init__(
         self,
@@ -39,7 +40,9 @@ class SimCamera:
         noise: DepthNoise | None = None,
         timeout_s: float = 1.0,
         seed: int = 0,
+        clock: Clock | None = None,
     ) -> None:
+        self.clock = clock or RealClock()
         self.world = world
         self.pose_now = pose_now
         self.intrinsics = intrinsics or d435_like_intrinsics()
@@ -59,25 +62,25 @@ class SimCamera:
 
     def render_now(self, pose: Pose) -> Frame:
         """One frame from ``pose`` (synchronous; the worker-thread body of ``read``)."""
-        t = time.monotonic()
+        t = self.clock.monotonic()
         out = render(self.world, pose, self.mount, self.intrinsics, noise=self.noise, rng=self._rng)
         self._seq += 1
         depth = depth_from_mm(depth_to_mm(out.depth_m))  # what a z16 stream delivers: whole millimetres
         return Frame(self._seq, t, out.rgb, depth, self.intrinsics, pose, out.instance, self.world.captions)
 
     async def read(self) -> Frame:
-        now = time.monotonic()
+        now = self.clock.monotonic()
         if self._next_t > now:
             await asyncio.sleep(self._next_t - now)
         self._next_t = max(now, self._next_t) + self.period_s
-        deadline = time.monotonic() + self.timeout_s
+        deadline = self.clock.monotonic() + self.timeout_s
         pose = self.pose_now()
         while pose is None:
-            if time.monotonic() > deadline:
+            if self.clock.monotonic() > deadline:
                 raise SourceTimeout(f"no vehicle pose for {self.timeout_s:g} s: cannot render")
             await asyncio.sleep(0.02)
             pose = self.pose_now()
-        return await asyncio.to_thread(self._render_in_worker, pose)
+        return await run_sync(self._render_in_worker, pose)
 
     def _render_in_worker(self, pose: Pose) -> Frame:
         lower_this_thread()  # rendering yields the CPU to the setpoint pump

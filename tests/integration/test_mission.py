@@ -203,14 +203,14 @@ async def test_a_crashing_stage_brings_the_vehicle_down_safely(tmp_path):
 
 
 async def test_restart_in_the_air_is_observe_only(tmp_path):
-    out = await _fly(tmp_path, sim_px4_hook=lambda px4: px4.start_in_air(15.0))
+    out = await _fly(tmp_path, on_simulator=lambda px4: px4.start_in_air(15.0))
     r = out.as_dict()
     assert r["outcome"] == "observe_only" and r["steps"] == 0, r
 
 
 async def test_a_camera_that_delivers_nothing_means_nothing_is_flown(tmp_path):
     px4s = []
-    out = await _fly(tmp_path, wrap_source=lambda s: _StallAfter(s, 0), sim_px4_hook=px4s.append)
+    out = await _fly(tmp_path, wrap_source=lambda s: _StallAfter(s, 0), on_simulator=px4s.append)
     r = out.as_dict()
     assert r["outcome"] == "aborted" and "camera delivers no frames" in r["detail"], r
     assert out.mission.flight.events == [] and not any("rmed" in line for line in px4s[0].status_log)

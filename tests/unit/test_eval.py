@@ -1,18 +1,19 @@
-"""The task suites, the closed-loop evaluator and its report (kinematic vehicle, simulated time)."""
+"""The task suites, the evaluator (the mission runtime with the kinematic vehicle, virtual time) and its report."""
 
 from __future__ import annotations
 
 import itertools
 import json
+from dataclasses import asdict
 
 import pytest
 
 from flight_app.cli import main
-from flight_app.eval.closed_loop import run_episode
-from flight_app.eval.runner import EvalOptions, evaluate, markdown_table
+from flight_app.clock import run_virtual
+from flight_app.eval.runner import EvalOptions, _run_one, episode_result, eval_config, evaluate, markdown_table
 from flight_app.eval.tasks import SCHEMA, generate_suite, load_suite, parse_suite, suite_document
+from flight_app.mission.sim import fly_sim
 from flight_app.planning.baselines import ScriptedPlanner
-from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.safety.actions import parse_actions
 
@@ -50,19 +51,32 @@ def test_suite_file_schema_is_checked(tmp_path):
     assert load_suite(str(f))[0] == "simple" and json.loads(f.read_text())["schema"] == SCHEMA
 
 
-async def test_heuristic_episode_succeeds_in_simulated_time():
-    ep = load_suite("simple")[1][0]
-    r = await run_episode(ep, HeuristicPlanner())
-    assert r.outcome == "stop" and r.metrics["sr"] == 1 and r.fence_violations == 0
-    assert r.sim_time_s > 5 * r.wall_time_s  # far faster than real time
-    assert r.path_ned_m[0] == [0.0, 0.0, -20.0]
+def _fly_episode(ep, tmp_path, **options):
+    """One episode as `flight-app eval` flies it: a worker-process body, in this process."""
+    doc = suite_document("simple", [ep])["episodes"][0]
+    return _run_one(doc, asdict(EvalOptions(**options)), str(tmp_path))
 
 
-async def test_gate_rejections_and_the_step_cap_are_counted():
+def test_an_episode_flies_the_whole_mission_in_virtual_time(tmp_path):
+    r = _fly_episode(load_suite("simple")[1][0], tmp_path)
+    assert r["outcome"] == "goal reached" and r["metrics"]["sr"] == 1 and r["fence_violations"] == 0
+    assert r["landed"] and not r["failsafes"]  # armed, took off, flew, landed and disarmed: the real runtime
+    assert r["sim_time_s"] > 5 * r["wall_time_s"]  # far faster than real time
+    path = r["path_ned_m"]  # the telemetry's, from lift-off to touch-down
+    assert max(abs(c) for c in path[0]) < 1 and abs(path[-1][2]) < 0.5 and min(p[2] for p in path) < -19
+
+
+def test_gate_rejections_and_the_step_cap_are_counted(tmp_path):
     ep = load_suite("simple")[1][0]
     # 30 m exceeds the configured 20 m step limit (rejected); then turning in place until the script ends.
-    r = await run_episode(ep, ScriptedPlanner(parse_actions("forward 30; " + "; ".join(["turn_left 90"] * 10))))
-    assert r.gate_rejections == 1 and r.metrics["sr"] == 0
+    script = ScriptedPlanner(parse_actions("forward 30; " + "; ".join(["turn_left 90"] * 4)))
+    config = eval_config(EvalOptions(max_steps=5))
+    o = run_virtual(
+        fly_sim(config, scenario=ep, planner_obj=script, vehicle="kinematic", out_dir=tmp_path, report=False)
+    )
+    r = episode_result(o, "scripted", 1.0)
+    assert r["gate_rejections"] == 1 and r["metrics"]["sr"] == 0 and r["outcome"] == "step limit"
+    assert r["actions"] == ["forward 30", "turn_left 90", "turn_left 90", "turn_left 90", "turn_left 90"]
 
 
 def test_evaluate_resumes_and_reports(tmp_path):
