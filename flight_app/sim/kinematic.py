@@ -13,7 +13,8 @@ moves straight toward its target at the mode's speed limits and turns at ``MPC_Y
 Time is ``clock``'s: the state is advanced lazily to ``clock.monotonic()`` whenever it is read or
 commanded, so under :func:`flight_app.clock.run_virtual` a whole flight takes no wall time beyond
 the app's own work. Faults for tests are attributes: ``freeze_telemetry``, ``link_down``,
-``refuse_offboard``, ``battery_pct``, ``gps_ok``, ``denied_commands``, :meth:`pilot_switch_mode`.
+``refuse_offboard``, ``battery_pct``, ``gps_ok``, ``rc_present``, ``denied_commands``,
+:meth:`pilot_switch_mode`.
 """
 
 from __future__ import annotations
@@ -72,14 +73,15 @@ class KinematicVehicle:
         self._sp_stream_start = math.inf
         self._t = self.clock.monotonic()
         self._armed_at = self._landed_at = self._t
-        self._stamp = self._t
+        self._last: VehicleState | None = None
         # Faults
         self.freeze_telemetry = False
         self.link_down = False
         self.refuse_offboard = False
         self.battery_pct = 100.0
         self.gps_ok = True
-        self.denied_commands: set[str] = set()
+        self.rc_present = False
+        self.denied_commands: set[str] = set()  # Vehicle method names: "arm", "start_offboard", ...
         # Observations for tests
         self.status_log: list[str] = []
         self.sent_status_text: list[str] = []
@@ -93,16 +95,24 @@ class KinematicVehicle:
 
     # ------------------------------------------------------------------ the Vehicle protocol
     def state(self) -> VehicleState:
+        """The telemetry now. ``freeze_telemetry``: every stream stops but the heartbeat (armed,
+        mode, link), as when PX4's other messages stop arriving; ``link_down``: everything stops."""
         self._advance()
-        if not (self.freeze_telemetry or self.link_down):
-            self._stamp = self._t
-        t = self._stamp
+        if self._last is not None and (self.freeze_telemetry or self.link_down):
+            if self.link_down:
+                return self._last.with_(connected=False)
+            t = self._t
+            return self._last.with_(armed=self.armed, armed_t_s=t, flight_mode=self.mode, mode_t_s=t, connected_t_s=t)
+        self._last = self._snapshot(self._t)
+        return self._last
+
+    def _snapshot(self, t: float) -> VehicleState:
         n, e, d = self.pos
         lat, lon = ne_to_latlon(n, e, self.origin[0], self.origin[1])
         hn, he, hd = self.home
         home_lat, home_lon = ne_to_latlon(hn, he, self.origin[0], self.origin[1])
         return VehicleState(
-            connected=not self.link_down,
+            connected=True,
             connected_t_s=t,
             position_ned_m=(n, e, d),
             velocity_ned_mps=self.vel,
@@ -127,6 +137,8 @@ class KinematicVehicle:
             home_position_ok=True,
             armable=self._can_arm(),
             health_t_s=t,
+            rc_available=self.rc_present,
+            rc_t_s=t,
             home_latlon_alt=(home_lat, home_lon, self.origin[2] - hd),
             home_ned_m=self.home,
             global_latlon_alt=(lat, lon, self.origin[2] - d),
@@ -182,8 +194,10 @@ class KinematicVehicle:
             await self.send(hold)
             await self.clock.sleep(0.05)
         self._advance()
-        if "start_offboard" in self.denied_commands or self.refuse_offboard or self.landed:
-            return CommandResult(False, "start_offboard", "denied")
+        streaming = self._t - self._sp_last < 0.5 and self._t - self._sp_stream_start > 1.0
+        if "start_offboard" in self.denied_commands or self.refuse_offboard or self.landed or not streaming:
+            why = "no setpoint stream for 1 s" if not streaming else "denied"
+            return CommandResult(False, "start_offboard", why)
         self._set_mode("OFFBOARD", "command")
         self.user_mode = "OFFBOARD"
         return CommandResult(True, "start_offboard")

@@ -6,6 +6,8 @@ import time
 
 import pytest
 
+from flight_app.clock import RealClock
+from flight_app.testing.vehicle import check_vehicle
 from flight_app.vehicle.mavsdk_vehicle import MavsdkVehicle
 from tests.integration.helpers import until
 
@@ -47,3 +49,13 @@ async def test_parameters_keep_their_px4_types(sim):
         assert await v.get_param("GF_ACTION", int) == 3
         with pytest.raises(Exception, match="GF_ACTION"):
             await v.get_param("GF_ACTION", float)  # PX4 refuses the wrong type
+
+
+@pytest.mark.timeout(180)
+async def test_the_mavsdk_vehicle_on_the_simulated_px4_passes_the_vehicle_conformance_check(sim_factory):
+    """The same check as the kinematic vehicle's (tests/unit/test_kinematic.py) and PX4 SITL's."""
+    px4, port = sim_factory()
+    async with MavsdkVehicle(f"udpin://127.0.0.1:{port}", command_timeout_s=3.0) as v:
+        await check_vehicle(v, RealClock())
+    assert px4.received_status_text == ["flight-app: conformance check"]
+    assert any("Mode OFFBOARD" in t for t in px4.status_log) and not px4.snapshot()["armed"]

@@ -15,8 +15,12 @@ import time
 
 import pytest
 
+from flight_app.clock import RealClock
 from flight_app.testing.llm import FakeLlmServer, FakeReply
+from flight_app.testing.vehicle import check_vehicle
+from flight_app.vehicle.mavsdk_vehicle import MavsdkVehicle
 from tests.integration.helpers import run_app
+from tests.px4.sitl import API_URL
 
 pytestmark = [pytest.mark.px4_sitl, pytest.mark.timeout(420)]
 
@@ -206,3 +210,13 @@ def test_eval_runs_episodes_one_after_another_on_px4_and_brings_it_back_between_
     seen = px4.witness.snapshot()
     assert seen.arm_changes.count(True) >= 3  # episode, the flight back, episode
     assert seen.max_altitude_m < 30.5
+
+
+async def test_the_vehicle_conformance_check_holds_on_px4(px4):
+    """The expectations every Vehicle implementation is checked against (the kinematic vehicle, the
+    simulated PX4) are PX4's own: the real one judges them, and the witness sees the flight."""
+    async with MavsdkVehicle(API_URL, connect_timeout_s=20.0, command_timeout_s=10.0) as vehicle:
+        await check_vehicle(vehicle, RealClock(), timeout_s=90.0)
+    seen = px4.witness.snapshot()
+    assert seen.arm_changes[:2] == [True, False] and seen.max_altitude_m > 3.5
+    assert "OFFBOARD" in seen.modes and "HOLD" in seen.modes[seen.modes.index("OFFBOARD") :]
