@@ -167,7 +167,7 @@ class LlmConfig(_Section):
 
 
 class PlannerConfig(_Section):
-    kind: Literal["heuristic", "llm", "random", "sampling", "scripted"] = "heuristic"
+    kind: Literal["heuristic", "llm", "random", "sampling"] = "heuristic"
     spatial_format: Literal["stmr", "topo", "metric"] = "stmr"
     history_len: int = Field(10, ge=0, le=100)
     status_updates: bool = Field(True, description="false: the LLM cannot change sub-goal statuses (ablation)")
@@ -268,14 +268,15 @@ class SafetyConfig(_Section):
     geofence: GeofenceConfig = GeofenceConfig()
 
 
-FailsafeAction = Literal["hover", "land", "return"]
+#: How the app stops when it decides to (the monitor adds "observe": leave the vehicle to the pilot).
+StopAction = Literal["hover", "land", "return"]
 
 
 class FailsafeConfig(_Section):
     """What the app does when something goes wrong, each with its deadline. PX4's own failsafes stay
     armed underneath (see ``px4_profile``)."""
 
-    planner_failure_action: FailsafeAction = "hover"
+    planner_failure_action: StopAction = "hover"
     planner_escalate_after_n: int = Field(3, ge=1, le=100)
     planner_escalate_after_s: float = Field(
         300.0,
@@ -283,7 +284,7 @@ class FailsafeConfig(_Section):
         le=3600.0,
         description="escalate at a failed answer this long after the first failure in a row (judged at answers)",
     )
-    planner_escalate_action: FailsafeAction = "return"
+    planner_escalate_action: StopAction = "return"
     planner_escalate_after_rejections: int = Field(
         3, ge=1, le=100, description="gate rejections in a row that escalate like planner failures"
     )
@@ -297,8 +298,7 @@ class FailsafeConfig(_Section):
     progress_timeout_s: float = Field(30.0, gt=0.0, le=600.0)
     tracking_error_m: float = Field(5.0, gt=0.0, le=100.0)
     geofence_breach_action: Literal["return", "land"] = "return"
-    shutdown_deadline_s: float = Field(20.0, gt=0.0, le=120.0)
-    mission_end: FailsafeAction = "land"
+    mission_end: StopAction = "land"
 
     @model_validator(mode="after")
     def _check(self) -> FailsafeConfig:

@@ -73,6 +73,7 @@ class SimOutcome:
             "detail": m.detail,
             **self.metrics,
             "steps": len(m.steps),
+            "actions": [s.action for s in m.steps],
             "fence_violations": m.fence_violations,
             "failsafes": m.flight.failsafes,
             "subgoals": m.plan,

@@ -2,8 +2,9 @@
 
 Each rule is a configured action with a deadline. The monitor only decides; the flight runner acts.
 Severity, highest first: ``observe`` (send nothing: the link is gone or someone else flies the
-vehicle, so PX4 and the pilot are in charge; latched until an operator re-authorizes) > ``land`` >
-``return`` > ``hover``. ``hover`` decisions clear when their cause clears; the others end the mission.
+vehicle, so PX4 and the pilot are in charge; latched for the rest of the flight, the next flight has
+a new monitor) > ``land`` > ``return`` > ``hover``. ``hover`` decisions clear when their cause
+clears; the others end the mission.
 
 | cause | action |
 |---|---|
@@ -25,11 +26,11 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-from flight_app.config import FailsafeConfig
+from flight_app.config import FailsafeConfig, StopAction
 from flight_app.safety.geofence import AppFence
 from flight_app.vehicle.state import VehicleState
 
-FailsafeAction = Literal["hover", "return", "land", "observe"]
+FailsafeAction = Literal[StopAction, "observe"]
 _SEVERITY = {"hover": 1, "return": 2, "land": 3, "observe": 4}
 
 
@@ -106,10 +107,6 @@ class Monitor:
     def start(self, now_s: float) -> None:
         """Start the clocks (camera, planner) at the start of autonomous flight."""
         self._last_frame_s = self._last_frame_s or now_s
-
-    def reauthorize(self) -> None:
-        """An operator takes responsibility again after a latched ``observe``."""
-        self._latched = None
 
     @property
     def latched(self) -> Failsafe | None:

@@ -10,12 +10,21 @@ import pytest
 
 from flight_app.cli import main
 from flight_app.clock import run_virtual
-from flight_app.eval.runner import EvalOptions, _run_one, episode_result, eval_config, evaluate, markdown_table
+from flight_app.eval.runner import (
+    KINEMATIC_AIRFRAME,
+    EvalOptions,
+    _run_one,
+    episode_result,
+    eval_config,
+    evaluate,
+    markdown_table,
+)
 from flight_app.eval.tasks import SCHEMA, generate_suite, load_suite, parse_suite, suite_document
 from flight_app.mission.sim import fly_sim
 from flight_app.planning.baselines import ScriptedPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.safety.actions import parse_actions
+from flight_app.sim.scenario import builtin_scenario
 
 
 @pytest.mark.parametrize("split", ["simple", "complex"])
@@ -104,3 +113,25 @@ def test_eval_command_prints_one_json_summary(tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["split"] == "complex" and out["run"] == "random" and out["summary"]["episodes"] == 2
     assert main(["eval", "--suite", str(tmp_path / "missing.json")]) == 2
+
+
+def test_an_eval_episode_and_flight_app_sim_make_the_same_decisions(tmp_path, capsys):
+    """One loop: `flight-app eval` and `flight-app sim --vehicle kinematic` fly the same runtime, so
+    the same scenario with the same configuration gives the same actions, step by step."""
+    scenario = builtin_scenario(3)
+    suite = tmp_path / "one.json"
+    suite.write_text(json.dumps(suite_document("simple", [scenario])))
+    assert main(["eval", "--suite", str(suite), "--out", str(tmp_path / "eval"), "--workers", "1", "--json"]) == 0
+    capsys.readouterr()
+    (episode,) = (tmp_path / "eval" / "episodes").glob("*/*.json")
+    evaluated = json.loads(episode.read_text())
+    # The evaluation's configuration (eval_config, KINEMATIC_AIRFRAME) written as a user would.
+    config = tmp_path / "sim.toml"
+    config.write_text("[camera]\nsim_fps = 1.0\n[recorder]\nenabled = false\n[planner]\nmax_steps = 80\n")
+    airframe = [arg for name, value in KINEMATIC_AIRFRAME.items() for arg in ("--px4-param", f"{name}={value}")]
+    argv = ["sim", "--vehicle", "kinematic", "--seed", "3", "--config", str(config), "--out", str(tmp_path / "sim")]
+    main([*argv, *airframe, "--json"])
+    simulated = json.loads(capsys.readouterr().out)
+    assert simulated["outcome"] == evaluated["outcome"] == "goal reached"
+    assert simulated["actions"] == evaluated["actions"] and len(evaluated["actions"]) >= 5
+    assert simulated["ne_m"] == evaluated["metrics"]["ne_m"]

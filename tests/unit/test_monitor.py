@@ -47,8 +47,8 @@ def test_link_lost_observes_and_latches():
     f = m.evaluate(NOW, _ok_state(connected=False), expecting_offboard=True)
     assert f.action == "observe" and f.cause == "link_lost"
     assert m.evaluate(NOW + 1, _ok_state(NOW + 1), expecting_offboard=True) == f  # no automatic resume
-    m.reauthorize()
-    assert m.evaluate(NOW + 1, _ok_state(NOW + 1), expecting_offboard=True) is None
+    later = m.evaluate(NOW + 60, _ok_state(NOW + 60), expecting_offboard=True)
+    assert later == f and m.latched == f  # latched for the rest of the flight: the next flight has its own monitor
 
 
 def test_pilot_takeover_latches_observe():
