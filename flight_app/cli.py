@@ -333,9 +333,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                     why = await observe(config, vehicle, recorder)
                     _out(f"observe only (no authorized instruction): {why}")
                     return EXIT_OK
-                result, _, _ = await fly_mission(
+                run = await fly_mission(
                     config, vehicle, instruction, world=world, authorize=authorize, on_state=say, recorder=recorder
                 )
+                result = run.result
                 if result.outcome == "observe_only":  # restarted in the air: watch until it is down
                     result.detail += "; " + await observe(config, vehicle, recorder)
         finally:

@@ -25,6 +25,7 @@ from flight_app.clock import Clock, RealClock
 from flight_app.logs import get_logger
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateDecision, SafetyGate, SetpointRamp
+from flight_app.safety.geofence import AppFence
 from flight_app.safety.monitor import Failsafe, Monitor, MoveProgress
 from flight_app.vehicle.base import CommandResult, Vehicle
 from flight_app.vehicle.setpoint import ApprovedSetpoint
@@ -118,7 +119,7 @@ class FlightRunner:
         self._ramp: SetpointRamp | None = None
         self._move: MoveProgress | None = None
         self._target: tuple[float, float, float, float] | None = None
-        self._pumping = False
+        self._pump_scope = anyio.CancelScope()  # the pump runs inside it; cancelled when offboard ends
         self._wake: anyio.Event | None = None  # set when the target changes: the pump sends at once
         self._failsafe: Failsafe | None = None
         self._stop_reason: str | None = None
@@ -127,6 +128,21 @@ class FlightRunner:
     def request_stop(self, reason: str = "stop requested") -> None:
         """SIGTERM and friends: end the flight safely (hold with RC, else land)."""
         self._stop_reason = reason
+
+    @property
+    def fence(self) -> AppFence:
+        """The app fence the gate checks every setpoint against."""
+        return self.gate.fence
+
+    # What the mission reports about its own health; the monitor judges it on every pump tick.
+    def camera_frame(self, now_s: float) -> None:
+        self.monitor.camera_frame(now_s)
+
+    def planner_failed(self, now_s: float) -> None:
+        self.monitor.planner_failed(now_s)
+
+    def planner_ok(self) -> None:
+        self.monitor.planner_ok()
 
     # ------------------------------------------------------------------ helpers
     def _now(self) -> float:
@@ -179,10 +195,19 @@ class FlightRunner:
             raise MissionEnded(self._stop_reason)
 
     # ------------------------------------------------------------------ the setpoint pump
+    def _stop_pump(self) -> None:
+        """Stop streaming setpoints now (land, return, observe, the end of the flight): nothing
+        more is sent, not even the rest of a tick."""
+        self._pump_scope.cancel()
+
     async def _pump(self) -> None:
         """Stream setpoints and watch the monitor until the flight leaves offboard control."""
+        with self._pump_scope:
+            await self._pump_ticks()
+
+    async def _pump_ticks(self) -> None:
         next_tick = self._now()
-        while self._pumping:
+        while True:
             now = self._now()
             state = self._state()
             sp: ApprovedSetpoint | None = None
@@ -190,8 +215,7 @@ class FlightRunner:
                 sp = self._ramp.at(now)
             decision = await self._monitor_now(now, state)
             if decision is not None and decision.action == "observe":
-                self._pumping = False
-                break
+                return
             if sp is not None:
                 await self.vehicle.send(sp)
                 self.send_times.append(self._now())
@@ -266,7 +290,6 @@ class FlightRunner:
             async with anyio.create_task_group() as tg:
                 try:
                     await self._preflight_and_takeoff()
-                    self._pumping = True
                     tg.start_soon(self._pump)
                     ended_by = await self._run_actions(actions)
                     self.summary.ended_by = ended_by
@@ -279,7 +302,7 @@ class FlightRunner:
                 except MissionEnded as exc:
                     await self._end_safely(str(exc))
                 finally:
-                    self._pumping = False
+                    self._stop_pump()
         except Exception as exc:  # an unexpected bug: bring the vehicle to a safe state, then report
             log.exception("flight.crashed")
             self.summary.outcome = "aborted"
@@ -452,7 +475,7 @@ class FlightRunner:
         if how == "hover":
             await self._say(f"{why}: hovering; the pilot takes it from here")
             return
-        self._pumping = False
+        self._stop_pump()
         result = await (self.vehicle.land() if how == "land" else self.vehicle.return_to_launch())
         self._event(str(result))
         await self._say(f"{why}: {how}")
@@ -481,7 +504,7 @@ class FlightRunner:
 
     async def _end_safely(self, why: str) -> None:
         f = self._failsafe
-        self._pumping = False
+        self._stop_pump()
         if self.summary.outcome == "observe_only" or (f is not None and f.action == "observe"):
             self.summary.outcome = self.summary.outcome if self.summary.outcome == "observe_only" else "failsafe"
             self.summary.detail = why

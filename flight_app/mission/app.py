@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 from collections.abc import Callable
 from contextlib import AsyncExitStack
+from dataclasses import dataclass, field
 from typing import Any
 
 from flight_app.clock import Clock, current_clock
@@ -22,12 +23,14 @@ from flight_app.flight.preflight import CheckReport, run_checks, settled_state
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
+from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.notify import sd_notify
 from flight_app.mission.runtime import Mission, MissionOptions, MissionResult
 from flight_app.perception.matching import make_matcher
 from flight_app.perception.types import PerceptionError, Perceptor
 from flight_app.planning.types import ActionBounds, Planner
 from flight_app.record import FlightRecorder
+from flight_app.safety.geofence import AppFence
 from flight_app.sim.world import CLASSES, DepthNoise, World
 from flight_app.sources.frames import FrameSource
 from flight_app.threads import run_sync
@@ -36,6 +39,19 @@ from flight_app.vehicle.base import Vehicle
 log = get_logger("app")
 
 _GROUND_STATE_MAX_AGE_S = 3.0  # armed rides on the 1 Hz heartbeat, landed state on EXTENDED_SYS_STATE
+
+
+@dataclass
+class MissionRun:
+    """What :func:`fly_mission` gives its callers: the result, the pre-flight check and, when the
+    mission flew, the map it made, the fence it was held to and when each setpoint went out (on the
+    mission clock)."""
+
+    result: MissionResult
+    checks: CheckReport
+    semantic_map: SemanticMap | None = None
+    fence: AppFence | None = None
+    setpoint_times_s: list[float] = field(default_factory=list)
 
 
 def camera_mount(config: AppConfig) -> CameraMount:
@@ -193,15 +209,13 @@ async def fly_mission(
     on_state: Callable[[str], None] | None = None,
     seed: int = 0,
     wrap_source: Callable[[FrameSource], FrameSource] | None = None,
-) -> tuple[MissionResult, Mission | None, CheckReport]:
+) -> MissionRun:
     """Pre-flight checks, authorization, then the mission on a connected ``vehicle``. Parts
     not given (planner, perceptor, mapping) are built from ``config``; ``wrap_source`` may wrap the
     configured frame source (fault injection in tests).
 
-    Returns the result, the mission (None when it never started; its map is ``mission.mapping.map``)
-    and the check report. A FAIL in the check, a refused authorization or a camera that delivers no
-    frame flies nothing. READY=1 goes to systemd once the camera has delivered (vehicle link and
-    config are up by then)."""
+    A FAIL in the check, a refused authorization or a camera that delivers no frame flies nothing.
+    READY=1 goes to systemd once the camera has delivered (vehicle link and config are up by then)."""
     result = MissionResult(instruction)
     state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
     if not state.ground_state_known:
@@ -210,22 +224,22 @@ async def fly_mission(
         result.detail = "no armed / landed state from the vehicle yet: observe only, nothing sent"
         log.warning("mission.ground_state_unknown")
         await vehicle.status_text(f"flight-app: {result.detail}", "warning")
-        return result, None, CheckReport([])
+        return MissionRun(result, CheckReport([]))
     if state.armed or state.in_air:
         # A restart (crash, watchdog, power blip) must never take over a flying vehicle.
         result.outcome = "observe_only"
         result.detail = "the vehicle is already armed or in the air: observe only, nothing sent"
         log.warning("mission.observe_only", armed=state.armed, in_air=state.in_air)
         await vehicle.status_text(f"flight-app: {result.detail}", "warning")
-        return result, None, CheckReport([])
+        return MissionRun(result, CheckReport([]))
     report = await run_checks(config, vehicle)
     if not report.passed:
         result.outcome = "refused"
         result.detail = "pre-flight check failed: " + "; ".join(i.name for i in report.items if i.status == "FAIL")
-        return result, None, report
+        return MissionRun(result, report)
     if authorize is not None and not authorize(report):
         result.outcome, result.detail = "refused", "the operator did not authorize the flight"
-        return result, None, report
+        return MissionRun(result, report)
     async with AsyncExitStack() as stack:
         if planner is None:
             planner, close = build_planner(config, seed=seed)
@@ -259,7 +273,7 @@ async def fly_mission(
             result = await mission.run()
         finally:
             sd_notify("STOPPING=1")
-    return result, mission, report
+    return MissionRun(result, report, mission.mapping.map, runner.fence, list(runner.send_times))
 
 
 async def observe(

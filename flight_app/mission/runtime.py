@@ -20,15 +20,16 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import AsyncGenerator, Awaitable, Callable
+from collections.abc import AsyncGenerator, AsyncIterator, Awaitable, Callable
 from contextlib import AsyncExitStack
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any
+from typing import Any, Protocol
 
 import anyio
 
 from flight_app.cells import LatestCell
-from flight_app.flight.runner import ActionOutcome, FlightRunner, FlightSummary
+from flight_app.clock import Clock
+from flight_app.flight.runner import ActionOutcome, FlightSummary
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import CameraMount
 from flight_app.mapping.pipeline import MappingPipeline
@@ -40,11 +41,33 @@ from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, PlanResult
 from flight_app.record import stmr_payload
 from flight_app.safety.actions import Action
+from flight_app.safety.geofence import AppFence
 from flight_app.sources.frames import EndOfStream, Frame, FrameSource, PoseHistory, SourceTimeout
 from flight_app.threads import lower_this_thread, run_sync
 from flight_app.vehicle.base import Vehicle
 
 log = get_logger("mission")
+
+
+class FlightControl(Protocol):
+    """What the mission needs from the flight runner (:class:`~flight_app.flight.runner.FlightRunner`):
+    its clock and fence, the action loop, a safe stop, and the health reports its monitor judges."""
+
+    @property
+    def clock(self) -> Clock: ...
+
+    @property
+    def fence(self) -> AppFence: ...
+
+    async def fly(self, actions: AsyncIterator[Action]) -> FlightSummary: ...
+
+    def request_stop(self, reason: str = ...) -> None: ...
+
+    def camera_frame(self, now_s: float) -> None: ...
+
+    def planner_failed(self, now_s: float) -> None: ...
+
+    def planner_ok(self) -> None: ...
 
 
 @dataclass(frozen=True)
@@ -124,7 +147,7 @@ class Mission:
         self,
         *,
         vehicle: Vehicle,
-        runner: FlightRunner,
+        runner: FlightControl,
         source: FrameSource,
         perceptor: Perceptor,
         planner: Planner,
@@ -287,7 +310,7 @@ class Mission:
                     continue
                 frame = replace(frame, pose=pose)
             self._camera["frames"] += 1
-            self.runner.monitor.camera_frame(self._now())
+            self.runner.camera_frame(self._now())
             self.frames.publish(frame, frame.t_s)
 
     def _integrate(self, frame: Frame, perception: Perception) -> Any:
@@ -322,7 +345,7 @@ class Mission:
 
     async def _telemetry_stage(self) -> None:
         """Poses for frames without one (RealSense), the flown path (1 Hz) and the fence watch."""
-        fence = self.runner.gate.fence
+        fence = self.runner.fence
         last_path_t = -math.inf
         while True:
             s = self.vehicle.state()
@@ -393,7 +416,6 @@ class Mission:
         how it ended (accepted and flown, rejected by the gate, ...)."""
         assert self.plan is not None
         plan = self.plan
-        monitor = self.runner.monitor
         for step in range(self.opts.max_steps):
             await self._wait_for_map(self.mapped.seq)
             s = self.vehicle.state()
@@ -471,12 +493,12 @@ class Mission:
                 await self._state_change("goal reached", step=step)
                 return
             if result.action is None:
-                monitor.planner_failed(self._now())
+                self.runner.planner_failed(self._now())
                 self._history.append(HistoryEntry(step, "none", "no action", result.reason, s.position_ned_m))
                 yield Action(kind="hover")  # lets the runner check failsafes; the escalation may end here
                 await anyio.sleep(self.opts.retry_after_failure_s)
                 continue
-            monitor.planner_ok()
+            self.runner.planner_ok()
             outcome = yield result.action
             rec.verdict = outcome.verdict if outcome else "accepted"
             if outcome is not None and outcome.verdict != "accepted":

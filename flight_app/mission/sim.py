@@ -28,7 +28,7 @@ from flight_app.flight import bringup
 from flight_app.flight.preflight import apply_profile, settled_state
 from flight_app.logs import get_logger
 from flight_app.mapping.pipeline import MappingPipeline
-from flight_app.mission.app import fly_mission
+from flight_app.mission.app import MissionRun, fly_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.planning.types import Planner
@@ -185,7 +185,7 @@ async def fly_sim(
     started = datetime.datetime.now(datetime.timezone.utc)
     clock = current_clock()
     t0 = clock.monotonic()
-    mission = None
+    run: MissionRun | None = None
     try:
         async with AsyncExitStack() as stack:
             autopilot: Vehicle
@@ -198,7 +198,7 @@ async def fly_sim(
                 # On the ground: give it the approved profile and fence.
                 for line in await apply_profile(config, autopilot):
                     log.info("sim.profile", applied=line)
-            result, mission, checks = await fly_mission(
+            run = await fly_mission(
                 config,
                 autopilot,
                 scenario.instruction,
@@ -216,13 +216,13 @@ async def fly_sim(
             gcs.stop()
         if px4 is not None:
             px4.stop()
+    assert run is not None  # fly_mission returned (an exception would have left above)
+    result = run.result
     outcome = SimOutcome(scenario, result, recording=recording, duration_s=clock.monotonic() - t0)
     outcome.recorder = recorder.report if recorder is not None else None
-    if mission is not None:
-        outcome.setpoint_send_times = list(mission.runner.send_times)
-    outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in checks.items]
+    outcome.setpoint_send_times = run.setpoint_times_s
+    outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in run.checks.items]
     outcome.metrics = scenario.score(result.path_ned_m, steps=len(result.steps), step_cap=config.planner.max_steps)
-    fence = mission.runner.gate.fence if mission is not None else None
     about = {
         "flight": str(structlog.contextvars.get_contextvars().get("flight_id", "-")),
         "recording": Path(recording).name if recording else "none",
@@ -240,8 +240,8 @@ async def fly_sim(
             scenario=scenario,
             result=result,
             metrics=outcome.metrics,
-            semantic_map=mission.mapping.map if mission is not None else None,
-            fence=fence,
+            semantic_map=run.semantic_map,
+            fence=run.fence,
             about=about,
         )
     )

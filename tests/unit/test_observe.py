@@ -58,6 +58,7 @@ async def test_stale_ground_state_keeps_observing_until_stopped():
 async def test_a_mission_without_ground_state_is_observe_only():
     vehicle = _Vehicle(VehicleState(connected=True))
     config = AppConfig(vehicle={"connect_timeout_s": 0.3})
-    result, mission, _ = await fly_mission(config, vehicle, "fly to the red building")  # type: ignore[arg-type]
-    assert result.outcome == "observe_only" and mission is None
+    run = await fly_mission(config, vehicle, "fly to the red building")  # type: ignore[arg-type]
+    result = run.result
+    assert result.outcome == "observe_only" and run.semantic_map is None and not run.setpoint_times_s
     assert "no armed / landed state" in result.detail and vehicle.texts
