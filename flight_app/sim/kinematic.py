@@ -74,6 +74,7 @@ class KinematicVehicle:
         self._t = self.clock.monotonic()
         self._armed_at = self._landed_at = self._t
         self._last: VehicleState | None = None
+        self._home_latlon: tuple[tuple[float, float, float], tuple[float, float]] = ((math.nan,) * 3, (0.0, 0.0))
         # Faults
         self.freeze_telemetry = False
         self.link_down = False
@@ -109,8 +110,10 @@ class KinematicVehicle:
     def _snapshot(self, t: float) -> VehicleState:
         n, e, d = self.pos
         lat, lon = ne_to_latlon(n, e, self.origin[0], self.origin[1])
-        hn, he, hd = self.home
-        home_lat, home_lon = ne_to_latlon(hn, he, self.origin[0], self.origin[1])
+        hd = self.home[2]
+        if self._home_latlon[0] != self.home:
+            self._home_latlon = (self.home, ne_to_latlon(self.home[0], self.home[1], self.origin[0], self.origin[1]))
+        home_lat, home_lon = self._home_latlon[1]
         return VehicleState(
             connected=True,
             connected_t_s=t,

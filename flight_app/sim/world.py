@@ -37,7 +37,7 @@ CLASSES: dict[int, str] = {
 CLASS_IDS = {v: k for k, v in CLASSES.items()}
 _GROUND_COLOURS = {1: (86, 140, 60), 2: (70, 70, 74), 3: (120, 120, 126), 4: (40, 90, 160)}
 _SKY = (150, 190, 235)
-_GROUND_PALETTE = np.zeros((256, 3), np.float32)
+_GROUND_PALETTE = np.zeros((256, 3), np.uint8)
 for _k, _col in _GROUND_COLOURS.items():
     _GROUND_PALETTE[_k] = _col
 _GROUND_RES_M = 1.0
@@ -296,7 +296,7 @@ def render(
     depth = np.where(hit_any, t_flat, 0.0).astype(np.float32)
     n_pix = h * w
     class_id = np.zeros(n_pix, np.uint8)
-    rgb = np.empty((n_pix, 3), np.float32)
+    rgb = np.empty((n_pix, 3), np.uint8)
     rgb[:] = _SKY
     # Ground pixels: class, instance and colour from the ground raster at the hit point.
     g = hit_any & (inst_flat == 0)
@@ -313,15 +313,20 @@ def render(
         lut_ids, inverse = np.unique(ids, return_inverse=True)
         by_id = {o.instance_id: o for o in world.objects}
         lut = np.array([by_id[int(i)].colour for i in lut_ids], np.float32)
-        rgb[obj_px] = lut[inverse] * shade_flat[obj_px, None]
+        rgb[obj_px] = (lut[inverse] * shade_flat[obj_px, None]).astype(np.uint8)
         class_id[obj_px] = np.array([by_id[int(i)].class_id for i in lut_ids], np.uint8)[inverse]
     if noise is not None:
         gen = rng or np.random.default_rng(0)
         depth = depth + (gen.standard_normal(n_pix, dtype=np.float32) * np.float32(noise.k_per_m)) * depth * depth
         depth[(gen.random(n_pix, dtype=np.float32) < noise.hole_rate) | (depth > noise.max_range_m) | (depth < 0)] = 0.0
     return RenderedFrame(
-        rgb.astype(np.uint8).reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w)
+        rgb.reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w)
     )
+
+
+_NEAR_M = 0.05  # the camera plane boxes are clipped at
+#: The 12 edges of a box whose corners are numbered n * 4 + e * 2 + z (each index 0 or 1).
+_BOX_EDGES = tuple((i, i | bit) for bit in (1, 2, 4) for i in range(8) if not i & bit)
 
 
 def _candidates(world: World, origin: npt.NDArray[np.float64], max_range_m: float) -> list[SceneObject]:
@@ -337,18 +342,29 @@ def _candidates(world: World, origin: npt.NDArray[np.float64], max_range_m: floa
 def _pixel_box(
     obj: SceneObject, r: npt.NDArray[np.float64], origin: npt.NDArray[np.float64], intr: Intrinsics
 ) -> tuple[int, int, int, int] | None:
-    """(v0, v1, u0, u1) image rectangle holding the object's projection; None when not in view."""
+    """(v0, v1, u0, u1) image rectangle holding the object's projection; None when not in view. A box
+    that straddles the camera plane is clipped there first (its clipped vertices are the corners in
+    front and where its edges cross the plane), so an object beside or behind the camera does not
+    cost a test of every pixel."""
     corners = np.array([[n, e, -z] for n in obj.north for e in obj.east for z in obj.height], np.float64)
     cam = (corners - origin) @ r  # rows: corners in camera optical
     z = cam[:, 2]
-    if np.all(z <= 0.05):
+    front = z > _NEAR_M
+    if not front.any():
         return None
-    if np.any(z <= 0.05):
-        return (0, intr.height, 0, intr.width)  # straddles the camera plane: the whole image
-    u = intr.fx * cam[:, 0] / z + intr.cx
-    v = intr.fy * cam[:, 1] / z + intr.cy
-    u0, u1 = max(0, int(np.floor(u.min()))), min(intr.width, int(np.ceil(u.max())) + 1)
-    v0, v1 = max(0, int(np.floor(v.min()))), min(intr.height, int(np.ceil(v.max())) + 1)
+    if not front.all():
+        points = [cam[front]]
+        for i, j in _BOX_EDGES:
+            if front[i] != front[j]:
+                t = (_NEAR_M - z[i]) / (z[j] - z[i])
+                points.append((cam[i] + t * (cam[j] - cam[i]))[None, :])
+        cam = np.concatenate(points)
+        z = cam[:, 2]
+    with np.errstate(over="ignore"):
+        u = intr.fx * cam[:, 0] / z + intr.cx
+        v = intr.fy * cam[:, 1] / z + intr.cy
+    u0, u1 = max(0, int(np.floor(max(u.min(), -1.0)))), min(intr.width, int(np.ceil(min(u.max(), intr.width))) + 1)
+    v0, v1 = max(0, int(np.floor(max(v.min(), -1.0)))), min(intr.height, int(np.ceil(min(v.max(), intr.height))) + 1)
     if u0 >= u1 or v0 >= v1:
         return None
     return (v0, v1, u0, u1)
