@@ -1,4 +1,4 @@
-"""Latest-value hand-off between pipeline stages (ARCHITECTURE 1): a queue between a 30 fps camera
+"""Latest-value hand-off between pipeline stages: a queue between a 30 fps camera
 and a 2 fps perceptor only stores latency, so each stage publishes its newest value here and the next
 stage takes the newest one; values a reader never saw are counted as skipped. asyncio only; a cell
 belongs to one event loop."""

@@ -668,7 +668,7 @@ def build_parser() -> argparse.ArgumentParser:
     msim.set_defaults(handler=cmd_sim)
 
     ev = sub.add_parser(
-        "eval", parents=[common], help="run a task suite closed loop with a planner and report NE / SR / nDTW ..."
+        "eval", parents=[common], help="fly a task suite's episodes as missions and report NE / SR / nDTW ..."
     )
     ev.add_argument("--suite", default="simple", help="simple | complex | a task file (default simple)")
     ev.add_argument("--episodes", type=_positive_int, help="only the first N episodes")

@@ -1,2 +1,2 @@
-"""Evaluation: task suites, the closed-loop evaluator and the runner over many episodes (the
-navigation metrics themselves are the pure core `flight_app.metrics`)."""
+"""Evaluation: task suites and the runner that flies them as whole missions, many episodes in worker
+processes (the navigation metrics themselves are the pure core `flight_app.metrics`)."""

@@ -1,4 +1,4 @@
-"""`flight-app eval`: run a task suite closed loop with a planner, in parallel, resumably, and report.
+"""`flight-app eval`: fly a task suite with a planner, in parallel, resumably, and report.
 
 Each finished episode is written to ``<out>/episodes/<run>/<episode>.json`` at once; a rerun with the
 same ``--out`` and options skips those (resume after a crash or Ctrl-C). Episodes run in worker

@@ -41,7 +41,7 @@ log = get_logger("bringup")
 
 
 def _use_big_executor() -> None:
-    # Every MAVSDK call occupies an executor thread while it waits (FACTS 1); the default pool has
+    # Every MAVSDK call occupies an executor thread while it waits; the default pool has
     # only cores + 4 threads, which a few timed-out commands would exhaust.
     asyncio.get_running_loop().set_default_executor(ThreadPoolExecutor(max_workers=32, thread_name_prefix="mavsdk"))
 

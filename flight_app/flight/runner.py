@@ -7,8 +7,8 @@ action and waits for the vehicle to arrive. Failsafes are acted on here: ``hover
 anything (the pilot or PX4 flies). A stop request (SIGTERM) holds when an RC link is present, else
 lands; the runner never disarms in the air.
 
-Used by ``flight-app fly`` with a scripted action list, and later by the mission runtime with a
-planner as the source of actions.
+Used by ``flight-app fly`` with a scripted action list and by the mission runtime with the
+planner loop as the source of actions (each action's outcome is sent back to it).
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ caption reaches 0.8. :class:`TfidfMatcher` is that method, reproducing scikit-le
 ``TfidfVectorizer`` defaults (lower case, tokens of two or more word characters, smoothed idf
 ``ln((1 + n) / (1 + df)) + 1``, raw term counts, l2 norm) fitted on the pair being compared; it gives
 "red building" vs "a red brick building" = 0.709, so at 0.8 it behaves as an exact match on short
-phrases (FACTS 6). :class:`ContentWordMatcher` is a measured alternative: every content word of the
+phrases. :class:`ContentWordMatcher` is a measured alternative: every content word of the
 landmark (singularised) must appear in the phrase. ``flight-app bench matching`` prints precision and
 recall of each on a labelled phrase set. Pure Python; no I/O.
 """

@@ -7,7 +7,7 @@ query logits and boxes.
 
 Sessions are opened with the configured providers in order (TensorRT -> CUDA -> CPU; those not
 compiled into this onnxruntime are skipped), with TensorRT's engine cache on (a first engine build
-takes minutes on an Orin: FACTS 4). Every tensor named in the manifest is checked against the
+takes minutes on an Orin). Every tensor named in the manifest is checked against the
 session (name, rank, fixed sizes, dtype) before the first frame, and one warm-up inference runs at
 start-up; the providers actually in use and the warm-up time are logged and reported to the safety
 check. Detected phrases are the vocabulary's own phrases, so matching is exact here; captions come

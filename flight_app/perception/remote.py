@@ -1,6 +1,6 @@
 """Perception offloaded to a ground station over the KServe v2 / Triton HTTP protocol (binary
 extension; see :mod:`flight_app.perception.kserve`). The frame goes out as JPEG (~1 ms, tens of
-KB: FACTS 4); boxes, scores, phrase ids, bit-packed masks and captions come back.
+KB); boxes, scores, phrase ids, bit-packed masks and captions come back.
 
 Runs in the perception worker thread, so it uses httpx's synchronous client, with connect / read
 timeouts and ``retries`` further attempts per frame. Every answer is validated (shapes, ids in

@@ -1,7 +1,7 @@
 """The app's own geofence (pure): a polygon and / or a circle around home, plus an altitude band.
 
-The app fence is what keeps the vehicle inside: PX4's fence acts only after a breach and overshoots
-(FACTS 2), so the app's fence must lie inside PX4's with a margin, and every approved straight
+The app fence is what keeps the vehicle inside: PX4's fence acts only after a breach and overshoots,
+so the app's fence must lie inside PX4's with a margin, and every approved straight
 segment must stay inside the app fence shrunk by the stopping distance plus position uncertainty.
 """
 

@@ -1,6 +1,6 @@
 """A simulated PX4 multicopter that speaks real MAVLink 2 over UDP (pymavlink), for tests and laptops.
 
-It is what MAVSDK 4.x needs to accept it as PX4 (see shared FACTS 1b), with PX4-like behaviour:
+It is what MAVSDK 4.x needs to accept it as PX4, with PX4-like behaviour:
 arming only on the ground with a position, auto-disarm without take-off, take-off to
 ``MIS_TAKEOFF_ALT``, offboard only after > 1 s of setpoint stream, offboard loss after
 ``COM_OF_LOSS_T`` -> ``COM_OBL_RC_ACT``, geofence (uploaded polygons / circles and the ``GF_MAX_*``

@@ -319,9 +319,7 @@ def render(
         gen = rng or np.random.default_rng(0)
         depth = depth + (gen.standard_normal(n_pix, dtype=np.float32) * np.float32(noise.k_per_m)) * depth * depth
         depth[(gen.random(n_pix, dtype=np.float32) < noise.hole_rate) | (depth > noise.max_range_m) | (depth < 0)] = 0.0
-    return RenderedFrame(
-        rgb.reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w)
-    )
+    return RenderedFrame(rgb.reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w))
 
 
 _NEAR_M = 0.05  # the camera plane boxes are clipped at

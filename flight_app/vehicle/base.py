@@ -1,7 +1,9 @@
 """The Vehicle boundary: what the flight layer needs from an autopilot, whatever carries it.
 
-Implementation: :mod:`flight_app.vehicle.mavsdk_vehicle` (PX4 over MAVLink via MAVSDK: a real
-vehicle, PX4 SITL or ``flight-app sim-px4``). Commands return a :class:`CommandResult` instead of
+Implementations: :mod:`flight_app.vehicle.mavsdk_vehicle` (PX4 over MAVLink via MAVSDK: a real
+vehicle, PX4 SITL or ``flight-app sim-px4``) and :mod:`flight_app.sim.kinematic` (in process, for
+simulation and evaluation in virtual time); :func:`flight_app.testing.vehicle.check_vehicle` is the
+contract both are checked against. Commands return a :class:`CommandResult` instead of
 raising for the expected failures (denied, timed out): a timed-out command may still have happened,
 so callers reconcile with ``state()``.
 """

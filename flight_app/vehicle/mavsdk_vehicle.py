@@ -298,7 +298,7 @@ class MavsdkVehicle:
         return await self._command("hold", self._action.hold, lambda s: s.flight_mode == "HOLD")
 
     async def start_offboard(self, hold: ApprovedSetpoint) -> CommandResult:
-        # PX4 engages offboard only after > 1 s of setpoints (FACTS 1): stream first, then switch.
+        # PX4 engages offboard only after > 1 s of setpoints: stream first, then switch.
         t_end = self._clock.monotonic() + 1.2
         while self._clock.monotonic() < t_end:
             await self.send(hold)
