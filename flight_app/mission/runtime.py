@@ -356,14 +356,11 @@ class Mission:
                     last_path_t = now
                     self.result.path_ned_m.append(tuple(round(v, 2) for v in s.position_ned_m))  # type: ignore[arg-type]
                     self.result.path_t_s.append(round(now, 2))
-                # Horizontal fence and ceiling (below the floor is normal while taking off and landing).
-                outside = s.in_air and (
-                    fence.point_clearance(s.position_ned_m[:2]) < 0.0
-                    or fence.altitude_m(s.position_ned_m[2]) > fence.ceiling_m
-                )
+                breach = fence.breach(s.position_ned_m) if s.in_air else None
+                outside = breach is not None
                 if outside and not self._outside:
                     self.result.fence_violations += 1
-                    log.error("mission.fence_violation", position_ned_m=s.position_ned_m)
+                    log.error("mission.fence_violation", position_ned_m=s.position_ned_m, breach=breach)
                 self._outside = outside
             await anyio.sleep(0.05)
 

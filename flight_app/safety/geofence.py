@@ -101,6 +101,19 @@ class AppFence:
         alt = self.altitude_m(down_m)
         return max(0.0, self.floor_m - alt, alt - self.ceiling_m)
 
+    def breach(self, position_ned_m: tuple[float, float, float]) -> str | None:
+        """Why a measured position (local NED) is outside the fence, or None: beyond the horizontal
+        boundary or above the ceiling. Below the floor is not a breach: every take-off and landing
+        passes through it. The one definition the monitor's failsafe and the mission's count use."""
+        n, e, d = position_ned_m
+        clearance = self.point_clearance((n, e))
+        if clearance < 0:
+            return f"{-clearance:.1f} m outside the app geofence"
+        above = self.altitude_m(d) - self.ceiling_m
+        if above > 0:
+            return f"{above:.1f} m above the app geofence's ceiling"
+        return None
+
     def boundary_samples(self, step_deg: float = 2.0) -> list[Point]:
         """Points on the boundary of the horizontal region (for comparing with PX4's fence)."""
         hn, he = self.origin_ne

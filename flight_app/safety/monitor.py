@@ -16,7 +16,7 @@ clears; the others end the mission.
 | camera stale > camera_stale_s (when a camera is used) | hover; land after camera_stale_land_after_s |
 | planner failure / timeout / invalid answer (judged at answers) | planner_failure_action; escalate after N or T |
 | planner_escalate_after_rejections gate rejections in a row | planner_escalate_action |
-| position outside the app geofence | geofence_breach_action (the runner hovers first) |
+| position outside the app geofence, or above its ceiling | geofence_breach_action (the runner hovers first) |
 | a move makes no progress or loses its track | hover |
 """
 
@@ -193,11 +193,9 @@ class Monitor:
             )
         if s.position_ned_m is not None and s.age_s(now, "position") <= self.telemetry_max_age_s:
             n, e, d = s.position_ned_m
-            clearance = self.fence.point_clearance((n, e))
-            if clearance < 0:
-                out.append(
-                    Failsafe(cfg.geofence_breach_action, "geofence", f"{-clearance:.1f} m outside the app geofence")
-                )
+            breach = self.fence.breach(s.position_ned_m)
+            if breach is not None:
+                out.append(Failsafe(cfg.geofence_breach_action, "geofence", breach))
             if move is not None:
                 late = now - move.started_s - move.expected_duration_s
                 if late > cfg.progress_timeout_s:

@@ -81,3 +81,14 @@ def test_polygon_helpers():
     sq = [(0, 0), (0, 10), (10, 10), (10, 0)]
     assert point_in_polygon((5, 5), sq) and point_in_polygon((0, 5), sq) and not point_in_polygon((11, 5), sq)
     assert polygon_is_simple(sq) and not polygon_is_simple([(0, 0), (10, 10), (0, 10), (10, 0)])
+
+
+def test_one_breach_definition_horizontal_or_above_the_ceiling_never_below_the_floor():
+    from flight_app.config import GeofenceConfig
+    from flight_app.safety.geofence import AppFence
+
+    fence = AppFence.from_config(GeofenceConfig(max_distance_from_home_m=50.0, ceiling_m=30.0), (0.0, 0.0, 0.0))
+    assert fence.breach((10.0, 10.0, -20.0)) is None
+    assert fence.breach((0.0, 0.0, -0.5)) is None  # below the floor: taking off or landing
+    assert fence.breach((60.0, 0.0, -20.0)) == "10.0 m outside the app geofence"
+    assert fence.breach((0.0, 0.0, -31.5)) == "1.5 m above the app geofence's ceiling"

@@ -120,6 +120,8 @@ def test_planner_failures_hover_then_escalate_by_count_or_time_at_answers():
 def test_geofence_breach_returns():
     f = _monitor().evaluate(NOW, _ok_state(position_ned_m=(0.0, 103.0, -10.0)), expecting_offboard=True)
     assert f.action == "return" and f.cause == "geofence" and "3.0 m outside" in f.reason
+    above = _monitor().evaluate(NOW, _ok_state(position_ned_m=(0.0, 0.0, -32.0)), expecting_offboard=True)
+    assert above.cause == "geofence" and "2.0 m above" in above.reason  # the same breach as the mission counts
 
 
 def test_progress_timeout_and_tracking_error_hover():
