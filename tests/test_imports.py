@@ -47,7 +47,7 @@ LAYERS = {
     "flight": 7,
     "mission": 8,
     "testing": 9, "replay": 9, "eval": 9, "bench": 10,
-    "cli": 11, "__main__": 12,
+    "commands": 11, "cli": 12, "__main__": 13,
 }  # fmt: skip
 
 
@@ -75,7 +75,11 @@ def _import_graph():
         targets = set()
         for n in nodes(ast.parse(path.read_text())):
             if isinstance(n, ast.ImportFrom) and n.module and n.module.startswith("flight_app"):
-                targets.add(n.module)
+                # `from package import module` imports that module (not the package's own names).
+                for alias in n.names:
+                    sub = f"{n.module}.{alias.name}"
+                    is_module = (root / Path(*sub.split(".")[1:])).with_suffix(".py").is_file()
+                    targets.add(sub if is_module else n.module)
             elif isinstance(n, ast.Import):
                 targets.update(a.name for a in n.names if a.name.startswith("flight_app"))
         graph[name_of(path)] = targets
@@ -100,7 +104,7 @@ def test_imports_point_down_only():
 
 
 def test_no_production_module_imports_the_test_equipment():
-    allowed = ("flight_app.testing", "flight_app.bench", "flight_app.cli")  # benchmarks may use the fakes
+    allowed = ("flight_app.testing", "flight_app.bench", "flight_app.commands.bench")  # benchmarks may use fakes
     offenders = [
         f"{m} -> {t}"
         for m, ts in _import_graph().items()

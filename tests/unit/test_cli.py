@@ -102,7 +102,8 @@ def test_a_reader_that_closes_the_pipe_is_not_an_error(monkeypatch):
 
 
 def test_a_flight_in_a_terminal_logs_warnings_only_unless_asked(monkeypatch):
-    from flight_app.cli import _log_level, build_parser
+    from flight_app.cli import build_parser
+    from flight_app.commands.base import log_level as _log_level
     from flight_app.config import AppConfig
 
     parser = build_parser()

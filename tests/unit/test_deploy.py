@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import socket
@@ -12,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from flight_app.cli import _take_instruction
+from flight_app.mission.instruction import take_instruction
 from flight_app.mission.notify import sd_notify, watchdog_interval_s
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -127,10 +126,12 @@ def test_sd_notify_speaks_the_protocol(tmp_path, monkeypatch):
 def test_an_instruction_file_authorizes_one_flight(tmp_path):
     f = tmp_path / "instruction.txt"
     f.write_text("fly to the  red building\n")
-    args = argparse.Namespace(instruction=None, instruction_file=str(f))
-    assert _take_instruction(args) == "fly to the red building"
+    assert take_instruction(None, f) == "fly to the red building"
     assert not f.exists() and (tmp_path / "instruction.txt.taken").exists()
-    assert _take_instruction(args) is None  # a restart finds nothing: observe only
+    assert take_instruction(None, f) is None  # a restart finds nothing: observe only
+    assert take_instruction("hover here", f) == "hover here"  # the operator's own words need no file
+    f.write_text("  \n")
+    assert take_instruction(None, f) is None  # an empty file authorizes nothing
 
 
 def test_export_script_compiles_and_documents_its_use():

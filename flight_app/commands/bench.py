@@ -1,0 +1,142 @@
+"""`flight-app bench ...`: the benchmarks; each prints figures (or one JSON document)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from flight_app import __version__
+from flight_app.commands.base import EXIT_OK, EXIT_USAGE, err, out, positive_int
+
+
+def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
+    bench = sub.add_parser("bench", parents=[common], help="performance benchmarks (print figures)")
+    bench_sub = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK")
+    bm = bench_sub.add_parser("mapping", parents=[common], help="depth -> voxel map -> STMR per-frame cost")
+    bm.add_argument("--json", action="store_true", help="print one JSON document")
+    bm.add_argument("--frames", type=positive_int, default=40)
+    bm.add_argument("--prefill-voxels", type=positive_int, default=5_000_000)
+    bm.set_defaults(handler=handle_mapping)
+    bp = bench_sub.add_parser(
+        "prompt", parents=[common], help="prompt size per format and matrix size; LLM client overhead"
+    )
+    bp.add_argument("--json", action="store_true", help="print one JSON document")
+    bp.add_argument("--calls", type=positive_int, default=50)
+    bp.set_defaults(handler=handle_one)
+    br = bench_sub.add_parser("render", parents=[common], help="simulated camera: ms per frame at 320x240 and 640x480")
+    br.add_argument("--json", action="store_true", help="print one JSON document")
+    br.add_argument("--frames", type=positive_int, default=20)
+    br.set_defaults(handler=handle_one)
+    bmt = bench_sub.add_parser(
+        "matching", parents=[common], help="landmark matchers: precision / recall on a labelled phrase set"
+    )
+    bmt.add_argument("--json", action="store_true", help="print one JSON document")
+    bmt.set_defaults(handler=handle_one)
+    bpc = bench_sub.add_parser(
+        "perception", parents=[common], help="per-stage perception latency (ONNX on this machine's provider)"
+    )
+    bpc.add_argument("--json", action="store_true", help="print one JSON document")
+    bpc.add_argument("--frames", type=positive_int, default=10)
+    bpc.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
+    bpc.set_defaults(handler=handle_one)
+    for name, help_text in (
+        ("pump", "setpoint interval jitter and loop stalls during a mission with a slow planner"),
+        ("e2e", "frame -> setpoint latency during a mission, planner time excluded"),
+    ):
+        b = bench_sub.add_parser(name, parents=[common], help=help_text)
+        b.add_argument("--json", action="store_true", help="print one JSON document (pump and e2e together)")
+        b.add_argument("--planner-delay", type=float, default=1.0, metavar="S", help="planner wait per step")
+        b.add_argument("--load", type=int, default=0, metavar="N", help="N busy processes hog the CPU meanwhile")
+        b.set_defaults(handler=handle_one)
+    bs = bench_sub.add_parser(
+        "soak", parents=[common], help="an accelerated long flight: memory, threads, tasks, recorder drops"
+    )
+    bs.add_argument("--json", action="store_true", help="print one JSON document")
+    bs.add_argument("--sim-hours", type=float, default=1.0)
+    bs.set_defaults(handler=handle_one)
+    ba = bench_sub.add_parser("all", parents=[common], help="every benchmark, one JSON document")
+    ba.add_argument("--json", action="store_true", help="compact JSON (one line)")
+    ba.add_argument("--sim-hours", type=float, default=1.0, help="soak length")
+    ba.set_defaults(handler=handle_all)
+
+
+#: bench command -> (module in flight_app.bench, its run called with the parsed arguments, its formatter)
+BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]] = {
+    "prompt": ("prompt", lambda m, a: m.run(calls=a.calls), "format_table"),
+    "render": ("render", lambda m, a: m.run(frames=a.frames), "format_table"),
+    "matching": ("matching", lambda m, a: m.run(), "format_table"),
+    "perception": ("perception", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
+    "pump": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_pump"),
+    "e2e": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_e2e"),
+    "soak": ("soak", lambda m, a: m.run(sim_hours=a.sim_hours), "format_table"),
+}
+
+
+def handle_one(args: argparse.Namespace) -> int:
+    """A benchmark from ``BENCHMARKS``: run it, print its table or one JSON document."""
+    import importlib
+
+    from flight_app.perception.types import PerceptionError
+
+    module, run, formatter = BENCHMARKS[args.bench_command]
+    mod = importlib.import_module(f"flight_app.bench.{module}")
+    try:
+        results = run(mod, args)
+    except PerceptionError as exc:  # a bad --manifest (ManifestError) or models that cannot run
+        err(f"flight-app: {exc}")
+        return EXIT_USAGE
+    out(json.dumps(results, indent=2) if args.json else getattr(mod, formatter)(results))
+    return EXIT_OK
+
+
+def _manifest(args: argparse.Namespace) -> Path | None:
+    return Path(args.manifest) if args.manifest else None
+
+
+def handle_mapping(args: argparse.Namespace) -> int:
+    from flight_app.bench import mapping
+    from flight_app.logs import get_logger
+
+    log = get_logger("bench")
+    results = mapping.run(
+        frames=args.frames,
+        prefill_voxels=args.prefill_voxels,
+        progress=None if args.json else (lambda msg: log.info("bench.progress", step=msg)),
+    )
+    out(json.dumps(results, indent=2) if args.json else mapping.format_table(results))
+    return EXIT_OK
+
+
+def handle_all(args: argparse.Namespace) -> int:
+    """Every benchmark, one JSON document (what a Jetson owner runs and compares)."""
+    import platform
+
+    from flight_app.bench import mapping, matching, perception, pipeline, prompt, render, soak
+    from flight_app.logs import get_logger
+
+    log = get_logger("bench")
+    doc: dict[str, object] = {
+        "version": __version__,
+        "machine": {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count()},
+    }
+    steps: list[tuple[str, Callable[[], object]]] = [
+        ("mapping", lambda: mapping.run(frames=20)),
+        ("render", render.run),
+        ("prompt", prompt.run),
+        ("matching", matching.run),
+        ("perception", perception.run),
+        ("pipeline", pipeline.run),
+        ("soak", lambda: soak.run(sim_hours=args.sim_hours)),
+    ]
+    for name, fn in steps:
+        log.info("bench.running", benchmark=name)
+        doc[name] = fn()
+    soak_doc = doc.get("soak")
+    if isinstance(soak_doc, dict):
+        soak_doc.pop("samples", None)  # the summary only
+    out(json.dumps(doc, indent=None if args.json else 2, default=str))
+    return EXIT_OK

@@ -1,0 +1,86 @@
+"""`flight-app eval`: a task suite flown episode by episode, and its report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from flight_app.commands.base import (
+    EXIT_OK,
+    EXIT_USAGE,
+    err,
+    load,
+    out,
+    positive_int,
+    px4_param,
+    vehicle_kind,
+)
+
+
+def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
+    ev = sub.add_parser(
+        "eval", parents=[common], help="fly a task suite's episodes as missions and report NE / SR / nDTW ..."
+    )
+    ev.add_argument("--suite", default="simple", help="simple | complex | a task file (default simple)")
+    ev.add_argument("--episodes", type=positive_int, help="only the first N episodes")
+    ev.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], default="heuristic")
+    ev.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
+    ev.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the server's only one")
+    ev.add_argument("--format", choices=["stmr", "topo", "metric"], default="stmr", help="LLM spatial format")
+    ev.add_argument("--no-status-updates", action="store_true", help="ablation: the LLM cannot update sub-goals")
+    ev.add_argument("--cells", type=positive_int, default=20, help="STMR matrix size (default 20)")
+    ev.add_argument(
+        "--vehicle",
+        type=vehicle_kind,
+        default="kinematic",
+        metavar="kinematic|mavlink|URL",
+        help="kinematic (in-process, virtual time; default), mavlink (the built-in simulated PX4, real time) or "
+        "an autopilot URL such as udpin://0.0.0.0:14540 (PX4 SITL: episodes one after another, profile and fence "
+        "applied each time); every one flies the whole mission runtime",
+    )
+    ev.add_argument("--max-steps", type=positive_int, default=80)
+    ev.add_argument(
+        "--px4-param", action="append", type=px4_param, metavar="NAME=VALUE", help="simulated PX4 parameter"
+    )
+    ev.add_argument("--seed", type=int, default=0, help="seed of the random / sampling baselines")
+    ev.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
+    ev.add_argument("--out", metavar="DIR", default="eval-out", help="results; rerun to resume (default eval-out)")
+    ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ev.set_defaults(handler=handle)
+
+
+def handle(args: argparse.Namespace) -> int:
+    from flight_app.eval.runner import EvalOptions, evaluate, markdown_table
+    from flight_app.eval.tasks import load_suite
+
+    load(None, args, lookup=False)  # an evaluation is defined by its options, not by a local config
+    try:
+        split, episodes = load_suite(args.suite)
+    except (OSError, ValueError, KeyError) as exc:
+        err(f"flight-app: cannot read the suite {args.suite!r}: {exc}")
+        return EXIT_USAGE
+    episodes = episodes[: args.episodes] if args.episodes else episodes
+    opts = EvalOptions(
+        planner=args.planner,
+        llm_url=args.llm_url,
+        llm_model=args.llm_model,
+        spatial_format=args.format,
+        status_updates=not args.no_status_updates,
+        cells=args.cells,
+        vehicle=args.vehicle,
+        max_steps=args.max_steps,
+        seed=args.seed,
+        px4_params=tuple(args.px4_param or ()),
+    )
+    report = evaluate(split, episodes, opts, out_dir=Path(args.out), workers=args.workers, progress=err)
+    if args.json:
+        out(json.dumps({k: report[k] for k in ("split", "run", "options", "summary")}))
+    else:
+        out(markdown_table([report]))
+        s = report["summary"]
+        if s.get("speedup_x"):
+            out(f"flew {s['simulated_s']:.0f} s of simulated flight {s['speedup_x']:g}x faster than real time")
+        out(f"details: {args.out}/results-{split}-{opts.run_name}.json, .md, trajectories and metrics .png")
+    return EXIT_OK
