@@ -18,12 +18,21 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.perception.ground_truth import GroundTruthPerceptor
 from flight_app.perception.manifest import ManifestError
 from flight_app.perception.onnx_models import OnnxPerceptor
-from flight_app.perception.processing import IMAGENET_MEAN, IMAGENET_STD, ImageInput, normalized_nchw, sam_image
+from flight_app.perception.processing import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    ImageInput,
+    normalized_nchw,
+    sam_image,
+    sam_mask,
+)
 from flight_app.perception.types import Perception, Perceptor
 from flight_app.sim.camera import d435_like_intrinsics
 from flight_app.sim.world import CLASSES, generate_world, render
@@ -101,7 +110,34 @@ def _preprocessing(frames: list[Frame]) -> dict[str, Any]:
             "after_ms": round(times[1], 2),
             "ratio": round(times[0] / times[1], 2),
         }
+    out["sam mask"] = _mask_upsampling()
     return out
+
+
+def _mask_upsampling(n: int = 20) -> dict[str, Any]:
+    """Before / after: SAM's low-resolution logits upsampled over the whole 640 x 480 frame vs only
+    around the prompt's box (a 100 x 70 px object), and how well the two masks agree."""
+    size, scale = 1024, 1024 / 640
+    yy, xx = np.mgrid[0:256, 0:256].astype(np.float32)
+    box = (300.0, 200.0, 400.0, 270.0)
+    cx, cy = 350.0 * scale / 4, 235.0 * scale / 4
+    low = 1.0 - ((xx - cx) / (50.0 * scale / 4)) ** 2 - ((yy - cy) / (35.0 * scale / 4)) ** 2
+    times = []
+    for b in (None, box):
+        samples = []
+        for _ in range(n):
+            t0 = time.perf_counter()
+            sam_mask(low, size, scale, 480, 640, b)
+            samples.append((time.perf_counter() - t0) * 1e3)
+        times.append(statistics.median(samples))
+    whole, boxed = sam_mask(low, size, scale, 480, 640), sam_mask(low, size, scale, 480, 640, box)
+    iou = float((whole & boxed).sum() / max(1, (whole | boxed).sum()))
+    return {
+        "before_ms": round(times[0], 3),
+        "after_ms": round(times[1], 3),
+        "ratio": round(times[0] / times[1], 2),
+        "iou": round(iou, 4),
+    }
 
 
 def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
@@ -147,6 +183,12 @@ def format_table(r: dict[str, Any]) -> str:
     gt = r["ground_truth"]["instances_per_frame"]
     lines.append(f"  instances per frame: onnx {o['instances_per_frame']}, ground truth {gt}")
     for name, p in r["preprocessing"].items():
+        if name == "sam mask":
+            lines.append(
+                f"  sam mask upsampling: whole frame {p['before_ms']:.2f} ms -> around the box {p['after_ms']:.2f} ms"
+                f" ({p['ratio']:.1f}x, IoU {p['iou']:.3f})"
+            )
+            continue
         lines.append(
             f"  {name} preprocessing: reference {p['before_ms']:.2f} ms -> lookup tables {p['after_ms']:.2f} ms"
             f" ({p['ratio']:.1f}x)"

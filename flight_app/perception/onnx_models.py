@@ -324,7 +324,7 @@ class OnnxPerceptor:
                 },
             )
             best = int(np.argmax(np.asarray(quality).reshape(-1)))
-            masks.append(sam_mask(np.asarray(low)[0, best], s.image_size, scale, h, w))
+            masks.append(sam_mask(np.asarray(low)[0, best], s.image_size, scale, h, w, box))
         return masks
 
     def perceive(self, frame: Frame) -> Perception:

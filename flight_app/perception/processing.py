@@ -8,8 +8,8 @@
 * Grounding DINO image: resize to the export's fixed input, normalise (ImageNet mean / std), NCHW.
 * Boxes: normalised (cx, cy, w, h) -> pixel (x0, y0, x1, y1); per-phrase non-maximum suppression.
 * SAM: longest side to ``image_size``, pad, normalise in 0-255 units; a box prompt is two points
-  labelled 2 and 3 in that frame; the decoder's 256 x 256 low-resolution logits are upsampled,
-  cropped to the unpadded image and resized to the frame (threshold at 0).
+  labelled 2 and 3 in that frame; the decoder's 256 x 256 low-resolution logits are warped to the
+  frame around the box only (threshold at 0).
 * Masks for the wire: bit-packed, row-major.
 """
 
@@ -299,17 +299,42 @@ def sam_box_prompt(box_xyxy: Sequence[float], scale: float) -> tuple[npt.NDArray
 
 
 def sam_mask(
-    low_res_logits: npt.NDArray[np.floating], image_size: int, scale: float, height: int, width: int
+    low_res_logits: npt.NDArray[np.floating],
+    image_size: int,
+    scale: float,
+    height: int,
+    width: int,
+    box_xyxy: Sequence[float] | None = None,
 ) -> npt.NDArray[np.bool_]:
-    """256 x 256 low-resolution logits -> a boolean HxW mask of the original frame."""
+    """256 x 256 low-resolution logits -> a boolean HxW mask of the original frame. With the prompt's
+    ``box_xyxy`` (frame pixels) only the box and a margin around it (a quarter of its size, at least
+    16 px) are upsampled, in one affine warp from the logits: SAM's masks stay near their box, and
+    the frame outside it costs nothing. Without it: the whole frame, as SAM's own postprocessing
+    (upsample to the padded square, crop, resize)."""
     logits = np.asarray(low_res_logits, np.float32)
     if logits.ndim != 2:
         raise ValueError(f"expected one 2-D low-resolution mask, got shape {logits.shape}")
-    up = cv2.resize(logits, (image_size, image_size), interpolation=cv2.INTER_LINEAR)
-    nh, nw = round(height * scale), round(width * scale)
-    crop = up[:nh, :nw]
-    full = cv2.resize(crop, (width, height), interpolation=cv2.INTER_LINEAR)
-    out: npt.NDArray[np.bool_] = full > 0.0
+    if box_xyxy is None:
+        up = cv2.resize(logits, (image_size, image_size), interpolation=cv2.INTER_LINEAR)
+        nh, nw = round(height * scale), round(width * scale)
+        full = cv2.resize(up[:nh, :nw], (width, height), interpolation=cv2.INTER_LINEAR)
+        whole: npt.NDArray[np.bool_] = full > 0.0
+        return whole
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    mx, my = max(16.0, 0.25 * (x1 - x0)), max(16.0, 0.25 * (y1 - y0))
+    u0, v0 = max(0, int(x0 - mx)), max(0, int(y0 - my))
+    u1, v1 = min(width, int(np.ceil(x1 + mx))), min(height, int(np.ceil(y1 + my)))
+    out = np.zeros((height, width), np.bool_)
+    if u0 >= u1 or v0 >= v1:
+        return out
+    # Frame pixel centre -> logit pixel: the composition of SAM's two resizes, as one affine map.
+    a = scale * logits.shape[1] / image_size
+    b = scale * logits.shape[0] / image_size
+    warp = np.array([[a, 0.0, a * (u0 + 0.5) - 0.5], [0.0, b, b * (v0 + 0.5) - 0.5]], np.float64)
+    roi = cv2.warpAffine(
+        logits, warp, (u1 - u0, v1 - v0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE
+    )
+    out[v0:v1, u0:u1] = roi > 0.0
     return out
 
 
