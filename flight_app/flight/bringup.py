@@ -1,6 +1,6 @@
-"""Composition for the flight commands (`fly`, `safety-check`): build the parts from the config.
-
-The only place that chooses implementations: MAVSDK vehicle, gate, fence, monitor, runner.
+"""The flight parts from the config: the MAVSDK vehicle link, gate, fence, monitor, runner and
+recorder, for the flight commands (`fly`, `safety-check`) and for the mission's composition root
+(:mod:`flight_app.mission.app`), which builds on them.
 """
 
 from __future__ import annotations

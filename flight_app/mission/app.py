@@ -1,10 +1,12 @@
-"""The composition root for missions: builds every part from the config and runs the mission.
+"""The composition root for missions: :func:`build_mission` builds every part from the config,
+:func:`fly_mission` runs the mission's states around it.
 
-The only place that chooses implementations for ``flight-app run`` and ``flight-app sim``: frame
-source (RealSense, recording, simulated camera), perceptor, planner, mapping, gate / monitor /
-runner (through :mod:`flight_app.flight.bringup`), recorder. The mission's states before the
-pipeline: pre-flight checks (a FAIL refuses the flight), operator authorization, then
-:class:`~flight_app.mission.runtime.Mission` (arm -> take-off -> offboard -> sub-goal loop -> end).
+The one place that chooses implementations for ``flight-app run``, ``sim`` and ``eval``: frame
+source (RealSense, recording, simulated camera), perceptor, planner, mapping, and through
+:mod:`flight_app.flight.bringup` the flight parts (gate, fence, monitor, runner) and the recorder.
+The mission's states before the pipeline: pre-flight checks (a FAIL refuses the flight), operator
+authorization, then :class:`~flight_app.mission.runtime.Mission` (arm -> take-off -> offboard ->
+sub-goal loop -> end).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from flight_app.clock import Clock, current_clock
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.flight.preflight import CheckReport, run_checks, settled_state
+from flight_app.flight.runner import FlightRunner
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
@@ -241,32 +244,19 @@ async def fly_mission(
         result.outcome, result.detail = "refused", "the operator did not authorize the flight"
         return MissionRun(result, report)
     async with AsyncExitStack() as stack:
-        if planner is None:
-            planner, close = build_planner(config, seed=seed)
-            if close is not None:
-                stack.push_async_callback(close)
-        runner = await bringup.build_runner(
-            config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state
-        )
-        if perceptor is None:
-            # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.
-            perceptor = await run_sync(build_perceptor, config, world)
-            close_perceptor = getattr(perceptor, "close", None)
-            if close_perceptor is not None:
-                stack.callback(close_perceptor)
-        source = build_source(config, vehicle, world, seed=seed, clock=runner.clock)
-        mission = Mission(
-            vehicle=vehicle,
-            runner=runner,
-            source=wrap_source(source) if wrap_source else source,
-            perceptor=perceptor,
+        mission, runner = await build_mission(
+            config,
+            vehicle,
+            instruction,
+            stack,
+            world=world,
             planner=planner,
-            mapping=mapping or mapping_pipeline(config),
-            mount=camera_mount(config),
-            instruction=instruction,
-            options=mission_options(config),
+            perceptor=perceptor,
+            mapping=mapping,
             recorder=recorder,
             on_state=on_state,
+            seed=seed,
+            wrap_source=wrap_source,
         )
         bringup.on_signals(runner.request_stop)
         try:
@@ -274,6 +264,53 @@ async def fly_mission(
         finally:
             sd_notify("STOPPING=1")
     return MissionRun(result, report, mission.mapping.map, runner.fence, list(runner.send_times))
+
+
+async def build_mission(
+    config: AppConfig,
+    vehicle: Vehicle,
+    instruction: str,
+    stack: AsyncExitStack,
+    *,
+    world: World | None = None,
+    planner: Planner | None = None,
+    perceptor: Perceptor | None = None,
+    mapping: MappingPipeline | None = None,
+    recorder: FlightRecorder | None = None,
+    on_state: Callable[[str], None] | None = None,
+    seed: int = 0,
+    wrap_source: Callable[[FrameSource], FrameSource] | None = None,
+) -> tuple[Mission, FlightRunner]:
+    """Every part of a mission from ``config``: the runner (gate, fence, monitor, on the running
+    loop's clock), planner, perceptor, frame source, mapping; parts given are used as they are.
+    What must be closed afterwards (the LLM client, the models) goes on ``stack``. Returns the
+    mission and its runner (whose setpoint send times the caller reports)."""
+    if planner is None:
+        planner, close = build_planner(config, seed=seed)
+        if close is not None:
+            stack.push_async_callback(close)
+    runner = await bringup.build_runner(config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state)
+    if perceptor is None:
+        # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.
+        perceptor = await run_sync(build_perceptor, config, world)
+        close_perceptor = getattr(perceptor, "close", None)
+        if close_perceptor is not None:
+            stack.callback(close_perceptor)
+    source = build_source(config, vehicle, world, seed=seed, clock=runner.clock)
+    mission = Mission(
+        vehicle=vehicle,
+        runner=runner,
+        source=wrap_source(source) if wrap_source else source,
+        perceptor=perceptor,
+        planner=planner,
+        mapping=mapping or mapping_pipeline(config),
+        mount=camera_mount(config),
+        instruction=instruction,
+        options=mission_options(config),
+        recorder=recorder,
+        on_state=on_state,
+    )
+    return mission, runner
 
 
 async def observe(
