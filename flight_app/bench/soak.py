@@ -27,9 +27,9 @@ import numpy as np
 
 from flight_app.clock import Clock, current_clock, run_virtual
 from flight_app.config import AppConfig
-from flight_app.eval.runner import EVAL_CAMERA_FPS, KINEMATIC_AIRFRAME
+from flight_app.eval.evaluator import EVAL_CAMERA_FPS, KINEMATIC_AIRFRAME
 from flight_app.mission.app import mapping_pipeline
-from flight_app.mission.sim import fly_sim, sim_config
+from flight_app.mission.simulated import fly_sim, sim_config
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
 from flight_app.safety.actions import Action

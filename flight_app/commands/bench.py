@@ -70,8 +70,8 @@ BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]]
     "render": ("render", lambda m, a: m.run(frames=a.frames), "format_table"),
     "matching": ("matching", lambda m, a: m.run(), "format_table"),
     "perception": ("perception", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
-    "pump": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_pump"),
-    "e2e": ("pipeline", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_e2e"),
+    "pump": ("runtime", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_pump"),
+    "e2e": ("runtime", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_e2e"),
     "soak": ("soak", lambda m, a: m.run(sim_hours=a.sim_hours), "format_table"),
 }
 
@@ -115,7 +115,7 @@ def handle_all(args: argparse.Namespace) -> int:
     """Every benchmark, one JSON document (what a Jetson owner runs and compares)."""
     import platform
 
-    from flight_app.bench import mapping, matching, perception, pipeline, prompt, render, soak
+    from flight_app.bench import mapping, matching, perception, prompt, render, runtime, soak
     from flight_app.logs import get_logger
 
     log = get_logger("bench")
@@ -129,7 +129,7 @@ def handle_all(args: argparse.Namespace) -> int:
         ("prompt", prompt.run),
         ("matching", matching.run),
         ("perception", perception.run),
-        ("pipeline", pipeline.run),
+        ("runtime", runtime.run),
         ("soak", lambda: soak.run(sim_hours=args.sim_hours)),
     ]
     for name, fn in steps:

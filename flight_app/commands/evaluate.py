@@ -52,7 +52,7 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
-    from flight_app.eval.runner import EvalOptions, evaluate, markdown_table
+    from flight_app.eval.evaluator import EvalOptions, evaluate, markdown_table
     from flight_app.eval.tasks import load_suite
 
     load(None, args, lookup=False)  # an evaluation is defined by its options, not by a local config

@@ -49,7 +49,7 @@ def handle(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.clock import run_virtual
-    from flight_app.mission.sim import fly_sim
+    from flight_app.mission.simulated import fly_sim
     from flight_app.planning.llm_client import LlmError
     from flight_app.vehicle.base import VehicleError
 

@@ -6,7 +6,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from flight_app.mission.sim import free_udp_port
+from flight_app.mission.simulated import free_udp_port
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from tests.integration.helpers import FAST_PX4
 

@@ -13,7 +13,7 @@ import time
 import pytest
 import tomli_w
 
-from flight_app.mission.sim import free_udp_port
+from flight_app.mission.simulated import free_udp_port
 from tests.integration.helpers import FAST_PX4, run_app
 
 pytestmark = pytest.mark.integration

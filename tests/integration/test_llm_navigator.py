@@ -202,7 +202,7 @@ def _is_subgoal_request(request) -> bool:
 def test_evaluator_runs_the_llm_ablations_against_a_real_http_server(tmp_path, fmt, status_updates):
     """The eval path with an LLM: spatial format and the no-status ablation reach the prompt, tokens
     and latency are counted per episode (the fake LLM flies forward twice, then stops)."""
-    from flight_app.eval.runner import EvalOptions, evaluate
+    from flight_app.eval.evaluator import EvalOptions, evaluate
     from flight_app.eval.tasks import load_suite
 
     steps = [step_reply({"kind": "forward", "value": 10}), step_reply({"kind": "forward", "value": 10})]

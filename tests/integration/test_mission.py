@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from flight_app.config import AppConfig
-from flight_app.mission.sim import fly_sim
+from flight_app.mission.simulated import fly_sim
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import PlanResult
@@ -217,7 +217,7 @@ async def test_a_camera_that_delivers_nothing_means_nothing_is_flown(tmp_path):
 
 
 def test_eval_runs_an_episode_through_the_mavlink_runtime(tmp_path):
-    from flight_app.eval.runner import EvalOptions, evaluate
+    from flight_app.eval.evaluator import EvalOptions, evaluate
     from flight_app.eval.tasks import load_suite
 
     _, eps = load_suite("simple")

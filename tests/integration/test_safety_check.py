@@ -90,7 +90,7 @@ async def test_app_fence_not_containing_home(sim, tmp_path):
 
 
 async def test_no_vehicle_fails_the_link_item(tmp_path):
-    from flight_app.mission.sim import free_udp_port
+    from flight_app.mission.simulated import free_udp_port
 
     cfg = _config(free_udp_port(), tmp_path, vehicle={"connect_timeout_s": 1.0})
     report, _ = await bringup.safety_check(cfg)

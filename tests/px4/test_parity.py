@@ -11,7 +11,7 @@ import json
 import pytest
 import tomli_w
 
-from flight_app.mission.sim import free_udp_port
+from flight_app.mission.simulated import free_udp_port
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from tests.integration.helpers import run_app
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from flight_app.bench import soak
-from flight_app.bench.pipeline import TARGETS, e2e_stats, format_e2e, format_pump, pump_stats
+from flight_app.bench.runtime import TARGETS, e2e_stats, format_e2e, format_pump, pump_stats
 from flight_app.mission.runtime import StepRecord
 
 

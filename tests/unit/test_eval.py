@@ -10,7 +10,7 @@ import pytest
 
 from flight_app.cli import main
 from flight_app.clock import run_virtual
-from flight_app.eval.runner import (
+from flight_app.eval.evaluator import (
     KINEMATIC_AIRFRAME,
     EvalOptions,
     _run_one,
@@ -20,7 +20,7 @@ from flight_app.eval.runner import (
     markdown_table,
 )
 from flight_app.eval.tasks import SCHEMA, generate_suite, load_suite, parse_suite, suite_document
-from flight_app.mission.sim import fly_sim
+from flight_app.mission.simulated import fly_sim
 from flight_app.planning.baselines import ScriptedPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.safety.actions import parse_actions

@@ -31,7 +31,7 @@ import numpy as np
 
 from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
-from flight_app.mission.sim import SimOutcome, fly_sim
+from flight_app.mission.simulated import SimOutcome, fly_sim
 from flight_app.sim.scenario import Scenario
 
 METRICS = ("ne_m", "sr", "osr", "ndtw", "sdtw")

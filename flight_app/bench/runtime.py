@@ -88,7 +88,7 @@ def run(planner_delay_s: float = 1.0, seed: int = 0, load: int = 0) -> dict[str,
 
 
 def _run(planner_delay_s: float, seed: int, load: int) -> dict[str, Any]:
-    from flight_app.mission.sim import fly_sim
+    from flight_app.mission.simulated import fly_sim
 
     base = AppConfig(
         safety={"limits": {"max_horizontal_speed_mps": 8.0, "max_vertical_speed_mps": 3.0}},
