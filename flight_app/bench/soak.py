@@ -125,6 +125,7 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
             vehicle="kinematic",
             out_dir=out_dir,
             px4_params=KINEMATIC_AIRFRAME,
+            on_simulator=lambda vehicle: setattr(vehicle, "drain_pct_s", 0.0),  # an hour on one battery
             report=False,
         )
         sample()

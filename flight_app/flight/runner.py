@@ -123,6 +123,7 @@ class FlightRunner:
         self._wake: anyio.Event | None = None  # set when the target changes: the pump sends at once
         self._failsafe: Failsafe | None = None
         self._stop_reason: str | None = None
+        self._actions_recorded = 0
 
     # ------------------------------------------------------------------ control from outside
     def request_stop(self, reason: str = "stop requested") -> None:
@@ -160,6 +161,13 @@ class FlightRunner:
     def _record(self, topic: str, payload: dict[str, Any]) -> None:
         if self.recorder is not None:
             self.recorder.record(topic, self._now(), payload)
+
+    def _record_actions(self) -> None:
+        """Each action's outcome goes to the recording once it is known (not all at the end, where a
+        long flight's hundreds would overflow the recorder's queue)."""
+        for i in range(self._actions_recorded, len(self.summary.actions)):
+            self._record("/actions", {"step": i, **asdict(self.summary.actions[i])})
+        self._actions_recorded = len(self.summary.actions)
 
     async def _say(self, text: str, severity: str = "info") -> None:
         self._event(text)
@@ -310,8 +318,7 @@ class FlightRunner:
             with anyio.CancelScope(shield=True):
                 await self._safe_state_after_crash()
         state = self._state()
-        for i, a in enumerate(self.summary.actions):
-            self._record("/actions", {"step": i, **asdict(a)})
+        self._record_actions()
         self.summary.final_position_ned_m = state.position_ned_m
         self.summary.landed = state.landed_and_disarmed
         self.summary.armed = state.armed
@@ -402,6 +409,7 @@ class FlightRunner:
                 except StopAsyncIteration:
                     return "source"
                 ended = await self._one_action(action)
+                self._record_actions()
                 if ended is not None:
                     return ended
                 outcome = self.summary.actions[-1]

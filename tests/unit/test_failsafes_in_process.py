@@ -162,3 +162,31 @@ def test_a_stop_request_holds_with_rc_and_lands_without(rc: bool):
         assert v.mode == "HOLD" and v.armed and not v.landed
     else:
         assert v.landed and not v.armed
+
+
+def test_each_action_is_recorded_when_it_ends_not_all_at_the_end():
+    """A long flight's outcomes used to go to the recorder in one burst at the end, which overflowed
+    its queue (175 of 781 lost in a one-hour soak); each is recorded as soon as it is known."""
+
+    class Recorder:
+        def __init__(self) -> None:
+            self.topics: list[tuple[str, float]] = []
+
+        def record(self, topic: str, t_s: float, payload: dict) -> None:
+            self.topics.append((topic, t_s))
+
+        def record_log(self, t_s: float, level: str, message: str, name: str = "") -> None:
+            pass
+
+    recorder = Recorder()
+
+    async def main() -> FlightSummary:
+        vehicle = KinematicVehicle(current_clock(), params=dict(FAST_PX4))
+        runner = await bringup.build_runner(flight_config(0), vehicle, recorder=recorder)
+        return await runner.fly(parse_actions("; ".join(["turn_left 30"] * 6) + "; land"))
+
+    summary = run_virtual(main())
+    actions = [t for topic, t in recorder.topics if topic == "/actions"]
+    setpoints = [t for topic, t in recorder.topics if topic == "/setpoints"]
+    assert len(actions) == len(summary.actions) == 7
+    assert actions == sorted(actions) and actions[0] < setpoints[-1]  # written along the flight
