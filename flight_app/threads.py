@@ -17,18 +17,19 @@ from flight_app.clock import computing
 
 T = TypeVar("T")
 
-#: How much nicer than the process the workers are (the pump's thread keeps the process's value).
+#: How much nicer than the process the workers are (the pump's thread keeps the process's value;
+#: `bench pump --load` compares with 0).
 WORKER_NICENESS = 10
-_lowered: set[int] = set()
+_this_thread = threading.local()
 
 
 def lower_this_thread() -> None:
     """Make the calling worker thread nicer by :data:`WORKER_NICENESS`, once per thread. Never call
     it on the event loop's thread."""
-    tid = threading.get_native_id()
-    if tid in _lowered or not hasattr(os, "setpriority"):
+    if getattr(_this_thread, "lowered", False) or not hasattr(os, "setpriority"):
         return
-    _lowered.add(tid)
+    _this_thread.lowered = True
+    tid = threading.get_native_id()
     try:
         current = os.getpriority(os.PRIO_PROCESS, tid)
         os.setpriority(os.PRIO_PROCESS, tid, min(19, current + WORKER_NICENESS))
