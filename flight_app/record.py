@@ -71,7 +71,6 @@ from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.stmr import cell_center_ned
 from flight_app.recording_schemas import SCHEMAS
 from flight_app.sources.frames import depth_to_mm
-from flight_app.threads import lower_this_thread
 
 log = get_logger("recorder")
 
@@ -402,7 +401,6 @@ class FlightRecorder:
             self._raw("/perception/labels", t_s, np.asarray(labels, np.uint8), "mono8", "camera_color_optical")
 
     def _run(self) -> None:
-        lower_this_thread()
         while True:
             item = self._queue.get()
             if item is _STOP:

@@ -25,7 +25,6 @@ from typing import Any
 
 import numpy as np
 
-from flight_app import threads
 from flight_app.config import AppConfig
 from flight_app.mission.runtime import StepRecord
 from flight_app.planning.heuristic import HeuristicPlanner
@@ -73,8 +72,7 @@ def _hog(stop: Any) -> None:
 
 def run(planner_delay_s: float = 1.0, seed: int = 0, load: int = 0) -> dict[str, Any]:
     """One mission; with ``load`` that many busy processes share the CPU with it meanwhile (the
-    pump shares the event loop and the cores with every stage: this is how much it suffers), and
-    then the same mission again with the heavy workers at the pump's own priority ("before")."""
+    pump shares the event loop and the cores with every stage: this is how much it suffers)."""
     import multiprocessing
 
     stop = multiprocessing.Event()
@@ -82,19 +80,7 @@ def run(planner_delay_s: float = 1.0, seed: int = 0, load: int = 0) -> dict[str,
     for h in hogs:
         h.start()
     try:
-        result = _run(planner_delay_s, seed, load)
-        if load:
-            # Before / after in one run: the same mission with the heavy workers at the pump's own
-            # priority (as before they were niced), under the same CPU hogs.
-            niceness = threads.WORKER_NICENESS
-            threads.WORKER_NICENESS = 0
-            try:
-                before = _run(planner_delay_s, seed, load)
-            finally:
-                threads.WORKER_NICENESS = niceness
-            result["before"] = {"worker_niceness": 0, "pump": before["pump"], "mission": before["mission"]}
-            result["worker_niceness"] = niceness
-        return result
+        return _run(planner_delay_s, seed, load)
     finally:
         stop.set()
         for h in hogs:
@@ -189,14 +175,6 @@ def _ok(ok: bool) -> str:
 
 def format_pump(r: dict[str, Any]) -> str:
     p, t = r["pump"], r["targets"]
-    before = []
-    if "before" in r:
-        b = r["before"]["pump"]
-        before = [
-            f"  before / after: heavy workers at the pump's priority: p99 {b['p99_over_nominal']:.2f}x, max "
-            f"{b['max_ms']:.1f} ms -> {r['worker_niceness']} nicer: p99 {p['p99_over_nominal']:.2f}x, max "
-            f"{p['max_ms']:.1f} ms ({b['max_ms'] / p['max_ms']:.1f}x shorter worst interval)"
-        ]
     return "\n".join(
         [
             f"setpoint pump during a mission (planner delay {r['planner_delay_s']:g} s, "
@@ -210,7 +188,6 @@ def format_pump(r: dict[str, Any]) -> str:
             f"{_ok(p['max_ms'] < t['max_interval_ms'])}",
             f"  loop stall    {p['max_loop_stall_ms']:7.2f} ms   target <= {t['max_stall_ms']:g}  "
             f"{_ok(p['max_loop_stall_ms'] <= t['max_stall_ms'])}",
-            *before,
         ]
     )
 

@@ -43,7 +43,7 @@ from flight_app.record import stmr_payload
 from flight_app.safety.actions import Action
 from flight_app.safety.geofence import AppFence
 from flight_app.sources.frames import EndOfStream, Frame, FrameSource, PoseHistory, SourceTimeout
-from flight_app.threads import lower_this_thread, run_sync
+from flight_app.threads import run_sync
 from flight_app.vehicle.base import Vehicle
 
 log = get_logger("mission")
@@ -317,7 +317,6 @@ class Mission:
         """In a worker thread: the label image, back-projection and the per-voxel reduction outside
         the map lock; only the merge holds it, so an STMR read waits for the merge alone."""
         assert frame.pose is not None
-        lower_this_thread()
         h, w = frame.intrinsics.height, frame.intrinsics.width
         try:
             labels = perception.label_image(h, w)

@@ -17,7 +17,7 @@ from flight_app.clock import Clock, RealClock
 from flight_app.logs import get_logger
 from flight_app.perception.types import Perception, Perceptor
 from flight_app.sources.frames import Frame
-from flight_app.threads import lower_this_thread, run_sync
+from flight_app.threads import run_sync
 
 log = get_logger("perception")
 
@@ -34,7 +34,6 @@ class PerceptionWorker:
 
     def perceive(self, frame: Frame) -> Perception:
         """One frame, synchronously (the thread body); exceptions become an empty result."""
-        lower_this_thread()
         t0 = time.perf_counter()
         try:
             result = self.perceptor.perceive(frame)

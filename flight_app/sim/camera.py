@@ -16,7 +16,7 @@ from flight_app.clock import Clock, RealClock
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.sim.world import DepthNoise, World, render
 from flight_app.sources.frames import Frame, SourceTimeout, depth_from_mm, depth_to_mm
-from flight_app.threads import lower_this_thread, run_sync
+from flight_app.threads import run_sync
 
 
 def d435_like_intrinsics(width_px: int = 640, height_px: int = 480) -> Intrinsics:
@@ -80,8 +80,4 @@ class SimCamera:
                 raise SourceTimeout(f"no vehicle pose for {self.timeout_s:g} s: cannot render")
             await asyncio.sleep(0.02)
             pose = self.pose_now()
-        return await run_sync(self._render_in_worker, pose)
-
-    def _render_in_worker(self, pose: Pose) -> Frame:
-        lower_this_thread()  # rendering yields the CPU to the setpoint pump
-        return self.render_now(pose)
+        return await run_sync(self.render_now, pose)

@@ -161,25 +161,3 @@ def test_the_installer_lets_the_operator_read_the_config():
     text = (ROOT / "scripts" / "install-jetson.sh").read_text()
     assert 'usermod -a -G flight-app "$SUDO_USER"' in text
     assert "install -d -m 0750 -o root -g flight-app /etc/flight-app" in text
-
-
-def test_worker_threads_run_nicer_than_the_event_loop():
-    import threading
-
-    from flight_app.threads import WORKER_NICENESS, lower_this_thread
-
-    if not hasattr(os, "getpriority"):
-        pytest.skip("no per-thread priorities on this platform")
-    main = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-    seen = {}
-
-    def worker():
-        lower_this_thread()
-        lower_this_thread()  # once per thread, not cumulative
-        seen["nice"] = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
-
-    t = threading.Thread(target=worker)
-    t.start()
-    t.join()
-    assert seen["nice"] == min(19, main + WORKER_NICENESS)
-    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == main  # the caller's thread keeps its own
