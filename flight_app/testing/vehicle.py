@@ -65,9 +65,11 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
     _require((await vehicle.set_param("RTL_RETURN_ALT", 12.0)).ok, "sets a parameter")
     _require(math.isclose(float(await vehicle.get_param("RTL_RETURN_ALT", float)), 12.0), "reads back what it set")
     if state.home_latlon_alt is not None:
-        fence = Px4Fence(circles=(FenceCircle(state.home_latlon_alt[0], state.home_latlon_alt[1], 150.0),))
+        lat, lon = round(state.home_latlon_alt[0], 7), round(state.home_latlon_alt[1], 7)  # MAVLink's 1e-7 deg
+        fence = Px4Fence(circles=(FenceCircle(lat, lon, 150.0),))
         _require((await vehicle.upload_geofence(fence)).ok, "takes a geofence")
-        _require((await vehicle.download_geofence()).same_as(fence), "gives the geofence back")
+        back = await vehicle.download_geofence()
+        _require(back.same_as(fence, tol_deg=5e-6, tol_m=0.5), f"gives the geofence back (got {back})")
     await vehicle.status_text("flight-app: conformance check")  # never raises
 
     gate = SafetyGate(GateLimits.from_config(config), AppFence.from_config(config.safety.geofence, (0.0, 0.0, 0.0)))

@@ -211,6 +211,8 @@ def test_evaluator_runs_the_llm_ablations_against_a_real_http_server(tmp_path, f
     def respond(request):
         if _is_subgoal_request(request):
             return FakeReply("not json")  # the rule-based split takes over
+        if request.get("response_format", {}).get("json_schema", {}).get("name") == "probe":
+            return FakeReply('{"ok": true}')  # the pre-flight check's one-token probe: every episode is a flight
         return steps.pop(0) if steps else done
 
     with FakeLlmServer(responder=respond) as server:
@@ -219,9 +221,12 @@ def test_evaluator_runs_the_llm_ablations_against_a_real_http_server(tmp_path, f
     (ep,) = rep["episodes"]
     assert rep["run"] == f"llm-{fmt}" + ("" if status_updates else "-nostatus")
     assert ep["llm_tokens"] > 0 and ep["steps"] >= 3 and ep["fence_violations"] == 0
-    prompts = [json.dumps(r["messages"]) for r in server.requests if not _is_subgoal_request(r)]
+    names = [r.get("response_format", {}).get("json_schema", {}).get("name") for r in server.requests]
+    assert "probe" in names  # the episode ran the pre-flight check's LLM items
+    prompts = [json.dumps(r["messages"]) for r, n in zip(server.requests, names, strict=True) if n == "navigator_step"]
     assert len(prompts) >= 3 and all("Legend" not in p for p in prompts)  # the chosen format, not STMR
     if status_updates:
-        assert ep["outcome"] == "stop"  # the LLM completed the only sub-goal
+        assert ep["outcome"] == "goal reached"  # the LLM completed the only sub-goal
     else:
-        assert ep["outcome"] == "step cap"  # its status update is ignored: the ablation never completes
+        assert ep["outcome"] == "step limit"  # its status update is ignored: the ablation never completes
+    assert ep["landed"]  # a whole mission, landing included, in virtual time around real HTTP calls
