@@ -93,10 +93,12 @@ def test_the_readme_square_then_a_second_flight_in_a_row(px4):
     next flight must work all the same."""
     _apply(px4)
     first = _fly(px4, SQUARE)
-    assert first["outcome"] == "completed", first
+    assert first["outcome"] == "completed" and first["landed"], first
+    # The witness hears PX4's heartbeat on its own link, up to a second after the app's link does.
+    px4.witness.wait_for(lambda s: not s.armed and s.mode == "OFFBOARD", 5.0)
     seen = px4.witness.snapshot()
     assert seen.max_distance_from_home_m < 17.0 and seen.max_altitude_m < 14.0, seen  # 10 m square, 10 + 2 m
-    assert not seen.armed and seen.mode == "OFFBOARD"  # PX4's own habit after an offboard landing
+    assert not seen.armed and seen.mode == "OFFBOARD", seen  # PX4's own habit after an offboard landing
     check = _app("safety-check", "--config", str(px4.config))
     assert check.returncode == 0, check.stdout[-3000:]
     assert "ground mode" in check.stdout and "Hold selected" in check.stdout
@@ -217,6 +219,7 @@ async def test_the_vehicle_conformance_check_holds_on_px4(px4):
     simulated PX4) are PX4's own: the real one judges them, and the witness sees the flight."""
     async with MavsdkVehicle(API_URL, connect_timeout_s=20.0, command_timeout_s=10.0) as vehicle:
         await check_vehicle(vehicle, RealClock(), timeout_s=90.0)
+    px4.witness.wait_for(lambda s: s.arm_changes[1:] == [True, False], 5.0)  # its own link, up to 1 s later
     seen = px4.witness.snapshot()
-    assert seen.arm_changes[:2] == [True, False] and seen.max_altitude_m > 3.5
+    assert seen.arm_changes == [False, True, False] and seen.max_altitude_m > 3.5, seen
     assert "OFFBOARD" in seen.modes and "HOLD" in seen.modes[seen.modes.index("OFFBOARD") :]
