@@ -5,8 +5,9 @@ import math
 import re
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import given, reject, settings
 from hypothesis import strategies as st
+from pydantic import ValidationError
 
 from flight_app.config import AppConfig, GeofenceConfig
 from flight_app.safety.actions import Action
@@ -149,7 +150,10 @@ def _fence(draw):
     k = draw(st.integers(min_value=3, max_value=9))
     radii = draw(st.lists(st.floats(min_value=20.0, max_value=200.0), min_size=k, max_size=k))
     poly = tuple((r * math.cos(2 * math.pi * i / k), r * math.sin(2 * math.pi * i / k)) for i, r in enumerate(radii))
-    return GeofenceConfig(max_distance_from_home_m=radius, polygon_ned_m=poly)
+    try:
+        return GeofenceConfig(max_distance_from_home_m=radius, polygon_ned_m=poly)
+    except ValidationError:
+        reject()  # a degenerate polygon (a vertex on the line through its neighbours) the config refuses
 
 
 @settings(max_examples=150, deadline=None)
