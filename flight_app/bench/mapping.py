@@ -141,6 +141,62 @@ def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> d
     }
 
 
+def _two_pass_reduce(m: SemanticMap, pts: npt.NDArray[np.float64], labels: npt.NDArray[np.int64]) -> Any:
+    """The frame reduction as it was before the one counting pass (the "before" of the comparison):
+    per-axis floor / min / max / cast, one count of the voxels, a second of the labelled points'
+    (voxel, label) pairs over all 256 label ids. Same result as :meth:`SemanticMap.reduce`."""
+    inv = 1.0 / m.voxel_m
+    axes = (np.floor(pts[:, 0] * inv), np.floor(pts[:, 1] * inv), np.floor(pts[:, 2] * -inv))
+    base = np.array([int(a.min()) for a in axes], np.int64)
+    span = np.array([int(a.max()) for a in axes], np.int64) - base + 1
+    idx = [a.astype(np.int64) - b for a, b in zip(axes, base, strict=True)]
+    lin = (idx[0] * span[1] + idx[1]) * span[2] + idx[2]
+    vol = int(np.prod(span))
+
+    def count(values: npt.NDArray[np.int64], size: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        if size <= 1 << 21:
+            counts = np.bincount(values, minlength=size)
+            present = np.flatnonzero(counts)
+            return present, counts[present]
+        uniq, counts = np.unique(values, return_counts=True)
+        return uniq, counts
+
+    def decode(values: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        rest, up = np.divmod(values, span[2])
+        north, east = np.divmod(rest, span[1])
+        return np.stack([north, east, up], axis=1) + base
+
+    occ, hits = count(lin, vol)
+    labelled = labels > 0
+    n_labels = int(labels.max()) + 1
+    plin, pcount = count(lin[labelled] * n_labels + labels[labelled], vol * n_labels)
+    return decode(occ), hits, (decode(plin // n_labels), plin % n_labels, pcount)
+
+
+def _reduce_before_after(frames: list[SyntheticFrame], stride: int) -> dict[str, Any]:
+    """Median ms of the two-pass reduction vs :meth:`SemanticMap.reduce` on the same frames, and
+    whether every output array is identical."""
+    intr = BENCH_INTRINSICS.scaled(stride)
+    m = SemanticMap()
+    before, after, identical = [], [], True
+    for f in frames:
+        depth = f.depth_m[::stride, ::stride]
+        pts, pix = depth_to_ned(depth, intr, f.pose, BENCH_MOUNT, min_range_m=0.3, max_range_m=MAX_RANGE_M)
+        labels = f.labels.reshape(480, 640)[::stride, ::stride].ravel()[pix]
+        t0 = time.perf_counter()
+        old = _two_pass_reduce(m, pts, labels)
+        t1 = time.perf_counter()
+        new = m.reduce(pts, labels)
+        t2 = time.perf_counter()
+        before.append((t1 - t0) * 1e3)
+        after.append((t2 - t1) * 1e3)
+        got = (new.voxels, new.hits, *(new.pairs or (None, None, None)))
+        want = (old[0], old[1], *old[2])
+        identical &= all(g is not None and np.array_equal(w, g) for w, g in zip(want, got, strict=True))
+    b, a = float(np.median(before)), float(np.median(after))
+    return {"before_ms": round(b, 3), "after_ms": round(a, 3), "speedup": round(b / a, 2), "identical": identical}
+
+
 def _stats(ms: list[float]) -> dict[str, float]:
     arr = np.asarray(ms)
     return {"median_ms": round(float(np.median(arr)), 3), "p90_ms": round(float(np.percentile(arr, 90)), 3)}
@@ -214,6 +270,9 @@ def run(
         "stmr_cells_unchanged_pct_min": round(100 * min(same), 2),
         "stmr_cells_unchanged_pct_mean": round(100 * float(np.mean(same)), 2),
     }
+    results["reduce"] = {
+        name: _reduce_before_after(flight, stride) for stride, name in ((1, "full"), (2, "decimated_2x"))
+    }
     results["open3d"] = _open3d_ratio(flight)
     return results
 
@@ -251,6 +310,11 @@ def format_table(results: dict[str, Any]) -> str:
         f"  decimation 2 (the default at 640 x 480 with voxels >= 0.5 m): {d['speedup']:.2f}x faster, STMR "
         f"cells unchanged {d['stmr_cells_unchanged_pct_mean']:.2f} % (worst {d['stmr_cells_unchanged_pct_min']:.2f} %)"
     )
+    for name, r in results["reduce"].items():
+        lines.append(
+            f"  frame reduce ({name}): two counting passes {r['before_ms']:.2f} ms -> one {r['after_ms']:.2f} ms, "
+            f"{r['speedup']:.2f}x, identical output: {'yes' if r['identical'] else 'NO'}"
+        )
     o3d = results.get("open3d")
     if o3d:
         ratio = o3d["open3d_median_ms"] / o3d["ours_integrate_median_ms"]

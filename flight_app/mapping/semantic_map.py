@@ -225,23 +225,24 @@ class SemanticMap:
             pts, lab = pts[finite], lab[finite]
             if pts.shape[0] == 0:
                 return FrameVoxels(None, None, None, n_in, n_bad)
-        # Work on contiguous 1-D arrays per axis: numpy reduces (N, 3) along axis 0 several times slower.
+        # Voxel indices as one (3, N) array (north, east, up): each axis a contiguous row, computed in
+        # three whole-array passes (scale, floor, cast) instead of three per axis.
         inv = 1.0 / self.voxel_m
-        axes = (np.floor(pts[:, 0] * inv), np.floor(pts[:, 1] * inv), np.floor(pts[:, 2] * -inv))
-        base = np.empty(3, np.int64)
-        span = np.empty(3, np.int64)
-        for axis, (name, f) in enumerate(zip(("north", "east", "down"), axes, strict=True)):
-            lo_f, hi_f = float(f.min()), float(f.max())
-            if lo_f < -INDEX_LIMIT or hi_f >= INDEX_LIMIT:
+        scaled = np.multiply(pts.T, np.array([[inv], [inv], [-inv]]))
+        np.floor(scaled, out=scaled)
+        lo_f, hi_f = scaled.min(axis=1), scaled.max(axis=1)
+        for axis, name in enumerate(("north", "east", "down")):
+            if lo_f[axis] < -INDEX_LIMIT or hi_f[axis] >= INDEX_LIMIT:
                 col = pts[:, axis]
                 worst = float(col[np.argmax(np.abs(col))])
                 raise ValueError(
                     f"{name} coordinate {worst:g} m is beyond the map's representable range "
                     f"(+-{INDEX_LIMIT * self.voxel_m:g} m at voxel_m={self.voxel_m:g})"
                 )
-            base[axis] = int(lo_f)
-            span[axis] = int(hi_f) - int(lo_f) + 1
-        idx = tuple(f.astype(np.int64) - b for f, b in zip(axes, base, strict=True))
+        base = lo_f.astype(np.int64)
+        span = hi_f.astype(np.int64) - base + 1
+        idx = scaled.astype(np.int64)
+        idx -= base[:, None]
         voxels, hits, pairs = _reduce_frame(idx, base, span, lab.astype(np.int64, copy=False), hi)
         return FrameVoxels(voxels, hits, pairs, n_in, n_bad)
 
@@ -382,7 +383,7 @@ class SemanticMap:
 
 
 def _reduce_frame(
-    idx: tuple[npt.NDArray[np.int64], ...],
+    idx: npt.NDArray[np.int64],
     base: npt.NDArray[np.int64],
     span: npt.NDArray[np.int64],
     labels: npt.NDArray[np.int64],
@@ -392,23 +393,42 @@ def _reduce_frame(
     npt.NDArray[np.int64],
     tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None,
 ]:
-    """Points' voxel indices relative to ``base`` (three 1-D arrays within ``span``) -> unique voxels
-    (M, 3) with hit counts, and for the labelled points the unique (voxel, label) pairs with counts.
-    Linear indices are taken over the points' bounding box, so they cannot overflow (the box is at
-    most 2**21 per axis)."""
+    """Points' voxel indices relative to ``base`` ((3, N) within ``span``) -> unique voxels (M, 3)
+    with hit counts, and for the labelled points the unique (voxel, label) pairs with counts.
+
+    One counting pass over (voxel, label): a voxel's hits are the sum of its pairs' counts. Where
+    voxels x (max_label + 1) is too large to count densely, the labels present are renumbered 0..K-1
+    first (label 0 stays 0). Linear indices are taken over the points' bounding box, so they cannot overflow
+    (the box is at most 2**21 per axis)."""
     vol = int(span[0]) * int(span[1]) * int(span[2])
     lin = idx[0] * span[1]
     lin += idx[1]
     lin *= span[2]
     lin += idx[2]
-    occ, hits = _count(lin, vol)
-    voxels = _decode(occ, base, span)
-    pairs = None
-    labelled = labels > 0
-    if max_label > 0 and labelled.any():
-        n_labels = max_label + 1
-        plin, pcount = _count(lin[labelled] * n_labels + labels[labelled], vol * n_labels)
-        pairs = (_decode(plin // n_labels, base, span), plin % n_labels, pcount)
+    if max_label == 0:  # nothing labelled: occupancy only
+        occ, hits = _count(lin, vol)
+        return _decode(occ, base, span), hits, None
+    present = np.arange(max_label + 1)
+    if vol * (max_label + 1) > _DENSE_LIMIT:  # renumber the labels present to keep the count dense
+        present = np.flatnonzero(np.bincount(labels, minlength=1))
+        if present[0] != 0:
+            present = np.concatenate(([0], present))
+        compact = np.zeros(max_label + 1, np.int64)
+        compact[present] = np.arange(present.size)
+        labels = compact[labels]
+    n_labels = present.size
+    lin *= n_labels
+    lin += labels
+    keys, counts = _count(lin, vol * n_labels)
+    voxel_lin, label_ix = np.divmod(keys, n_labels)
+    # Keys are sorted, so each voxel's pairs are one run.
+    starts = np.flatnonzero(np.concatenate(([True], voxel_lin[1:] != voxel_lin[:-1])))
+    hits = np.add.reduceat(counts, starts)
+    voxels = _decode(voxel_lin[starts], base, span)
+    labelled = label_ix > 0
+    if not labelled.any():
+        return voxels, hits, None
+    pairs = (_decode(voxel_lin[labelled], base, span), present[label_ix[labelled]], counts[labelled])
     return voxels, hits, pairs
 
 

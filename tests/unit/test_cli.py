@@ -60,6 +60,8 @@ def test_bench_mapping_json(capsys):
         assert data[case]["whole"]["median_ms"] > 0
     assert data["large_full"]["voxels_before"] >= 20000
     assert set(data["summary"]) == set(data["targets"])
+    # The one-pass frame reduction gives exactly what the two-pass one gave.
+    assert all(r["identical"] and r["before_ms"] > 0 for r in data["reduce"].values())
 
 
 def test_bench_prompt_json(capsys):

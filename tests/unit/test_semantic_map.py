@@ -168,8 +168,10 @@ def _reference(batches, voxel_m):
     seed=st.integers(0, 2**31 - 1),
     voxel_m=st.sampled_from([0.5, 1.0, 2.0]),
     batches=st.integers(1, 4),
+    # High ids make voxels x labels too large to count densely (labels renumbered); no 0 = all labelled.
+    label_set=st.sampled_from([(0, 1, 2, 3), (0, 7, 200, 255), (5, 255)]),
 )
-def test_matches_a_brute_force_reference(seed, voxel_m, batches):
+def test_matches_a_brute_force_reference(seed, voxel_m, batches, label_set):
     rng = np.random.default_rng(seed)
     data = []
     m = SemanticMap(voxel_m=voxel_m)
@@ -177,7 +179,7 @@ def test_matches_a_brute_force_reference(seed, voxel_m, batches):
         n = int(rng.integers(1, 300))
         pts = rng.uniform(-70, 70, (n, 3))
         pts[:, 2] = rng.uniform(-10, 2, n)
-        labels = rng.integers(0, 4, n)
+        labels = rng.choice(np.array(label_set), n)
         m.integrate(pts, labels)
         data.append((pts, labels))
     ref = _reference(data, voxel_m)
