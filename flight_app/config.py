@@ -399,6 +399,9 @@ class RecorderConfig(_Section):
     camera_every_n: int = Field(
         1, ge=1, le=100, description="images of every n-th frame only (size; replay is exact only with 1)"
     )
+    depth_every_n: int = Field(
+        1, ge=1, le=100, description="depth of every n-th recorded image only (size; replay is exact only with 1)"
+    )
 
 
 class LoggingConfig(_Section):

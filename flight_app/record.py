@@ -22,8 +22,9 @@ with the JSON Schemas of :mod:`flight_app.recording_schemas`. ``docs/recording.m
 Writing never blocks the flight: ``record_*`` put into a bounded queue and return at once; a full
 queue drops the item and counts it (per topic, reported at the end). Encoding and writing happen in
 the recorder's thread. When free disk space falls below ``min_free_disk_mb``, images stop (counted)
-and decisions continue; ``camera_every_n`` keeps the images of every n-th frame only (the size knob;
-replay rebuilds the map exactly only with every frame). Chunks are small and written straight to the
+and decisions continue; ``camera_every_n`` keeps the images of every n-th frame only and
+``depth_every_n`` the depth of every n-th of those (the size knobs: depth is nearly all of a file;
+replay rebuilds the map exactly only with every frame's depth). Chunks are small and written straight to the
 file descriptor, so a file cut short by a crash is readable up to its last complete chunk.
 """
 
@@ -144,6 +145,7 @@ class FlightRecorder:
         min_free_disk_mb: int = 500,
         chunk_size: int = 256 * 1024,
         camera_every_n: int = 1,
+        depth_every_n: int = 1,
         clock: Clock | None = None,
     ) -> None:
         self.path = Path(path)
@@ -152,6 +154,7 @@ class FlightRecorder:
         self.jpeg_quality = jpeg_quality
         self.min_free_disk_mb = min_free_disk_mb
         self.camera_every_n = max(1, camera_every_n)
+        self.depth_every_n = max(1, depth_every_n)
         self._queue: queue.Queue[Any] = queue.Queue(maxsize=queue_size)
         self._dropped: Counter[str] = Counter()
         self._disk_low = 0
@@ -163,6 +166,7 @@ class FlightRecorder:
         self._last_disk_check = 0.0
         self._disk_ok = True
         self._frames = 0
+        self._image_frames = 0
         self._camera_tf: Any = None  # base_link -> camera_color_optical, once the mount is known
         self.report: RecorderReport | None = None
 
@@ -396,7 +400,9 @@ class FlightRecorder:
             self._disk_low += 3
             return
         self._compressed("/camera/color", t_s, rgb, "camera_color_optical")
-        self._raw("/camera/depth", t_s, depth_to_mm(depth_m), "16UC1", "camera_color_optical")
+        self._image_frames += 1
+        if (self._image_frames - 1) % self.depth_every_n == 0:
+            self._raw("/camera/depth", t_s, depth_to_mm(depth_m), "16UC1", "camera_color_optical")
         if labels is not None:
             self._raw("/perception/labels", t_s, np.asarray(labels, np.uint8), "mono8", "camera_color_optical")
 

@@ -102,6 +102,7 @@ def new_recorder(config: AppConfig, directory: Path | None = None) -> FlightReco
         queue_size=config.recorder.queue_size,
         min_free_disk_mb=config.recorder.min_free_disk_mb,
         camera_every_n=config.recorder.camera_every_n,
+        depth_every_n=config.recorder.depth_every_n,
         clock=current_clock(),
     )
     recorder.start()

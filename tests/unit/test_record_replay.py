@@ -15,7 +15,7 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
-from flight_app.record import FlightRecorder, decode_image, read_messages, stmr_payload
+from flight_app.record import IMAGE_TOPICS, FlightRecorder, decode_image, read_messages, stmr_payload
 from flight_app.replay import replay
 from flight_app.sim.camera import SimCamera, d435_like_intrinsics
 from flight_app.sim.world import generate_world
@@ -308,3 +308,19 @@ def test_camera_every_n_keeps_the_decisions_and_every_nth_image(tmp_path):
     msgs = list(read_messages(path))
     assert sum(m.topic == "/camera/frame" for m in msgs) == 7 and sum(m.topic == "/camera/pose" for m in msgs) == 7
     assert sum(m.topic == "/camera/depth" for m in msgs) == 3  # frames 0, 3, 6
+
+
+def test_depth_every_n_keeps_colour_and_labels_of_every_recorded_frame_and_every_nth_depth(tmp_path):
+    path = tmp_path / "f.mcap"
+    with FlightRecorder(path, image_format="png", camera_every_n=2, depth_every_n=2) as rec:
+        for k in range(8):
+            rgb, depth = _frame(k)
+            labels = np.full(depth.shape, k, np.uint8)
+            rec.record_frame(k, 100.0 + k, rgb, depth, INTR, Pose.from_euler_deg((k, 0, -10), 0.0), labels)
+    msgs = list(read_messages(path))
+    stamps = {topic: [m.log_time_ns for m in msgs if m.topic == topic] for topic in IMAGE_TOPICS}
+    assert len(stamps["/camera/color"]) == len(stamps["/perception/labels"]) == 4  # frames 0, 2, 4, 6
+    assert len(stamps["/camera/depth"]) == 2  # frames 0, 4
+    assert stamps["/camera/depth"] == [stamps["/camera/color"][0], stamps["/camera/color"][2]]
+    report = replay(path)
+    assert report.error is None and report.frames == 2  # only frames with depth are mapped
