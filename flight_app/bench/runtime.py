@@ -70,9 +70,12 @@ def _hog(stop: Any) -> None:
             x += 1
 
 
-def run(planner_delay_s: float = 1.0, seed: int = 0, load: int = 0) -> dict[str, Any]:
+def run(
+    planner_delay_s: float = 1.0, seed: int = 0, load: int = 0, camera_px: tuple[int, int] = (320, 240)
+) -> dict[str, Any]:
     """One mission; with ``load`` that many busy processes share the CPU with it meanwhile (the
-    pump shares the event loop and the cores with every stage: this is how much it suffers)."""
+    pump shares the event loop and the cores with every stage: this is how much it suffers);
+    ``camera_px``: the simulated camera's width, height."""
     import multiprocessing
 
     stop = multiprocessing.Event()
@@ -80,14 +83,14 @@ def run(planner_delay_s: float = 1.0, seed: int = 0, load: int = 0) -> dict[str,
     for h in hogs:
         h.start()
     try:
-        return _run(planner_delay_s, seed, load)
+        return _run(planner_delay_s, seed, load, camera_px)
     finally:
         stop.set()
         for h in hogs:
             h.join(5.0)
 
 
-def _run(planner_delay_s: float, seed: int, load: int) -> dict[str, Any]:
+def _run(planner_delay_s: float, seed: int, load: int, camera_px: tuple[int, int]) -> dict[str, Any]:
     from flight_app.mission.simulated import fly_sim
 
     base = AppConfig(
@@ -102,6 +105,7 @@ def _run(planner_delay_s: float, seed: int, load: int) -> dict[str, Any]:
                 planner_obj=SlowPlanner(planner_delay_s),
                 out_dir=Path(tmp),
                 px4_params=_FAST,
+                camera_px=camera_px,
             )
         )
     m = outcome.mission
@@ -109,6 +113,7 @@ def _run(planner_delay_s: float, seed: int, load: int) -> dict[str, Any]:
         "mission": {"outcome": m.outcome, "steps": len(m.steps), "sr": outcome.metrics.get("sr")},
         "planner_delay_s": planner_delay_s,
         "cpu_load_processes": load,
+        "camera_px": list(camera_px),
         "targets": TARGETS,
         # The runner's own send times (the autopilot also receives MAVSDK's background re-sends of
         # the last setpoint, which would hide a stalled pump).
@@ -116,7 +121,7 @@ def _run(planner_delay_s: float, seed: int, load: int) -> dict[str, Any]:
             **pump_stats(outcome.setpoint_send_times, 1000.0 / base.safety.limits.setpoint_rate_hz),
             "max_loop_stall_ms": m.max_loop_stall_ms,
         },
-        "e2e": e2e_stats(m.steps, outcome.setpoint_send_times),
+        "e2e": e2e_stats(m.steps, outcome.setpoint_send_times, 1.0 / base.safety.limits.setpoint_rate_hz),
     }
 
 
@@ -137,10 +142,12 @@ def pump_stats(send_times_s: list[float], nominal_ms: float) -> dict[str, Any]:
     }
 
 
-def e2e_stats(steps: list[StepRecord], send_times_s: list[float]) -> dict[str, Any]:
+def e2e_stats(steps: list[StepRecord], send_times_s: list[float], period_s: float = 0.05) -> dict[str, Any]:
     """Per accepted step: newest mapped frame's capture -> first setpoint sent after the decision,
-    minus the planner's time."""
-    e2e, planner_ms, to_setpoint, to_mapped, to_stmr = [], [], [], [], []
+    minus the planner's time. Beside it, from the same run, what a pump that only sends on its
+    ticks (as it did before it was woken by a new target) would have taken: the decision -> the
+    tick it cut short (the setpoint before the decision + ``period_s``)."""
+    e2e, planner_ms, to_setpoint, to_tick, to_mapped, to_stmr = [], [], [], [], [], []
     for s in steps:
         if s.frame_t_s is None or s.action is None or s.verdict != "accepted":
             continue
@@ -150,6 +157,8 @@ def e2e_stats(steps: list[StepRecord], send_times_s: list[float]) -> dict[str, A
             e2e.append((send_times_s[k] - s.frame_t_s - think) * 1000.0)
             planner_ms.append(think * 1000.0)
             to_setpoint.append((send_times_s[k] - s.decided_t_s) * 1000.0)
+            if k > 0:
+                to_tick.append(max(0.0, send_times_s[k - 1] + period_s - s.decided_t_s) * 1000.0)
             if s.mapped_t_s is not None and s.stmr_t_s:
                 to_mapped.append((s.mapped_t_s - s.frame_t_s) * 1000.0)
                 to_stmr.append((s.stmr_t_s - s.mapped_t_s) * 1000.0)
@@ -162,6 +171,9 @@ def e2e_stats(steps: list[StepRecord], send_times_s: list[float]) -> dict[str, A
         # decision -> first setpoint: the pump's share (woken at once, it no longer waits for a tick)
         "decision_to_setpoint_median_ms": _pct(to_setpoint, 50),
         "decision_to_setpoint_max_ms": round(max(to_setpoint), 1) if to_setpoint else float("nan"),
+        # the same decisions with a pump that sends on its ticks only (the "before")
+        "decision_to_tick_median_ms": _pct(to_tick, 50),
+        "decision_to_tick_max_ms": round(max(to_tick), 1) if to_tick else float("nan"),
         # per stage (medians): capture -> in the map (perception + mapping), in the map -> the STMR
         # ready for the planner (the planner loop's wait for that frame, then the STMR itself)
         "capture_to_mapped_median_ms": _pct(to_mapped, 50),
@@ -196,14 +208,17 @@ def format_e2e(r: dict[str, Any]) -> str:
     e, t = r["e2e"], r["targets"]
     return "\n".join(
         [
-            f"frame -> setpoint latency, planner time excluded ({e['steps']} steps; {r['mission']})",
+            f"frame -> setpoint latency, planner time excluded ({e['steps']} steps, camera "
+            f"{r['camera_px'][0]}x{r['camera_px'][1]}; {r['mission']})",
             f"  median {e['median_ms']:7.1f} ms  p90 {e['p90_ms']:7.1f} ms  max {e['max_ms']:7.1f} ms  "
             f"target <= {t['e2e_ms_max']:g} ms  {_ok(e['median_ms'] <= t['e2e_ms_max'])}",
             f"  stages (medians): capture -> mapped {e['capture_to_mapped_median_ms']:.1f} ms, mapped -> STMR "
             f"{e['mapped_to_stmr_median_ms']:.1f} ms, planner excluded, decision -> first setpoint "
             f"{e['decision_to_setpoint_median_ms']:.1f} ms",
-            f"  decision -> first setpoint median {e['decision_to_setpoint_median_ms']:.1f} ms, max "
-            f"{e['decision_to_setpoint_max_ms']:.1f} ms (the pump wakes when the target changes)",
+            f"  decision -> first setpoint: woken by the new target {e['decision_to_setpoint_median_ms']:.1f} ms "
+            f"median, {e['decision_to_setpoint_max_ms']:.1f} ms max; on the next tick (before) "
+            f"{e['decision_to_tick_median_ms']:.1f} ms median, {e['decision_to_tick_max_ms']:.1f} ms max "
+            "(the same decisions and tick schedule)",
             f"  (planner time median {e['planner_median_ms']:.0f} ms, excluded)",
         ]
     )

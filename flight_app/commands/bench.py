@@ -51,6 +51,9 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
         b.add_argument("--json", action="store_true", help="print one JSON document (pump and e2e together)")
         b.add_argument("--planner-delay", type=float, default=1.0, metavar="S", help="planner wait per step")
         b.add_argument("--load", type=int, default=0, metavar="N", help="N busy processes hog the CPU meanwhile")
+        b.add_argument(
+            "--camera", type=_resolution, default=(320, 240), metavar="WxH", help="simulated camera (default 320x240)"
+        )
         b.set_defaults(handler=handle_one)
     bs = bench_sub.add_parser(
         "soak", parents=[common], help="an accelerated long flight: memory, threads, tasks, recorder drops"
@@ -64,14 +67,25 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     ba.set_defaults(handler=handle_all)
 
 
+def _resolution(text: str) -> tuple[int, int]:
+    """``640x480`` -> (640, 480): a camera resolution the simulated camera can render."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
+    if not (64 <= w <= 1920 and 48 <= h <= 1080):
+        raise argparse.ArgumentTypeError(f"{w}x{h} is outside 64x48 .. 1920x1080")
+    return w, h
+
+
 #: bench command -> (module in flight_app.bench, its run called with the parsed arguments, its formatter)
 BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]] = {
     "prompt": ("prompt", lambda m, a: m.run(calls=a.calls), "format_table"),
     "render": ("render", lambda m, a: m.run(frames=a.frames), "format_table"),
     "matching": ("matching", lambda m, a: m.run(), "format_table"),
     "perception": ("perception", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
-    "pump": ("runtime", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_pump"),
-    "e2e": ("runtime", lambda m, a: m.run(planner_delay_s=a.planner_delay, load=a.load), "format_e2e"),
+    "pump": ("runtime", lambda m, a: m.run(a.planner_delay, load=a.load, camera_px=a.camera), "format_pump"),
+    "e2e": ("runtime", lambda m, a: m.run(a.planner_delay, load=a.load, camera_px=a.camera), "format_e2e"),
     "soak": ("soak", lambda m, a: m.run(sim_hours=a.sim_hours), "format_table"),
 }
 

@@ -101,14 +101,15 @@ def sim_config(
     planner: str | None = None,
     out_dir: Path,
     widen: bool = True,
+    camera_px: tuple[int, int] = (320, 240),
 ) -> AppConfig:
-    """``base`` with what the simulated mission needs: simulated camera and ground truth, the
-    scenario's altitude, recordings in ``out_dir`` and, with ``widen`` (the built-in simulated PX4
+    """``base`` with what the simulated mission needs: simulated camera (``camera_px`` width, height)
+    and ground truth, the scenario's altitude, recordings in ``out_dir`` and, with ``widen`` (the built-in simulated PX4
     only: nothing widened is ever written to an external vehicle), a fence that holds the scenario."""
     data = base.model_dump()
     data["vehicle"].update(url=vehicle_url, takeoff_altitude_m=scenario.altitude_m)
-    # The simulated camera renders at 320 x 240 (14 ms a frame) and sees depth to 60 m.
-    data["camera"].update(source="sim", width_px=320, height_px=240, depth_max_m=60.0)
+    # The simulated camera renders at 320 x 240 by default (9 ms a frame) and sees depth to 60 m.
+    data["camera"].update(source="sim", width_px=camera_px[0], height_px=camera_px[1], depth_max_m=60.0)
     data["perception"].update(backend="ground_truth")
     gf = data["safety"]["geofence"]
     if widen:
@@ -141,6 +142,7 @@ async def fly_sim(
     wrap_source: Callable[[FrameSource], FrameSource] | None = None,
     apply_to_external: bool = False,
     report: bool = True,
+    camera_px: tuple[int, int] = (320, 240),
 ) -> SimOutcome:
     """Fly the built-in scenario ``seed`` (or ``scenario``, e.g. an evaluation episode, in its
     world) with ``vehicle``: ``"kinematic"`` (:class:`~flight_app.sim.kinematic.KinematicVehicle`
@@ -150,7 +152,7 @@ async def fly_sim(
     gets it (SimPx4 or KinematicVehicle) once it runs, for fault injection. A simulated autopilot
     gets the approved profile and the (widened) fence; an external one gets ``base``'s own profile
     and fence only with ``apply_to_external`` (an evaluation's episodes), and nothing widened ever.
-    ``report``: write the Markdown / PNG report."""
+    ``report``: write the Markdown / PNG report; ``camera_px``: the simulated camera's width, height."""
     if scenario is None:
         scenario = await run_sync(builtin_scenario, seed)
     seed = scenario.seed
@@ -180,6 +182,7 @@ async def fly_sim(
         planner=planner,
         out_dir=out_dir,
         widen=simulated,
+        camera_px=camera_px,
     )
     recorder = bringup.new_recorder(config, out_dir)
     started = datetime.datetime.now(datetime.timezone.utc)

@@ -33,18 +33,20 @@ def test_e2e_excludes_the_planner_and_skips_steps_without_a_new_setpoint():
         StepRecord(1, "x", None, "no action", "", frame_t_s=12.0, planned_t_s=12.0, decided_t_s=12.1),
         StepRecord(2, "x", "turn_left 90", "rejected", "", frame_t_s=13.0, planned_t_s=13.0, decided_t_s=13.1),
     ]
-    sends = [11.0, 11.05, 11.07]
-    e = e2e_stats(steps, sends)
-    # frame 10.00 -> first send after the decision 11.05, minus 1.0 s of planning = 50 ms
-    assert e["steps"] == 1 and e["median_ms"] == pytest.approx(50.0) and e["planner_median_ms"] == pytest.approx(1000.0)
-    # decided at 11.02 -> the first setpoint after it at 11.05
-    assert e["decision_to_setpoint_median_ms"] == pytest.approx(30.0)
+    sends = [11.0, 11.021, 11.071]  # the decision at 11.02 woke the pump: the tick was due at 11.05
+    e = e2e_stats(steps, sends, period_s=0.05)
+    # frame 10.00 -> first send after the decision 11.021, minus 1.0 s of planning = 21 ms
+    assert e["steps"] == 1 and e["median_ms"] == pytest.approx(21.0) and e["planner_median_ms"] == pytest.approx(1000.0)
+    # decided at 11.02 -> the first setpoint after it at 11.021; on the tick it would have been 11.05
+    assert e["decision_to_setpoint_median_ms"] == pytest.approx(1.0)
+    assert e["decision_to_tick_median_ms"] == pytest.approx(30.0)
     assert e["capture_to_mapped_median_ms"] == pytest.approx(12.0) and e["mapped_to_stmr_median_ms"] == pytest.approx(
         3.0
     )
     doc = {
         "planner_delay_s": 1.0,
         "cpu_load_processes": 0,
+        "camera_px": [320, 240],
         "mission": {},
         "targets": TARGETS,
         "pump": {**pump_stats(sends, 50.0), "max_loop_stall_ms": 3.0},
