@@ -16,6 +16,7 @@ Printed, never asserted.
 from __future__ import annotations
 
 import asyncio
+import sys
 import tempfile
 import threading
 import time
@@ -105,6 +106,7 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
                 {
                     "sim_t_s": round(clock.monotonic() - t0, 1),
                     "rss_mb": round(rss_mb(), 1),
+                    "py_blocks": sys.getallocatedblocks(),  # Python's live memory blocks: a leak shows here
                     "map_mb": round(semantic_map.nbytes() / 1e6, 1),
                     "map_voxels": semantic_map.voxel_count,
                     "threads": threading.active_count(),
@@ -158,6 +160,7 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
         "map_mb_after_10pct_end": [first["map_mb"], last["map_mb"]] if first and last else None,
         "map_voxels_end": last["map_voxels"] if last else None,
         "memory_growth_pct": growth,
+        "py_blocks_after_10pct_end": [first["py_blocks"], last["py_blocks"]] if first and last else None,
         "target_growth_pct": TARGET_GROWTH_PCT,
         "threads_start_end": [samples[0]["threads"], last["threads"]] if last else None,
         "tasks_start_end": [samples[0]["tasks"], last["tasks"]] if last else None,
@@ -180,6 +183,8 @@ def format_table(r: dict[str, Any]) -> str:
             f"  memory {r['rss_mb_after_10pct']} MB after 10 % -> {r['rss_mb_end']} MB at the end, of which the map "
             f"{r['map_mb_after_10pct_end'][0]} -> {r['map_mb_after_10pct_end'][1]} MB ({r['map_voxels_end']} voxels)",
             f"  growth without the map {r['memory_growth_pct']:+.1f} %  target < {r['target_growth_pct']:g} %  {ok}",
+            f"  Python memory blocks {r['py_blocks_after_10pct_end'][0]:,} -> {r['py_blocks_after_10pct_end'][1]:,} "
+            "(the map's tiles, the flown path at 1 Hz and the step records grow with the flight; nothing else should)",
             f"  threads {r['threads_start_end']}, asyncio tasks {r['tasks_start_end']} (start, end)",
             f"  recorder: {r['recorder']['messages']} messages, {r['recorder']['bytes'] / 1e6:.0f} MB, "
             f"dropped {r['recorder']['dropped'] or 'none'}",

@@ -31,6 +31,8 @@ from flight_app.vehicle.base import CommandResult, Vehicle
 from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
 
+SEND_TIMES_KEPT = 12_000
+
 log = get_logger("flight")
 
 ARRIVAL_TOLERANCE_M = 1.0
@@ -115,7 +117,9 @@ class FlightRunner:
         self.recorder = recorder
         self.on_progress = on_progress  # "take-off: 6.2 m" every few seconds of a climb or a landing
         self.summary = FlightSummary()
-        self.send_times: deque[float] = deque(maxlen=100_000)  # clock time of each setpoint sent (benchmarks)
+        # Clock time of the last setpoints sent, for the benchmarks' interval figures: 10 min at 20 Hz.
+        # Bounded low: a long flight's memory must not grow with it (100,000 was 83 min of growth).
+        self.send_times: deque[float] = deque(maxlen=SEND_TIMES_KEPT)
         self._ramp: SetpointRamp | None = None
         self._move: MoveProgress | None = None
         self._target: tuple[float, float, float, float] | None = None
