@@ -7,8 +7,9 @@ waiting, like an LLM) flies while the runner timestamps every setpoint it sends:
 * pump: setpoint rate, interval percentiles and the largest interval over the offboard phase, the
   mission's largest event-loop stall (sampled every 100 ms). Targets: >= 10 Hz, p99 <= 1.5x the
   nominal interval, stall <= 50 ms.
-* e2e: per step, capture time of the newest frame in the map the planner read -> the runner sending
-  the first setpoint of the resulting action, minus the planner's own time. Target
+* e2e: per step, the time stamp of the newest frame in the map the planner read (the simulated
+  camera stamps a frame when it has drawn it, as a camera that delivers at once) -> the runner
+  sending the first setpoint of the resulting action, minus the planner's own time. Target
   <= 100 ms with the ground-truth perceptor on the CI machine. The wait for that frame is part of
   it; the planner's (LLM's) thinking is not.
 
@@ -212,7 +213,7 @@ def format_e2e(r: dict[str, Any]) -> str:
             f"{r['camera_px'][0]}x{r['camera_px'][1]}; {r['mission']})",
             f"  median {e['median_ms']:7.1f} ms  p90 {e['p90_ms']:7.1f} ms  max {e['max_ms']:7.1f} ms  "
             f"target <= {t['e2e_ms_max']:g} ms  {_ok(e['median_ms'] <= t['e2e_ms_max'])}",
-            f"  stages (medians): capture -> mapped {e['capture_to_mapped_median_ms']:.1f} ms, mapped -> STMR "
+            f"  stages (medians): frame -> mapped {e['capture_to_mapped_median_ms']:.1f} ms, mapped -> STMR "
             f"{e['mapped_to_stmr_median_ms']:.1f} ms, planner excluded, decision -> first setpoint "
             f"{e['decision_to_setpoint_median_ms']:.1f} ms",
             f"  decision -> first setpoint: woken by the new target {e['decision_to_setpoint_median_ms']:.1f} ms "

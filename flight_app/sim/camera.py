@@ -61,9 +61,12 @@ class SimCamera:
         return None
 
     def render_now(self, pose: Pose) -> Frame:
-        """One frame from ``pose`` (synchronous; the worker-thread body of ``read``)."""
-        t = self.clock.monotonic()
+        """One frame from ``pose`` (synchronous; the worker-thread body of ``read``), stamped when the
+        render is done: the simulated camera delivers a frame the instant it is taken, and the time
+        this machine needs to draw it is the simulator's, not a camera latency the app should see (a
+        RealSense's own delivery latency is not simulated). The pose is the one it was drawn from."""
         out = render(self.world, pose, self.mount, self.intrinsics, noise=self.noise, rng=self._rng)
+        t = self.clock.monotonic()
         self._seq += 1
         depth = depth_from_mm(depth_to_mm(out.depth_m))  # what a z16 stream delivers: whole millimetres
         return Frame(self._seq, t, out.rgb, depth, self.intrinsics, pose, out.instance, self.world.captions)
