@@ -398,8 +398,9 @@ def _reduce_frame(
 
     One counting pass over (voxel, label): a voxel's hits are the sum of its pairs' counts. Where
     voxels x (max_label + 1) is too large to count densely, the labels present are renumbered 0..K-1
-    first (label 0 stays 0). Linear indices are taken over the points' bounding box, so they cannot overflow
-    (the box is at most 2**21 per axis)."""
+    first (label 0 stays 0). Linear indices are taken over the points' bounding box (at most 2**21
+    per axis, so a voxel's index fits in int64); a box so large that (voxel, label) would not fit
+    either is counted by a two-key sort instead."""
     vol = int(span[0]) * int(span[1]) * int(span[2])
     lin = idx[0] * span[1]
     lin += idx[1]
@@ -417,10 +418,17 @@ def _reduce_frame(
         compact[present] = np.arange(present.size)
         labels = compact[labels]
     n_labels = present.size
-    lin *= n_labels
-    lin += labels
-    keys, counts = _count(lin, vol * n_labels)
-    voxel_lin, label_ix = np.divmod(keys, n_labels)
+    if vol * n_labels < 1 << 63:
+        lin *= n_labels
+        lin += labels
+        keys, counts = _count(lin, vol * n_labels)
+        voxel_lin, label_ix = np.divmod(keys, n_labels)
+    else:  # points spread over most of the representable range: sort by voxel, then label
+        order = np.lexsort((labels, lin))
+        lin, labels = lin[order], labels[order]
+        first = np.flatnonzero(np.concatenate(([True], (lin[1:] != lin[:-1]) | (labels[1:] != labels[:-1]))))
+        voxel_lin, label_ix = lin[first], labels[first]
+        counts = np.diff(np.append(first, lin.size))
     # Keys are sorted, so each voxel's pairs are one run.
     starts = np.flatnonzero(np.concatenate(([True], voxel_lin[1:] != voxel_lin[:-1])))
     hits = np.add.reduceat(counts, starts)

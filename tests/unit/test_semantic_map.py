@@ -135,6 +135,17 @@ def test_large_frame_bounding_box_takes_the_sort_path():
     assert _column(m, 3000.5, -4000.5)[0] == 2
 
 
+def test_points_spread_over_the_whole_representable_range_are_counted_without_overflow():
+    # A bounding box of ~2**21 voxels per axis: the voxel index fits int64, (voxel, label) would not.
+    m = SemanticMap()
+    far = 1_040_000.5
+    pts = _pts((far, far, -far), (-far, -far, far), (far, far, -far), (-far, -far, far), (-far, -far, far))
+    stats = m.integrate(pts, np.array([1, 2, 3, 2, 0]))
+    assert stats.voxels_touched == 2
+    assert _column(m, far, far)[0] == 1  # a 1-1 tie between labels 1 and 3: the lower id wins
+    assert _column(m, -far, -far)[0] == 2
+
+
 def test_storage_stays_compact():
     m = SemanticMap()
     rng = np.random.default_rng(1)
