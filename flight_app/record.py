@@ -24,8 +24,9 @@ queue drops the item and counts it (per topic, reported at the end). Encoding an
 the recorder's thread. When free disk space falls below ``min_free_disk_mb``, images stop (counted)
 and decisions continue; ``camera_every_n`` keeps the images of every n-th frame only and
 ``depth_every_n`` the depth of every n-th of those (the size knobs: depth is nearly all of a file;
-replay rebuilds the map exactly only with every frame's depth). Chunks are small and written straight to the
-file descriptor, so a file cut short by a crash is readable up to its last complete chunk.
+replay rebuilds the map exactly only with every frame's depth). Chunks are small and written
+straight to the file descriptor, so a file cut short by a crash is readable up to its last complete
+chunk.
 """
 
 from __future__ import annotations

@@ -184,7 +184,7 @@ def format_table(r: dict[str, Any]) -> str:
             f"{r['map_mb_after_10pct_end'][0]} -> {r['map_mb_after_10pct_end'][1]} MB ({r['map_voxels_end']} voxels)",
             f"  growth without the map {r['memory_growth_pct']:+.1f} %  target < {r['target_growth_pct']:g} %  {ok}",
             f"  Python memory blocks {r['py_blocks_after_10pct_end'][0]:,} -> {r['py_blocks_after_10pct_end'][1]:,} "
-            "(the map's tiles, the flown path at 1 Hz and the step records grow with the flight; nothing else should)",
+            "(the map, the recording's chunk index, the flown path and the step records grow with the flight)",
             f"  threads {r['threads_start_end']}, asyncio tasks {r['tasks_start_end']} (start, end)",
             f"  recorder: {r['recorder']['messages']} messages, {r['recorder']['bytes'] / 1e6:.0f} MB, "
             f"dropped {r['recorder']['dropped'] or 'none'}",

@@ -104,8 +104,9 @@ def sim_config(
     camera_px: tuple[int, int] = (320, 240),
 ) -> AppConfig:
     """``base`` with what the simulated mission needs: simulated camera (``camera_px`` width, height)
-    and ground truth, the scenario's altitude, recordings in ``out_dir`` and, with ``widen`` (the built-in simulated PX4
-    only: nothing widened is ever written to an external vehicle), a fence that holds the scenario."""
+    and ground truth, the scenario's altitude, recordings in ``out_dir`` and, with ``widen`` (the
+    built-in simulated PX4 only: nothing widened is ever written to an external vehicle), a fence
+    that holds the scenario."""
     data = base.model_dump()
     data["vehicle"].update(url=vehicle_url, takeoff_altitude_m=scenario.altitude_m)
     # The simulated camera renders at 320 x 240 by default (9 ms a frame) and sees depth to 60 m.
