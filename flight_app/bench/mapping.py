@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, depth_to_ned, pixel_rays
-from flight_app.mapping.semantic_map import SemanticMap
+from flight_app.mapping.semantic_map import SemanticMap, _count, _decode
 
 # A D435-like 640x480 colour stream (69 x 42 degrees field of view).
 BENCH_INTRINSICS = Intrinsics(width=640, height=480, fx=462.0, fy=462.0, cx=320.0, cy=240.0)
@@ -142,9 +142,10 @@ def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> d
 
 
 def _two_pass_reduce(m: SemanticMap, pts: npt.NDArray[np.float64], labels: npt.NDArray[np.int64]) -> Any:
-    """The frame reduction as it was before the one counting pass (the "before" of the comparison):
-    per-axis floor / min / max / cast, one count of the voxels, a second of the labelled points'
-    (voxel, label) pairs over all 256 label ids. Same result as :meth:`SemanticMap.reduce`."""
+    """The frame reduction as it was before the one counting pass (the "before" of the comparison),
+    on the map's own counting and decoding helpers: per-axis floor / min / max / cast, one count of
+    the voxels, a second of the labelled points' (voxel, label) pairs. Same result as
+    :meth:`SemanticMap.reduce`."""
     inv = 1.0 / m.voxel_m
     axes = (np.floor(pts[:, 0] * inv), np.floor(pts[:, 1] * inv), np.floor(pts[:, 2] * -inv))
     base = np.array([int(a.min()) for a in axes], np.int64)
@@ -152,25 +153,11 @@ def _two_pass_reduce(m: SemanticMap, pts: npt.NDArray[np.float64], labels: npt.N
     idx = [a.astype(np.int64) - b for a, b in zip(axes, base, strict=True)]
     lin = (idx[0] * span[1] + idx[1]) * span[2] + idx[2]
     vol = int(np.prod(span))
-
-    def count(values: npt.NDArray[np.int64], size: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        if size <= 1 << 21:
-            counts = np.bincount(values, minlength=size)
-            present = np.flatnonzero(counts)
-            return present, counts[present]
-        uniq, counts = np.unique(values, return_counts=True)
-        return uniq, counts
-
-    def decode(values: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
-        rest, up = np.divmod(values, span[2])
-        north, east = np.divmod(rest, span[1])
-        return np.stack([north, east, up], axis=1) + base
-
-    occ, hits = count(lin, vol)
+    occ, hits = _count(lin, vol)
     labelled = labels > 0
     n_labels = int(labels.max()) + 1
-    plin, pcount = count(lin[labelled] * n_labels + labels[labelled], vol * n_labels)
-    return decode(occ), hits, (decode(plin // n_labels), plin % n_labels, pcount)
+    plin, pcount = _count(lin[labelled] * n_labels + labels[labelled], vol * n_labels)
+    return _decode(occ, base, span), hits, (_decode(plin // n_labels, base, span), plin % n_labels, pcount)
 
 
 def _reduce_before_after(frames: list[SyntheticFrame], stride: int) -> dict[str, Any]:
