@@ -167,7 +167,6 @@ class FlightRecorder:
         self._last_disk_check = 0.0
         self._disk_ok = True
         self._frames = 0
-        self._image_frames = 0
         self._camera_tf: Any = None  # base_link -> camera_color_optical, once the mount is known
         self.report: RecorderReport | None = None
 
@@ -401,8 +400,7 @@ class FlightRecorder:
             self._disk_low += 3
             return
         self._compressed("/camera/color", t_s, rgb, "camera_color_optical")
-        self._image_frames += 1
-        if (self._image_frames - 1) % self.depth_every_n == 0:
+        if ((self._frames - 1) // self.camera_every_n) % self.depth_every_n == 0:  # every n-th imaged frame
             self._raw("/camera/depth", t_s, depth_to_mm(depth_m), "16UC1", "camera_color_optical")
         if labels is not None:
             self._raw("/perception/labels", t_s, np.asarray(labels, np.uint8), "mono8", "camera_color_optical")

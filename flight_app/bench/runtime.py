@@ -143,7 +143,7 @@ def pump_stats(send_times_s: list[float], nominal_ms: float) -> dict[str, Any]:
     }
 
 
-def e2e_stats(steps: list[StepRecord], send_times_s: list[float], period_s: float = 0.05) -> dict[str, Any]:
+def e2e_stats(steps: list[StepRecord], send_times_s: list[float], period_s: float) -> dict[str, Any]:
     """Per accepted step: newest mapped frame's capture -> first setpoint sent after the decision,
     minus the planner's time. Beside it, from the same run, what a pump that only sends on its
     ticks (as it did before it was woken by a new target) would have taken: the decision -> the
