@@ -404,6 +404,24 @@ class RecorderConfig(_Section):
     )
 
 
+class RuntimeConfig(_Section):
+    """Where the heavy work runs and at what priority (see :mod:`flight_app.compute`)."""
+
+    compute: Literal["process", "thread"] = Field(
+        "process",
+        description="perception and mapping's reduction in child processes (the event loop keeps the GIL "
+        "and the CPU for the setpoint pump and the monitor) or in worker threads of the app's process",
+    )
+    compute_nice: int = Field(10, ge=0, le=19, description="how much nicer than the app the child processes run")
+    realtime_priority: int = Field(
+        0,
+        ge=0,
+        le=49,
+        description="SCHED_FIFO priority of the event loop's thread (pump, monitor); 0 = normal scheduling. "
+        "Needs CAP_SYS_NICE or LimitRTPRIO (the systemd unit sets 20)",
+    )
+
+
 class LoggingConfig(_Section):
     level: Literal["debug", "info", "warning", "error"] = "info"
     format: Literal["auto", "json", "console"] = Field("auto", description="auto: console on a TTY, else JSON")
@@ -425,6 +443,7 @@ class AppConfig(BaseSettings):
     failsafe: FailsafeConfig = FailsafeConfig()
     px4_profile: Px4ProfileConfig = Px4ProfileConfig()
     recorder: RecorderConfig = RecorderConfig()
+    runtime: RuntimeConfig = RuntimeConfig()
     logging: LoggingConfig = LoggingConfig()
 
     @model_validator(mode="after")

@@ -23,6 +23,7 @@ _SECRET_KEY_RE = re.compile(r"(api[_-]?key|token|secret|password|passwd|authoriz
 _MASK = "***"
 _LEVELS = {"debug": logging.DEBUG, "info": logging.INFO, "warning": logging.WARNING, "error": logging.ERROR}
 _registered_secrets: set[str] = set()
+_settings: dict[str, Any] = {}  # the last configure_logging's level, format and flight id
 
 
 def register_secret(value: str | SecretStr | None) -> None:
@@ -155,7 +156,24 @@ def configure_logging(
     fid = flight_id or new_flight_id()
     structlog.contextvars.clear_contextvars()
     structlog.contextvars.bind_contextvars(flight_id=fid)
+    _settings.update(level=level, fmt=fmt, flight_id=fid)
     return fid
+
+
+def child_settings() -> dict[str, Any]:
+    """What a child process needs to log as this one does (:func:`configure_child`): level, format,
+    flight id and the registered secrets; empty when logging was never configured."""
+    return {**_settings, "secrets": sorted(_registered_secrets)} if _settings else {}
+
+
+def configure_child(settings: dict[str, Any]) -> None:
+    """In a child process: log like the parent (to stderr; the parent's recorder does not get it)."""
+    if not settings:
+        return
+    settings = dict(settings)
+    for secret in settings.pop("secrets", ()):
+        register_secret(secret)
+    configure_logging(**settings)
 
 
 def get_logger(name: str) -> Any:

@@ -4,8 +4,9 @@ The worker threads run at the event loop's own priority. Running them 10 nicer (
 would slow them first, not the setpoint pump) was measured to make the pump worse, not better: with
 two CPU hogs on two cores the setpoint interval p99 was 1.9-2.2x nominal with niced workers against
 1.2x at equal priority (`bench pump --load 2`, alternating runs). A niced worker that holds the GIL
-and is preempted by the hogs keeps the loop's thread waiting for it (priority inversion); only a
-separate process would give the pump a priority of its own.
+and is preempted by the hogs keeps the loop's thread waiting for it (priority inversion). So the
+heaviest work (perception, mapping's reduction) runs in child processes at a lower priority
+(:mod:`flight_app.compute`); the worker thread that calls one only waits for it.
 """
 
 from __future__ import annotations

@@ -2,7 +2,9 @@
 
 One simulated mission (seed 0: simulated PX4 over MAVLink, simulated camera at 5 fps, ground-truth
 perception, mapping, the recorder) with a slow planner (the heuristic behind ``planner_delay_s`` of
-waiting, like an LLM) flies while the runner timestamps every setpoint it sends:
+waiting, like an LLM) flies while the runner timestamps every setpoint it sends; it flies once per
+layout of :data:`LAYOUTS` (before: the heavy work in the app's threads; after: in child processes,
+the loop real-time where permitted), each in a fresh interpreter, and the ratios are printed:
 
 * pump: setpoint rate, interval percentiles and the largest interval over the offboard phase, the
   mission's largest event-loop stall (sampled every 100 ms). Targets: >= 10 Hz, p99 <= 1.5x the
@@ -27,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from flight_app.config import AppConfig
+from flight_app.logs import child_settings, configure_child
 from flight_app.mission.runtime import StepRecord
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
@@ -71,11 +74,25 @@ def _hog(stop: Any) -> None:
             x += 1
 
 
+#: The two ways the same mission flies, each in a fresh interpreter: as the app ran before
+#: (perception and mapping in its worker threads, OpenBLAS's default of a thread per core, the loop
+#: at normal priority) and as it ships (child processes ``runtime.compute_nice`` nicer, one BLAS
+#: thread, the event loop at SCHED_FIFO 20 where this user may: the systemd unit allows it).
+LAYOUTS: dict[str, dict[str, Any]] = {
+    "before": {"blas_threads": None, "runtime": {"compute": "thread", "realtime_priority": 0}},
+    "after": {"blas_threads": 1, "runtime": {"compute": "process", "realtime_priority": 20}},
+}
+
+
 def run(
-    planner_delay_s: float = 1.0, seed: int = 0, load: int = 0, camera_px: tuple[int, int] = (320, 240)
+    planner_delay_s: float = 1.0,
+    seed: int = 0,
+    load: int = 0,
+    camera_px: tuple[int, int] = (320, 240),
+    layouts: tuple[str, ...] = ("before", "after"),
 ) -> dict[str, Any]:
-    """One mission; with ``load`` that many busy processes share the CPU with it meanwhile (the
-    pump shares the event loop and the cores with every stage: this is how much it suffers);
+    """The mission once per layout of :data:`LAYOUTS`; with ``load`` that many busy processes share
+    the CPU meanwhile (how much the pump suffers from the other stages and the load);
     ``camera_px``: the simulated camera's width, height."""
     import multiprocessing
 
@@ -84,19 +101,53 @@ def run(
     for h in hogs:
         h.start()
     try:
-        return _run(planner_delay_s, seed, load, camera_px)
+        runs = {name: _in_fresh_process(name, planner_delay_s, seed, camera_px) for name in layouts}
     finally:
         stop.set()
         for h in hogs:
             h.join(5.0)
+    doc: dict[str, Any] = {
+        "planner_delay_s": planner_delay_s,
+        "cpu_load_processes": load,
+        "camera_px": list(camera_px),
+        "targets": TARGETS,
+        "runs": runs,
+    }
+    if "before" in runs and "after" in runs:
+        b, a = runs["before"]["pump"], runs["after"]["pump"]
+        doc["after_over_before"] = {k: round(a[k] / b[k], 2) if b[k] else float("nan") for k in ("p99_ms", "max_ms")}
+    return doc
 
 
-def _run(planner_delay_s: float, seed: int, load: int, camera_px: tuple[int, int]) -> dict[str, Any]:
+def _in_fresh_process(layout: str, planner_delay_s: float, seed: int, camera_px: tuple[int, int]) -> dict[str, Any]:
+    """One mission in a spawned interpreter with the layout's BLAS threads (read when numpy loads)."""
+    import multiprocessing
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    threads = LAYOUTS[layout]["blas_threads"] or os.cpu_count() or 1
+    saved = os.environ.get("OPENBLAS_NUM_THREADS")
+    os.environ["OPENBLAS_NUM_THREADS"] = str(threads)  # the child inherits the environment it starts with
+    try:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(1, ctx, initializer=configure_child, initargs=(child_settings(),)) as pool:
+            result: dict[str, Any] = pool.submit(_run, layout, planner_delay_s, seed, camera_px).result()
+    finally:
+        if saved is None:
+            os.environ.pop("OPENBLAS_NUM_THREADS", None)
+        else:
+            os.environ["OPENBLAS_NUM_THREADS"] = saved
+    result["blas_threads"] = threads
+    return result
+
+
+def _run(layout: str, planner_delay_s: float, seed: int, camera_px: tuple[int, int]) -> dict[str, Any]:
     from flight_app.mission.simulated import fly_sim
 
     base = AppConfig(
         safety={"limits": {"max_horizontal_speed_mps": 8.0, "max_vertical_speed_mps": 3.0}},
         recorder={"min_free_disk_mb": 0},
+        runtime=LAYOUTS[layout]["runtime"],
     )
     with tempfile.TemporaryDirectory() as tmp:
         outcome = asyncio.run(
@@ -112,10 +163,7 @@ def _run(planner_delay_s: float, seed: int, load: int, camera_px: tuple[int, int
     m = outcome.mission
     return {
         "mission": {"outcome": m.outcome, "steps": len(m.steps), "sr": outcome.metrics.get("sr")},
-        "planner_delay_s": planner_delay_s,
-        "cpu_load_processes": load,
-        "camera_px": list(camera_px),
-        "targets": TARGETS,
+        "runtime": m.runtime,
         # The runner's own send times (the autopilot also receives MAVSDK's background re-sends of
         # the last setpoint, which would hide a stalled pump).
         "pump": {
@@ -186,12 +234,22 @@ def _ok(ok: bool) -> str:
     return "ok" if ok else "MISSED"
 
 
+def _layout(name: str, r: dict[str, Any]) -> str:
+    rt = r["runtime"]
+    where = "child processes" if rt.get("compute") == "process" else "the app's threads"
+    return f"{name}: heavy work in {where}, loop {rt.get('loop_priority')}, BLAS threads {r['blas_threads']}"
+
+
 def format_pump(r: dict[str, Any]) -> str:
-    p, t = r["pump"], r["targets"]
-    return "\n".join(
-        [
-            f"setpoint pump during a mission (planner delay {r['planner_delay_s']:g} s, "
-            f"{r['cpu_load_processes']} CPU hog processes; {r['mission']})",
+    t = r["targets"]
+    lines = [
+        f"setpoint pump during a mission (planner delay {r['planner_delay_s']:g} s, "
+        f"{r['cpu_load_processes']} CPU hog processes)"
+    ]
+    for name, run in r["runs"].items():
+        p = run["pump"]
+        lines += [
+            f"{_layout(name, run)}; {run['mission']}",
             f"  rate          {p['rate_hz']:7.2f} Hz   target >= {t['rate_hz_min']:g}  "
             f"{_ok(p['rate_hz'] >= t['rate_hz_min'])}",
             f"  interval p50  {p['p50_ms']:7.2f} ms   (nominal {p['nominal_interval_ms']:g} ms)",
@@ -202,24 +260,29 @@ def format_pump(r: dict[str, Any]) -> str:
             f"  loop stall    {p['max_loop_stall_ms']:7.2f} ms   target <= {t['max_stall_ms']:g}  "
             f"{_ok(p['max_loop_stall_ms'] <= t['max_stall_ms'])}",
         ]
-    )
+    if "after_over_before" in r:
+        q = r["after_over_before"]
+        lines.append(f"after / before: interval p99 {q['p99_ms']:.2f}x, interval max {q['max_ms']:.2f}x")
+    return "\n".join(lines)
 
 
 def format_e2e(r: dict[str, Any]) -> str:
-    e, t = r["e2e"], r["targets"]
-    return "\n".join(
-        [
+    t = r["targets"]
+    lines = []
+    for name, run in r["runs"].items():
+        e = run["e2e"]
+        lines += [
             f"frame -> setpoint latency, planner time excluded ({e['steps']} steps, camera "
-            f"{r['camera_px'][0]}x{r['camera_px'][1]}; {r['mission']})",
+            f"{r['camera_px'][0]}x{r['camera_px'][1]}; {_layout(name, run)}; {run['mission']})",
             f"  median {e['median_ms']:7.1f} ms  p90 {e['p90_ms']:7.1f} ms  max {e['max_ms']:7.1f} ms  "
             f"target <= {t['e2e_ms_max']:g} ms  {_ok(e['median_ms'] <= t['e2e_ms_max'])}",
             f"  stages (medians): frame -> mapped {e['capture_to_mapped_median_ms']:.1f} ms, mapped -> STMR "
             f"{e['mapped_to_stmr_median_ms']:.1f} ms, planner excluded, decision -> first setpoint "
             f"{e['decision_to_setpoint_median_ms']:.1f} ms",
             f"  decision -> first setpoint: woken by the new target {e['decision_to_setpoint_median_ms']:.1f} ms "
-            f"median, {e['decision_to_setpoint_max_ms']:.1f} ms max; on the next tick (before) "
+            f"median, {e['decision_to_setpoint_max_ms']:.1f} ms max; on the next tick (as before the wake-up) "
             f"{e['decision_to_tick_median_ms']:.1f} ms median, {e['decision_to_tick_max_ms']:.1f} ms max "
             "(the same decisions and tick schedule)",
             f"  (planner time median {e['planner_median_ms']:.0f} ms, excluded)",
         ]
-    )
+    return "\n".join(lines)

@@ -82,7 +82,9 @@ EVAL_CAMERA_FPS = 1.0
 
 def eval_config(opts: EvalOptions) -> AppConfig:
     """The configuration every episode flies with: AppConfig's defaults (its gate limits, fence,
-    monitor, failsafes) with the planner and STMR options of the run, no recording."""
+    monitor, failsafes) with the planner and STMR options of the run, no recording, and the heavy
+    work in threads: each episode already has a worker process of its own, and two child processes
+    per episode would add their start-up (about 2 s) to episodes of a few seconds."""
     data: dict[str, Any] = {
         "planner": {
             "kind": opts.planner,
@@ -95,6 +97,7 @@ def eval_config(opts: EvalOptions) -> AppConfig:
         "mapping": {"stmr_cells": opts.cells},
         "camera": {"sim_fps": EVAL_CAMERA_FPS},
         "recorder": {"enabled": False},
+        "runtime": {"compute": "thread"},
     }
     return AppConfig.model_validate(data)
 

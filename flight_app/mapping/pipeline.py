@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, depth_to_ned
-from flight_app.mapping.semantic_map import FrameVoxels, IntegrateStats, SemanticMap
+from flight_app.mapping.semantic_map import FrameVoxels, IntegrateStats, SemanticMap, reduce_points
 
 
 @dataclass(frozen=True)
@@ -59,15 +59,25 @@ class MappingPipeline:
         pose: Pose,
     ) -> FrameVoxels:
         """Back-project and reduce one frame to voxels without touching the map (no lock needed)."""
-        s = self.params.decimation
-        depth = depth_m[::s, ::s]
-        intr = intrinsics.scaled(s)
-        pts, pix = depth_to_ned(
-            depth, intr, pose, self.mount, min_range_m=self.params.min_range_m, max_range_m=self.params.max_range_m
-        )
-        lab = (
-            np.zeros(pix.size, np.int64)
-            if labels is None
-            else np.asarray(labels)[::s, ::s].reshape(-1)[pix].astype(np.int64)
-        )
-        return self.map.reduce(pts, lab)
+        return prepare_frame(self.params, self.mount, depth_m, intrinsics, labels, pose)
+
+
+def prepare_frame(
+    params: MappingParams,
+    mount: CameraMount,
+    depth_m: npt.NDArray[np.floating],
+    intrinsics: Intrinsics,
+    labels: npt.NDArray[np.integer] | None,
+    pose: Pose,
+) -> FrameVoxels:
+    """:meth:`MappingPipeline.prepare` as a pure function of its inputs (it can run in a child
+    process, :class:`~flight_app.compute.ComputeProcess`)."""
+    s = params.decimation
+    depth = depth_m[::s, ::s]
+    intr = intrinsics.scaled(s)
+    pts, pix = depth_to_ned(depth, intr, pose, mount, min_range_m=params.min_range_m, max_range_m=params.max_range_m)
+    if labels is None:
+        lab = np.zeros(pix.size, np.int64)
+    else:
+        lab = np.asarray(labels)[::s, ::s].reshape(-1)[pix].astype(np.int64)
+    return reduce_points(pts, lab, params.voxel_m)

@@ -161,6 +161,51 @@ class _Tile:
         self.dirty = False
 
 
+def reduce_points(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: float) -> FrameVoxels:
+    """:meth:`SemanticMap.reduce` for a map of ``voxel_m``: pure, so it can run in a child process."""
+    pts = np.asarray(points_ned, dtype=np.float64)
+    lab = np.asarray(labels)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points_ned must be an (N, 3) array, got shape {pts.shape}")
+    if lab.shape != (pts.shape[0],):
+        raise ValueError(f"labels must have shape ({pts.shape[0]},), got {lab.shape}")
+    n_in = pts.shape[0]
+    if n_in == 0:
+        return FrameVoxels(None, None, None, 0, 0)
+    if lab.dtype == np.bool_ or not np.issubdtype(lab.dtype, np.integer):
+        raise ValueError(f"labels must be integers 0..{MAX_LABEL}, got dtype {lab.dtype}")
+    lo, hi = int(lab.min()), int(lab.max())
+    if lo < 0 or hi > MAX_LABEL:
+        raise ValueError(f"label {lo if lo < 0 else hi} out of range 0..{MAX_LABEL}")
+    n_bad = 0
+    if not np.isfinite(pts).all():  # flat check first: the per-row one is the slow path
+        finite = np.isfinite(pts).all(axis=1)
+        n_bad = n_in - int(np.count_nonzero(finite))
+        pts, lab = pts[finite], lab[finite]
+        if pts.shape[0] == 0:
+            return FrameVoxels(None, None, None, n_in, n_bad)
+    # Voxel indices as one (3, N) array (north, east, up): each axis a contiguous row, computed in
+    # three whole-array passes (scale, floor, cast) instead of three per axis.
+    inv = 1.0 / voxel_m
+    scaled = np.multiply(pts.T, np.array([[inv], [inv], [-inv]]))
+    np.floor(scaled, out=scaled)
+    lo_f, hi_f = scaled.min(axis=1), scaled.max(axis=1)
+    for axis, name in enumerate(("north", "east", "down")):
+        if lo_f[axis] < -INDEX_LIMIT or hi_f[axis] >= INDEX_LIMIT:
+            col = pts[:, axis]
+            worst = float(col[np.argmax(np.abs(col))])
+            raise ValueError(
+                f"{name} coordinate {worst:g} m is beyond the map's representable range "
+                f"(+-{INDEX_LIMIT * voxel_m:g} m at voxel_m={voxel_m:g})"
+            )
+    base = lo_f.astype(np.int64)
+    span = hi_f.astype(np.int64) - base + 1
+    idx = scaled.astype(np.int64)
+    idx -= base[:, None]
+    voxels, hits, pairs = _reduce_frame(idx, base, span, lab.astype(np.int64, copy=False), hi)
+    return FrameVoxels(voxels, hits, pairs, n_in, n_bad)
+
+
 class SemanticMap:
     """A growing labelled voxel map in local NED.
 
@@ -203,48 +248,9 @@ class SemanticMap:
     def reduce(self, points_ned: npt.ArrayLike, labels: npt.ArrayLike) -> FrameVoxels:
         """The frame's points counted per voxel (and per voxel and label), without touching the map:
         the expensive part of :meth:`integrate`, which a caller can run outside the lock that guards
-        the map and then :meth:`merge` under it (the STMR waits only for the merge)."""
-        pts = np.asarray(points_ned, dtype=np.float64)
-        lab = np.asarray(labels)
-        if pts.ndim != 2 or pts.shape[1] != 3:
-            raise ValueError(f"points_ned must be an (N, 3) array, got shape {pts.shape}")
-        if lab.shape != (pts.shape[0],):
-            raise ValueError(f"labels must have shape ({pts.shape[0]},), got {lab.shape}")
-        n_in = pts.shape[0]
-        if n_in == 0:
-            return FrameVoxels(None, None, None, 0, 0)
-        if lab.dtype == np.bool_ or not np.issubdtype(lab.dtype, np.integer):
-            raise ValueError(f"labels must be integers 0..{MAX_LABEL}, got dtype {lab.dtype}")
-        lo, hi = int(lab.min()), int(lab.max())
-        if lo < 0 or hi > MAX_LABEL:
-            raise ValueError(f"label {lo if lo < 0 else hi} out of range 0..{MAX_LABEL}")
-        n_bad = 0
-        if not np.isfinite(pts).all():  # flat check first: the per-row one is the slow path
-            finite = np.isfinite(pts).all(axis=1)
-            n_bad = n_in - int(np.count_nonzero(finite))
-            pts, lab = pts[finite], lab[finite]
-            if pts.shape[0] == 0:
-                return FrameVoxels(None, None, None, n_in, n_bad)
-        # Voxel indices as one (3, N) array (north, east, up): each axis a contiguous row, computed in
-        # three whole-array passes (scale, floor, cast) instead of three per axis.
-        inv = 1.0 / self.voxel_m
-        scaled = np.multiply(pts.T, np.array([[inv], [inv], [-inv]]))
-        np.floor(scaled, out=scaled)
-        lo_f, hi_f = scaled.min(axis=1), scaled.max(axis=1)
-        for axis, name in enumerate(("north", "east", "down")):
-            if lo_f[axis] < -INDEX_LIMIT or hi_f[axis] >= INDEX_LIMIT:
-                col = pts[:, axis]
-                worst = float(col[np.argmax(np.abs(col))])
-                raise ValueError(
-                    f"{name} coordinate {worst:g} m is beyond the map's representable range "
-                    f"(+-{INDEX_LIMIT * self.voxel_m:g} m at voxel_m={self.voxel_m:g})"
-                )
-        base = lo_f.astype(np.int64)
-        span = hi_f.astype(np.int64) - base + 1
-        idx = scaled.astype(np.int64)
-        idx -= base[:, None]
-        voxels, hits, pairs = _reduce_frame(idx, base, span, lab.astype(np.int64, copy=False), hi)
-        return FrameVoxels(voxels, hits, pairs, n_in, n_bad)
+        the map (or in another process: :func:`reduce_points`) and then :meth:`merge` under it (the
+        STMR waits only for the merge)."""
+        return reduce_points(points_ned, labels, self.voxel_m)
 
     def merge(self, frame: FrameVoxels) -> IntegrateStats:
         """Add a :meth:`reduce` result to the map (of this map's voxel size)."""

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 from collections.abc import Callable
 from contextlib import AsyncExitStack
 from dataclasses import dataclass, field
 from typing import Any
 
 from flight_app.clock import Clock, current_clock
+from flight_app.compute import ComputeProcess, realtime_priority, warm_up
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.flight.preflight import CheckReport, run_checks, settled_state
@@ -30,6 +32,7 @@ from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.notify import sd_notify
 from flight_app.mission.runtime import Mission, MissionOptions, MissionResult
 from flight_app.perception.matching import make_matcher
+from flight_app.perception.process import ProcessPerceptor
 from flight_app.perception.types import PerceptionError, Perceptor
 from flight_app.planning.types import ActionBounds, Planner
 from flight_app.record import FlightRecorder
@@ -290,9 +293,24 @@ async def build_mission(
         if close is not None:
             stack.push_async_callback(close)
     runner = await bringup.build_runner(config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state)
+    rt = config.runtime
+    loop_priority = stack.enter_context(realtime_priority(rt.realtime_priority))
+    mapping_process: ComputeProcess | None = None
+    if rt.compute == "process":
+        mapping_process = ComputeProcess("mapping", nice=rt.compute_nice)
+        stack.callback(mapping_process.close)
+        child = await run_sync(mapping_process.call, warm_up, "flight_app.mission.runtime")
+        log.info("mission.compute_process", process="mapping", **child)
     if perceptor is None:
         # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.
-        perceptor = await run_sync(build_perceptor, config, world)
+        # A remote perceptor only waits on the ground station: it stays in this process.
+        if rt.compute == "process" and config.perception.backend != "remote":
+            process = ComputeProcess("perception", nice=rt.compute_nice)
+            stack.callback(process.close)
+            perceptor = await run_sync(ProcessPerceptor, process, functools.partial(build_perceptor, config, world))
+            log.info("mission.compute_process", process="perception", **perceptor.describe()["process"])
+        else:
+            perceptor = await run_sync(build_perceptor, config, world)
         close_perceptor = getattr(perceptor, "close", None)
         if close_perceptor is not None:
             stack.callback(close_perceptor)
@@ -309,7 +327,9 @@ async def build_mission(
         options=mission_options(config),
         recorder=recorder,
         on_state=on_state,
+        mapping_process=mapping_process,
     )
+    mission.result.runtime = {"compute": rt.compute, "loop_priority": loop_priority}
     return mission, runner
 
 

@@ -4,6 +4,7 @@ Stages (each a task in one anyio task group; latest-value cells between them, no
 frames):
 
     camera -> [frames] -> perception (worker thread) -> [percepts] -> mapping (worker thread)
+    (the perceptor and mapping's reduction in child processes with ``runtime.compute = "process"``)
     telemetry -> pose history, flown path, fence watch
     planner loop -> actions -> FlightRunner (gate, 20 Hz setpoint pump, monitor, failsafes)
     watchdog -> systemd WATCHDOG=1 while the event loop is healthy
@@ -26,13 +27,17 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Protocol
 
 import anyio
+import numpy as np
+import numpy.typing as npt
 
 from flight_app.cells import LatestCell
 from flight_app.clock import Clock
+from flight_app.compute import ComputeCrashed, ComputeProcess
 from flight_app.flight.runner import ActionOutcome, FlightSummary
 from flight_app.logs import get_logger
-from flight_app.mapping.geometry import CameraMount
-from flight_app.mapping.pipeline import MappingPipeline
+from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
+from flight_app.mapping.pipeline import MappingParams, MappingPipeline, prepare_frame
+from flight_app.mapping.semantic_map import FrameVoxels
 from flight_app.mapping.stmr import Stmr
 from flight_app.mission.notify import sd_notify, watchdog_interval_s
 from flight_app.perception.types import Perception, PerceptionError, Perceptor
@@ -137,9 +142,29 @@ class MissionResult:
     camera: dict[str, int] = field(default_factory=dict)
     perception: dict[str, int | str] = field(default_factory=dict)
     max_loop_stall_ms: float = 0.0
+    #: where the heavy work ran ("process" / "thread") and the event loop's scheduling
+    runtime: dict[str, str] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def label_and_reduce(
+    params: MappingParams,
+    mount: CameraMount,
+    depth_m: npt.NDArray[np.floating],
+    intrinsics: Intrinsics,
+    perception: Perception,
+    pose: Pose,
+) -> tuple[npt.NDArray[np.uint16] | None, FrameVoxels, str]:
+    """One frame's label image and its reduction to voxels (pure: runs in the mapping process or a
+    worker thread). Masks of the wrong size leave the frame unlabelled; the third value says why."""
+    try:
+        labels: npt.NDArray[np.uint16] | None = perception.label_image(intrinsics.height, intrinsics.width)
+        bad_masks = ""
+    except ValueError as exc:
+        labels, bad_masks = None, str(exc)
+    return labels, prepare_frame(params, mount, depth_m, intrinsics, labels, pose), bad_masks
 
 
 class Mission:
@@ -157,6 +182,7 @@ class Mission:
         options: MissionOptions | None = None,
         recorder: Any = None,
         on_state: Callable[[str], None] | None = None,
+        mapping_process: ComputeProcess | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.runner = runner
@@ -169,6 +195,7 @@ class Mission:
         self.opts = options or MissionOptions()
         self.recorder = recorder
         self.on_state = on_state
+        self.mapping_process = mapping_process  # where each frame is reduced (None: the worker thread)
         self.result = MissionResult(instruction)
         self.poses = PoseHistory(max_age_s=self.opts.pose_max_age_s)
         self.worker = PerceptionWorker(perceptor, runner.clock)
@@ -313,26 +340,34 @@ class Mission:
             self.runner.camera_frame(self._now())
             self.frames.publish(frame, frame.t_s)
 
-    def _integrate(self, frame: Frame, perception: Perception) -> Any:
+    def _integrate(self, frame: Frame, perception: Perception) -> tuple[bool, Any]:
         """In a worker thread: the label image, back-projection and the per-voxel reduction outside
-        the map lock; only the merge holds it, so an STMR read waits for the merge alone."""
+        the map lock (in the mapping process when there is one); only the merge holds the lock, so
+        an STMR read waits for the merge alone. Returns whether the frame went into the map, and its
+        label image."""
         assert frame.pose is not None
-        h, w = frame.intrinsics.height, frame.intrinsics.width
+        args = (self.mapping.params, self.mapping.mount, frame.depth_m, frame.intrinsics, perception, frame.pose)
         try:
-            labels = perception.label_image(h, w)
-        except ValueError as exc:  # a model gave masks of the wrong size: map the depth, unlabelled
-            log.warning("perception.bad_masks", error=str(exc), seq=frame.seq)
-            labels = None
-        reduced = self.mapping.prepare(frame.depth_m, frame.intrinsics, labels, frame.pose)
+            if self.mapping_process is None:
+                labels, reduced, bad_masks = label_and_reduce(*args)
+            else:
+                labels, reduced, bad_masks = self.mapping_process.call(label_and_reduce, *args)
+        except ComputeCrashed as exc:  # the next frame starts a fresh process
+            log.error("mapping.process_crashed", error=str(exc), seq=frame.seq)
+            return False, None
+        if bad_masks:  # a model gave masks of the wrong size: the depth is mapped, unlabelled
+            log.warning("perception.bad_masks", error=bad_masks, seq=frame.seq)
         with self._map_lock:
             self.mapping.commit(reduced, frame.pose)
-        return labels
+        return True, labels
 
     async def _mapping_stage(self) -> None:
         seen = 0
         while True:
             seen, (frame, perception) = await self.percepts.next_after(seen)
-            labels = await run_sync(self._integrate, frame, perception)
+            mapped, labels = await run_sync(self._integrate, frame, perception)
+            if not mapped:
+                continue
             if self.recorder is not None:
                 self.recorder.record_frame(
                     frame.seq, frame.t_s, frame.rgb, frame.depth_m, frame.intrinsics, frame.pose, labels

@@ -43,16 +43,28 @@ def test_e2e_excludes_the_planner_and_skips_steps_without_a_new_setpoint():
     assert e["capture_to_mapped_median_ms"] == pytest.approx(12.0) and e["mapped_to_stmr_median_ms"] == pytest.approx(
         3.0
     )
+    run = {
+        "mission": {},
+        "runtime": {"compute": "process", "loop_priority": "SCHED_FIFO 20"},
+        "blas_threads": 1,
+        "pump": {**pump_stats(sends, 50.0), "max_loop_stall_ms": 3.0},
+        "e2e": e,
+    }
+    slower = {**run, "runtime": {"compute": "thread", "loop_priority": "normal"}, "blas_threads": 2}
+    slower["pump"] = {**run["pump"], "p99_ms": 2 * run["pump"]["p99_ms"]}
     doc = {
         "planner_delay_s": 1.0,
         "cpu_load_processes": 0,
         "camera_px": [320, 240],
-        "mission": {},
         "targets": TARGETS,
-        "pump": {**pump_stats(sends, 50.0), "max_loop_stall_ms": 3.0},
-        "e2e": e,
+        "runs": {"before": slower, "after": run},
+        "after_over_before": {"p99_ms": 0.5, "max_ms": 1.0},
     }
-    assert "ok" in format_e2e(doc) and "interval p99" in format_pump(doc)
+    e2e_text, pump_text = format_e2e(doc), format_pump(doc)
+    assert e2e_text.count("frame -> setpoint latency") == 2 and "ok" in e2e_text
+    assert "before: heavy work in the app's threads, loop normal" in pump_text
+    assert "after: heavy work in child processes, loop SCHED_FIFO 20" in pump_text
+    assert "after / before: interval p99 0.50x" in pump_text
 
 
 def test_short_soak_reports_memory_threads_and_recorder():

@@ -10,12 +10,14 @@ import sys
 from pathlib import Path
 
 import pytest
+import tomli
 
 from flight_app.mission.instruction import take_instruction
 from flight_app.mission.notify import sd_notify, watchdog_interval_s
 
 ROOT = Path(__file__).resolve().parents[2]
 UNIT = ROOT / "systemd" / "flight-app.service"
+EXAMPLE = ROOT / "config" / "flight-app.example.toml"
 
 
 def _unit_keys(text: str) -> dict[str, list[str]]:
@@ -78,6 +80,10 @@ def test_unit_has_the_lifecycle_and_hardening_the_issue_asks_for():
     assert not any("%d" in e for e in k.get("Service.Environment", []))  # systemd 249 has no %d
     assert k["Service.NoNewPrivileges"] == ["yes"] and k["Service.ProtectSystem"] == ["strict"]
     assert "--instruction-file" in k["Service.ExecStart"][0]
+    # The event loop may be real-time up to what the example config asks for (and nothing forbids it).
+    example = tomli.loads(EXAMPLE.read_text())["runtime"]
+    assert int(k["Service.LimitRTPRIO"][0]) >= example["realtime_priority"] > 0
+    assert k.get("Service.RestrictRealtime", ["no"]) == ["no"]
 
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
