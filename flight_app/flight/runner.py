@@ -32,6 +32,7 @@ from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
 
 SEND_TIMES_KEPT = 12_000
+DUPLICATE_WATCH_S = 1.0  # the attitude stream watched for a second autopilot before arming
 
 log = get_logger("flight")
 
@@ -335,6 +336,10 @@ class FlightRunner:
             10.0,
         ):
             self._abort("no position or armed / landed state from the vehicle")
+        # A second autopilot with this system id shows as interleaved boot clocks in the attitude
+        # stream: give it time to show before arming (the first samples can come from one alone,
+        # and `fly --skip-checks` had no safety check's wait).
+        await self.clock.sleep(DUPLICATE_WATCH_S)
         state = self._state()
         if state.duplicate_system:
             self._abort("two autopilots with the same system id on the link: refusing to fly either")
