@@ -124,7 +124,10 @@ class _Segments:
 def _child_main(conn: Connection, nice: int, log_settings: dict[str, Any]) -> None:
     """The child's loop: a call in, its result (or exception) out, until the pipe closes (the app
     ended or died: the kernel closes its end)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the app's to handle, not the child's
+    # Ctrl-C (to the terminal's process group) and SIGTERM are the app's to handle: it lands, and
+    # its children keep perceiving and mapping meanwhile; they end with the app.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if nice:
         os.nice(nice)
     configure_child(log_settings)
@@ -265,6 +268,25 @@ class ComputeProcess:
                     proc.join(5.0)
             self._segments.close()
             self._arena.release()
+
+
+def realtime_refused(priority: int) -> str | None:
+    """Why this process may not run a thread at ``SCHED_FIFO`` ``priority`` (None: it may). Tried in
+    a throwaway thread, so nothing here changes (what the pre-flight check reports)."""
+    if not hasattr(os, "SCHED_FIFO"):
+        return "no SCHED_FIFO on this system"
+    refused: list[str] = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except OSError as exc:
+            refused.append(exc.strerror or str(exc))
+
+    t = threading.Thread(target=probe, name="realtime-probe")
+    t.start()
+    t.join()
+    return refused[0] if refused else None
 
 
 @contextlib.contextmanager

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Literal
 from urllib.parse import urlsplit
 
+from flight_app.compute import realtime_refused
 from flight_app.config import AppConfig, px4_value_meaning
 from flight_app.geo import latlon_to_ne, ne_to_latlon, point_in_polygon, point_segment_distance
 from flight_app.safety.geofence import AppFence, FenceError
@@ -138,6 +139,23 @@ def _disk_item(config: AppConfig) -> CheckItem:
     return CheckItem("disk space", status, f"{free_mb:,.0f} MB free at {probe} (need {need:,} MB)")
 
 
+def _runtime_item(config: AppConfig) -> CheckItem:
+    """Whether the event loop (setpoint pump, monitor) will get the real-time priority it asks for."""
+    rt = config.runtime
+    where = "perception and mapping in child processes" if rt.compute == "process" else "all work in this process"
+    if rt.realtime_priority == 0:
+        return CheckItem("loop priority", "PASS", f"normal scheduling (runtime.realtime_priority 0); {where}")
+    refused = realtime_refused(rt.realtime_priority)
+    if refused is None:
+        return CheckItem("loop priority", "PASS", f"SCHED_FIFO {rt.realtime_priority} permitted; {where}")
+    return CheckItem(
+        "loop priority",
+        "WARN",
+        f"SCHED_FIFO {rt.realtime_priority} refused ({refused}): the loop will run at normal priority; the systemd "
+        "unit allows it (LimitRTPRIO=20), elsewhere it needs CAP_SYS_NICE",
+    )
+
+
 async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: str | None = None) -> CheckReport:
     """Evaluate every item. ``vehicle`` is None when the link could not be made (``connect_error``)."""
     items = [CheckItem("config", "PASS", "valid")]
@@ -195,6 +213,7 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
     items += param_items
     items += await _fence_items(config, vehicle, state, params)
     items.append(_disk_item(config))
+    items.append(_runtime_item(config))
     items += await _payload_items(config)
     return CheckReport(items)
 

@@ -53,6 +53,10 @@ from flight_app.vehicle.base import Vehicle
 
 log = get_logger("mission")
 
+#: A frame's reduction in the mapping process takes milliseconds; one that takes this long is a hung
+#: child, which is killed (the next frame starts another).
+MAPPING_CALL_TIMEOUT_S = 5.0
+
 
 class FlightControl(Protocol):
     """What the mission needs from the flight runner (:class:`~flight_app.flight.runner.FlightRunner`):
@@ -351,7 +355,9 @@ class Mission:
             if self.mapping_process is None:
                 labels, reduced, bad_masks = label_and_reduce(*args)
             else:
-                labels, reduced, bad_masks = self.mapping_process.call(label_and_reduce, *args)
+                labels, reduced, bad_masks = self.mapping_process.call(
+                    label_and_reduce, *args, timeout_s=MAPPING_CALL_TIMEOUT_S
+                )
         except ComputeCrashed as exc:  # the next frame starts a fresh process
             log.error("mapping.process_crashed", error=str(exc), seq=frame.seq)
             return False, None

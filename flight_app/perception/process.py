@@ -45,10 +45,15 @@ def _close() -> None:
 
 
 class ProcessPerceptor:
-    def __init__(self, process: ComputeProcess, factory: Callable[[], Perceptor]) -> None:
-        """Builds the models in the child now (seconds; a bad manifest raises here)."""
+    def __init__(
+        self, process: ComputeProcess, factory: Callable[[], Perceptor], *, frame_timeout_s: float = 5.0
+    ) -> None:
+        """Builds the models in the child now (seconds, minutes for a first TensorRT engine: no
+        deadline; a bad manifest raises here). A frame that takes longer than ``frame_timeout_s``
+        (a hung model or driver) costs the child: it is killed and the next frame starts another."""
         self.process = process
         self.factory = factory
+        self.frame_timeout_s = frame_timeout_s
         self._vocabulary: tuple[str, ...] | None = None
         self._generation = 0
         self._child: dict[str, Any] = {}
@@ -66,11 +71,12 @@ class ProcessPerceptor:
     def set_vocabulary(self, landmarks: Sequence[str]) -> None:
         self._vocabulary = tuple(landmarks)
         self._ready()
+        # Before arming, once: encoding the text may build an engine first, so no deadline here.
         self.process.call(_set_vocabulary, self._vocabulary)
 
     def perceive(self, frame: Frame) -> Perception:
         self._ready()
-        return self.process.call(_perceive, frame)
+        return self.process.call(_perceive, frame, timeout_s=self.frame_timeout_s)
 
     def describe(self) -> dict[str, Any]:
         child = self._child

@@ -191,3 +191,53 @@ def test_the_onnx_perceptor_in_a_child_matches_it_in_this_process_and_survives_a
         there.close()
     finally:
         p.close()
+
+
+def test_the_check_says_whether_the_loop_gets_its_priority(monkeypatch):
+    from flight_app.config import AppConfig
+    from flight_app.flight.preflight import _runtime_item
+
+    normal = _runtime_item(AppConfig(runtime={"realtime_priority": 0}))
+    assert normal.status == "PASS" and "normal scheduling" in normal.detail
+    asked = AppConfig(runtime={"realtime_priority": 20})
+    here = _runtime_item(asked)  # this machine: either permitted or refused, and said so
+    assert (here.status, "permitted" in here.detail) in {("PASS", True), ("WARN", False)}
+
+    def refuse(*_args):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)  # an unprivileged user without LimitRTPRIO
+    refused = _runtime_item(asked)
+    assert refused.status == "WARN" and "SCHED_FIFO 20 refused (Operation not permitted)" in refused.detail
+    with realtime_priority(20) as what:  # the flight goes on at normal priority
+        assert what == "normal (SCHED_FIFO 20 refused: Operation not permitted)"
+
+
+class _HangingPerceptor:
+    """Loads, then never answers a frame (a hung model or driver)."""
+
+    name = "hanging"
+
+    def set_vocabulary(self, landmarks):
+        pass
+
+    def perceive(self, frame):
+        time.sleep(60)
+
+    def describe(self):
+        return {"backend": "hanging"}
+
+
+def test_a_hung_frame_becomes_an_empty_result_and_a_fresh_child():
+    from flight_app.perception.worker import PerceptionWorker
+
+    p = ComputeProcess("perception")
+    try:
+        worker = PerceptionWorker(ProcessPerceptor(p, _HangingPerceptor, frame_timeout_s=0.5))
+        t0 = time.monotonic()
+        result = worker.perceive(_frame(1))
+        assert time.monotonic() - t0 < 10.0 and result.instances == ()
+        assert "longer than 0.5 s" in result.note and worker.errors == 1
+        assert worker.perceptor.describe()["backend"] == "hanging" and p.crashes == 1
+    finally:
+        p.close()
