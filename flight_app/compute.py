@@ -27,6 +27,7 @@ without holding the GIL. The child
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import importlib
 import multiprocessing
 import os
@@ -46,6 +47,7 @@ T = TypeVar("T")
 log = get_logger("compute")
 
 _MIN_ARENA_BYTES = 1 << 20
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameters (malloc.h)
 _STATE: dict[str, Any] = {}  # in a child: what its calls keep between them (see put / get)
 
 
@@ -103,8 +105,9 @@ class _Segments:
     def __init__(self) -> None:
         self.open: dict[str, SharedMemory] = {}
 
-    def buffers(self, name: str | None, spans: list[tuple[int, int]]) -> list[bytearray]:
-        """Copies of the buffers: the segment is overwritten by the next call."""
+    def buffers(self, name: str | None, spans: list[tuple[int, int]], *, copy: bool) -> list[Any]:
+        """The buffers: copies (``copy``: the segment is overwritten by the next call) or read-only
+        views, valid until the next call (a call's arguments in the child: no copy of a frame)."""
         if name is None:
             return []
         shm = self.open.get(name)
@@ -113,23 +116,52 @@ class _Segments:
             shm = self.open[name] = SharedMemory(name=name)
         buf = shm.buf
         assert buf is not None  # open until closed
-        return [bytearray(buf[o : o + n]) for o, n in spans]
+        if copy:
+            return [bytearray(buf[o : o + n]) for o, n in spans]
+        return [buf[o : o + n].toreadonly() for o, n in spans]
 
     def close(self) -> None:
         for shm in self.open.values():
-            shm.close()
+            with contextlib.suppress(BufferError):  # a view still held: unmapped when it goes
+                shm.close()
         self.open = {}
+
+
+def _keep_freed_memory() -> None:
+    """glibc's malloc in a child with a small heap gave each frame's temporaries back to the kernel
+    and faulted them in again on the next frame (1,900 page faults, 12 ms for a reduction that
+    takes 4 ms in the app's process): large blocks from the heap, kept when freed (up to what one
+    frame's work peaks at, a few tens of MB). Not glibc: nothing to do."""
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)  # glibc's largest
+        libc.mallopt(_M_TRIM_THRESHOLD, 256 << 20)
+
+
+def _serve(buffers: list[Any], data: bytes, reply: _Arena) -> tuple[bytes, str | None, list[tuple[int, int]]]:
+    """One call in the child, packed for the way back. Its locals (the views into the arguments'
+    segment among them) end with it."""
+    try:
+        func, args = pickle.loads(data, buffers=buffers)
+        out: tuple[str, Any] = ("ok", func(*args))
+    except Exception as exc:  # the caller gets it; the child goes on
+        out = ("error", exc)
+    try:
+        return _pack(out, reply)
+    except Exception as exc:  # a result or an exception that does not pickle
+        return _pack(("error", RuntimeError(f"{out[0]} that cannot be sent back: {exc}")), None)
 
 
 def _child_main(conn: Connection, nice: int, log_settings: dict[str, Any]) -> None:
     """The child's loop: a call in, its result (or exception) out, until the pipe closes (the app
     ended or died: the kernel closes its end)."""
-    # Ctrl-C (to the terminal's process group) and SIGTERM are the app's to handle: it lands, and
-    # its children keep perceiving and mapping meanwhile; they end with the app.
+    # Ctrl-C (to the terminal's process group) is the app's to handle: it lands, and its children
+    # keep perceiving and mapping meanwhile. SIGTERM stays deadly: multiprocessing terminates
+    # daemonic children with it when the app exits without closing them.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     if nice:
         os.nice(nice)
+    _keep_freed_memory()
     configure_child(log_settings)
     segments, reply = _Segments(), _Arena()
     try:
@@ -138,16 +170,7 @@ def _child_main(conn: Connection, nice: int, log_settings: dict[str, Any]) -> No
                 data, name, spans = pickle.loads(conn.recv_bytes())
             except EOFError:
                 return
-            try:
-                func, args = pickle.loads(data, buffers=segments.buffers(name, spans))
-                out: tuple[str, Any] = ("ok", func(*args))
-            except Exception as exc:  # the caller gets it; the child goes on
-                out = ("error", exc)
-            try:
-                packed = _pack(out, reply)
-            except Exception as exc:  # a result or an exception that does not pickle
-                packed = _pack(("error", RuntimeError(f"{out[0]} that cannot be sent back: {exc}")), None)
-            conn.send_bytes(pickle.dumps(packed))
+            conn.send_bytes(pickle.dumps(_serve(segments.buffers(name, spans, copy=False), data, reply)))
     finally:
         segments.close()
         reply.release()
@@ -236,8 +259,9 @@ class ComputeProcess:
     def call(self, func: Callable[..., T], *args: Any, timeout_s: float | None = None) -> T:
         """Run ``func(*args)`` in the child and return its result (blocking: call it from a worker
         thread). ``func``, the arguments and the result must pickle (numpy arrays travel through
-        shared memory); the child's exceptions are raised here as they are. Past ``timeout_s`` the
-        child is killed and :class:`ComputeCrashed` raised."""
+        shared memory: in the child, the arguments' arrays are read-only views valid for the call,
+        so ``func`` copies what it keeps); the child's exceptions are raised here as they are. Past
+        ``timeout_s`` the child is killed and :class:`ComputeCrashed` raised."""
         with self._lock:
             conn = self._ensure()
             try:
@@ -248,7 +272,7 @@ class ComputeProcess:
             except (EOFError, OSError) as exc:
                 code = None if self._proc is None else self._proc.exitcode
                 raise self._lost(f"died (exit code {code}: {type(exc).__name__})") from exc
-            status, value = pickle.loads(data, buffers=self._segments.buffers(name, spans))
+            status, value = pickle.loads(data, buffers=self._segments.buffers(name, spans, copy=True))
         if status == "error":
             raise value
         result: T = value

@@ -16,6 +16,7 @@ Printed, never asserted.
 from __future__ import annotations
 
 import asyncio
+import os
 import sys
 import tempfile
 import threading
@@ -39,16 +40,26 @@ from flight_app.sim.scenario import builtin_scenario
 TARGET_GROWTH_PCT = 10.0
 
 
-def rss_mb() -> float:
-    """Resident set size of this process (Linux /proc; 0 elsewhere)."""
+def rss_mb(pid: int | str = "self") -> float:
+    """Resident set size of this process or ``pid`` (Linux /proc; 0 elsewhere or once it is gone)."""
     try:
-        with open("/proc/self/statm") as f:
+        with open(f"/proc/{pid}/statm") as f:
             pages = int(f.read().split()[1])
     except (OSError, ValueError, IndexError):
         return 0.0
-    import os
-
     return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+
+
+def children_rss_mb() -> float:
+    """Resident set size of this process's children (the perception and mapping processes)."""
+    pids: set[str] = set()
+    try:
+        for task in os.listdir("/proc/self/task"):
+            with open(f"/proc/self/task/{task}/children") as f:
+                pids.update(f.read().split())
+    except OSError:
+        return 0.0
+    return sum(rss_mb(pid) for pid in pids)
 
 
 class Wander:
@@ -106,6 +117,7 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
                 {
                     "sim_t_s": round(clock.monotonic() - t0, 1),
                     "rss_mb": round(rss_mb(), 1),
+                    "children_rss_mb": round(children_rss_mb(), 1),
                     "py_blocks": sys.getallocatedblocks(),  # Python's live memory blocks: a leak shows here
                     "map_mb": round(semantic_map.nbytes() / 1e6, 1),
                     "map_voxels": semantic_map.voxel_count,
@@ -157,6 +169,10 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
         "fence_violations": m.fence_violations,
         "rss_mb_after_10pct": first["rss_mb"] if first else None,
         "rss_mb_end": last["rss_mb"] if last else None,
+        # the child processes, apart: the growth figure stays the app process's own, as before
+        "children_rss_mb_after_10pct_end": [first["children_rss_mb"], last["children_rss_mb"]]
+        if first and last
+        else None,
         "map_mb_after_10pct_end": [first["map_mb"], last["map_mb"]] if first and last else None,
         "map_voxels_end": last["map_voxels"] if last else None,
         "memory_growth_pct": growth,
@@ -183,6 +199,8 @@ def format_table(r: dict[str, Any]) -> str:
             f"  memory {r['rss_mb_after_10pct']} MB after 10 % -> {r['rss_mb_end']} MB at the end, of which the map "
             f"{r['map_mb_after_10pct_end'][0]} -> {r['map_mb_after_10pct_end'][1]} MB ({r['map_voxels_end']} voxels)",
             f"  growth without the map {r['memory_growth_pct']:+.1f} %  target < {r['target_growth_pct']:g} %  {ok}",
+            f"  child processes (perception, mapping) {r['children_rss_mb_after_10pct_end'][0]} -> "
+            f"{r['children_rss_mb_after_10pct_end'][1]} MB",
             f"  Python memory blocks {r['py_blocks_after_10pct_end'][0]:,} -> {r['py_blocks_after_10pct_end'][1]:,} "
             "(the map, the recording's chunk index, the flown path and the step records grow with the flight)",
             f"  threads {r['threads_start_end']}, asyncio tasks {r['tasks_start_end']} (start, end)",

@@ -154,6 +154,21 @@ def test_the_child_ends_when_the_app_is_killed():
     pytest.fail("the child outlived the killed app by 10 s")
 
 
+_CRASHED_APP = """
+from flight_app import compute
+from flight_app.compute import ComputeProcess
+p = ComputeProcess("never-closed")
+p.call(compute.child_priority)
+raise SystemExit(3)  # an app that ends on an error path, without closing its child
+"""
+
+
+def test_an_app_that_ends_without_closing_its_child_still_exits():
+    # multiprocessing ends daemonic children at exit with SIGTERM: a child that ignored it hung the exit.
+    proc = subprocess.run([sys.executable, "-c", _CRASHED_APP], timeout=60, capture_output=True, check=False)
+    assert proc.returncode == 3
+
+
 INTR = Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0)
 
 
