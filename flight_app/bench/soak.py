@@ -152,6 +152,7 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
     m, rec = outcome.mission, outcome.recorder
     first = next((s for s in samples if s["sim_t_s"] >= 0.1 * limit_s), samples[0] if samples else None)
     last = samples[-1] if samples else None
+    in_flight = samples[-2] if len(samples) > 1 else last
     # Growth of everything but the map (which grows with the area seen, by design).
     growth = (
         round(100.0 * ((last["rss_mb"] - last["map_mb"]) - (first["rss_mb"] - first["map_mb"])) / first["rss_mb"], 1)
@@ -169,9 +170,10 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
         "fence_violations": m.fence_violations,
         "rss_mb_after_10pct": first["rss_mb"] if first else None,
         "rss_mb_end": last["rss_mb"] if last else None,
-        # the child processes, apart: the growth figure stays the app process's own, as before
-        "children_rss_mb_after_10pct_end": [first["children_rss_mb"], last["children_rss_mb"]]
-        if first and last
+        # the child processes, apart (the growth figure stays the app process's own, as before), at the
+        # last sample in flight: the one after the mission is taken once they have ended
+        "children_rss_mb_after_10pct_end": [first["children_rss_mb"], in_flight["children_rss_mb"]]
+        if first and in_flight
         else None,
         "map_mb_after_10pct_end": [first["map_mb"], last["map_mb"]] if first and last else None,
         "map_voxels_end": last["map_voxels"] if last else None,

@@ -295,19 +295,22 @@ async def build_mission(
     runner = await bringup.build_runner(config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state)
     rt = config.runtime
     loop_priority = stack.enter_context(realtime_priority(rt.realtime_priority))
-    mapping_process: ComputeProcess | None = None
+    mapping_process = perception_process = None
     if rt.compute == "process":
         mapping_process = ComputeProcess("mapping", nice=rt.compute_nice)
         stack.callback(mapping_process.close)
+        # A remote perceptor only waits on the ground station: it stays in this process.
+        if perceptor is None and config.perception.backend != "remote":
+            perception_process = ComputeProcess("perception", nice=rt.compute_nice)
+            stack.callback(perception_process.close)
+            await run_sync(perception_process.start)  # its interpreter starts while the mapping one warms up
         child = await run_sync(mapping_process.call, warm_up, "flight_app.mission.runtime")
         log.info("mission.compute_process", process="mapping", **child)
     if perceptor is None:
         # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.
-        # A remote perceptor only waits on the ground station: it stays in this process.
-        if rt.compute == "process" and config.perception.backend != "remote":
-            process = ComputeProcess("perception", nice=rt.compute_nice)
-            stack.callback(process.close)
-            perceptor = await run_sync(ProcessPerceptor, process, functools.partial(build_perceptor, config, world))
+        if perception_process is not None:
+            factory = functools.partial(build_perceptor, config, world)
+            perceptor = await run_sync(ProcessPerceptor, perception_process, factory)
             log.info("mission.compute_process", process="perception", **perceptor.describe()["process"])
         else:
             perceptor = await run_sync(build_perceptor, config, world)
