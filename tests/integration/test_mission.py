@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
+import signal
 import time
 from pathlib import Path
 
@@ -183,6 +185,48 @@ class _CrashAfter(_StallAfter):
             raise RuntimeError("USB controller fell off the bus (test)")
         self.n -= 1
         return await self.inner.read()
+
+
+def _compute_children() -> list[int]:
+    """This process's perception and mapping processes (spawned interpreters; not mavsdk_server)."""
+    pids: list[int] = []
+    for task in os.listdir("/proc/self/task"):
+        pids += [int(p) for p in Path(f"/proc/self/task/{task}/children").read_text().split()]
+    return [p for p in pids if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+
+
+class _KillComputeAt(_StallAfter):
+    """Wraps a source: at frame ``n`` it SIGKILLs the perception and mapping processes (the
+    out-of-memory killer, a crash in native code), once."""
+
+    def __init__(self, inner: FrameSource, n: int) -> None:
+        super().__init__(inner, n)
+        self.killed: list[int] = []
+
+    async def read(self) -> Frame:
+        if self.n == 0:
+            self.killed = _compute_children()
+            for pid in self.killed:
+                os.kill(pid, signal.SIGKILL)
+        self.n -= 1
+        return await self.inner.read()
+
+
+async def test_killed_perception_and_mapping_processes_cost_frames_not_the_flight(tmp_path):
+    sources: list[_KillComputeAt] = []
+
+    def wrap(s: FrameSource) -> FrameSource:
+        sources.append(_KillComputeAt(s, 10))
+        return sources[0]
+
+    out = await _fly(tmp_path, wrap_source=wrap)
+    r = out.as_dict()
+    assert len(sources[0].killed) == 2, sources[0].killed  # both children, mid-flight
+    # Fresh children took over: the landmarks were still found and flown to, nothing failed safe.
+    assert r["outcome"] == "goal reached" and out.metrics["sr"] == 1 and not r["failsafes"], r
+    assert r["landed"] and r["fence_violations"] == 0
+    assert 1 <= out.mission.perception["errors"] <= 3 and "process died" in out.mission.perception["last_error"]
+    assert not set(sources[0].killed) & set(_compute_children())
 
 
 async def test_camera_stall_hovers_then_lands(tmp_path):
