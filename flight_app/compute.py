@@ -222,10 +222,6 @@ class ComputeProcess:
     def running(self) -> bool:
         return self._proc is not None
 
-    @property
-    def pid(self) -> int | None:
-        return None if self._proc is None else self._proc.pid
-
     def _ensure(self) -> Connection:
         if self._conn is None:
             ctx = multiprocessing.get_context("spawn")
