@@ -14,7 +14,8 @@ from flight_app.commands import (
     safety_check,
     sim,
     sim_px4,
+    station,
     tasks,
 )
 
-COMMANDS = (config, sim_px4, fly, sim, evaluate, tasks, run, safety_check, bench, perceive, replay)
+COMMANDS = (config, sim_px4, fly, sim, evaluate, tasks, run, safety_check, bench, perceive, station, replay)

@@ -13,7 +13,6 @@ import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
-from urllib.parse import urlsplit
 
 from flight_app.compute import realtime_refused
 from flight_app.config import AppConfig, px4_value_meaning
@@ -114,16 +113,23 @@ async def _param_items(config: AppConfig, vehicle: Vehicle) -> tuple[list[CheckI
     return items, values
 
 
-async def _endpoint_item(name: str, url: str, timeout_s: float = 2.0) -> CheckItem:
-    parts = urlsplit(url)
-    host = parts.hostname or ""
-    port = parts.port or (443 if parts.scheme == "https" else 80)
+async def _station_item(config: AppConfig) -> CheckItem:
+    """The ground station as the flight will use it: server ready, model loaded and ready, its
+    tensors as the contract says (the same probe the perceptor makes before its first frame)."""
+    from flight_app.perception.remote import RemotePerceptor, StationError
+
+    p = config.perception
+    url = p.remote_url
+    assert url is not None  # the caller checks
+
+    def probe() -> str:
+        with RemotePerceptor(url, model=p.remote_model, timeout_s=max(p.remote_timeout_s, 2.0)) as remote:
+            return remote.probe()
+
     try:
-        _, writer = await asyncio.wait_for(asyncio.open_connection(host, port), timeout_s)
-    except (OSError, asyncio.TimeoutError) as exc:
-        return CheckItem(name, "FAIL", f"{host}:{port} not reachable ({exc.__class__.__name__})")
-    writer.close()
-    return CheckItem(name, "PASS", f"{host}:{port} accepts connections")
+        return CheckItem("ground station", "PASS", await asyncio.to_thread(probe))
+    except StationError as exc:
+        return CheckItem("ground station", "FAIL", str(exc))
 
 
 def _disk_item(config: AppConfig) -> CheckItem:
@@ -471,7 +477,7 @@ async def _payload_items(config: AppConfig) -> list[CheckItem]:
     ):
         items.append(await asyncio.to_thread(_model_item, config))
     if config.perception.backend == "remote" and config.perception.remote_url:
-        items.append(await _endpoint_item("ground station", config.perception.remote_url))
+        items.append(await _station_item(config))
     if config.planner.kind == "llm":
         items.extend(await llm_items(config))
     else:

@@ -104,14 +104,16 @@ def sim_config(
     camera_px: tuple[int, int] = (320, 240),
 ) -> AppConfig:
     """``base`` with what the simulated mission needs: simulated camera (``camera_px`` width, height)
-    and ground truth, the scenario's altitude, recordings in ``out_dir`` and, with ``widen`` (the
-    built-in simulated PX4 only: nothing widened is ever written to an external vehicle), a fence
-    that holds the scenario."""
+    and ground truth (unless ``base`` offloads perception to a ground station: then the station sees
+    the simulated camera's images, a rehearsal of the link), the scenario's altitude, recordings in
+    ``out_dir`` and, with ``widen`` (the built-in simulated PX4 only: nothing widened is ever written
+    to an external vehicle), a fence that holds the scenario."""
     data = base.model_dump()
     data["vehicle"].update(url=vehicle_url, takeoff_altitude_m=scenario.altitude_m)
     # The simulated camera renders at 320 x 240 by default (9 ms a frame) and sees depth to 60 m.
     data["camera"].update(source="sim", width_px=camera_px[0], height_px=camera_px[1], depth_max_m=60.0)
-    data["perception"].update(backend="ground_truth")
+    if data["perception"]["backend"] != "remote":
+        data["perception"].update(backend="ground_truth")
     gf = data["safety"]["geofence"]
     if widen:
         widen_fence(gf, scenario)
