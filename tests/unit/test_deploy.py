@@ -103,9 +103,27 @@ def test_scripts_are_shellcheck_clean(script):
     path = ROOT / "scripts" / script
     assert os.access(path, os.X_OK)
     subprocess.run(["bash", "-n", str(path)], check=True)
-    if shutil.which("shellcheck"):
-        proc = subprocess.run(["shellcheck", str(path)], capture_output=True, text=True, check=False)
-        assert proc.returncode == 0, proc.stdout
+    assert shutil.which("shellcheck"), "scripts/dev.sh test installs shellcheck"
+    proc = subprocess.run(["shellcheck", str(path)], capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stdout
+
+
+def test_dev_sh_names_what_it_cannot_install(tmp_path):
+    """A user without root or sudo and without libusb gets one line naming the package and the
+    command, before any test runs."""
+    fake = tmp_path / "bin"
+    fake.mkdir()
+    for name, body in [("id", "echo 1000"), ("ldconfig", "true"), ("sudo", "exit 1")]:
+        (fake / name).write_text(f"#!/bin/sh\n{body}\n")
+        (fake / name).chmod(0o755)
+    env = {**os.environ, "PATH": f"{fake}:{os.environ['PATH']}"}
+    proc = subprocess.run(
+        ["bash", str(ROOT / "scripts/dev.sh"), "deps"], capture_output=True, text=True, check=False, env=env
+    )
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.strip().splitlines() == [
+        "dev.sh: the tests need libusb-1.0-0: install it (sudo apt-get install libusb-1.0-0) and run again"
+    ]
 
 
 def test_field_launch_refuses_without_an_instruction():
