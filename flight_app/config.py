@@ -402,6 +402,9 @@ class RecorderConfig(_Section):
     depth_every_n: int = Field(
         1, ge=1, le=100, description="depth of every n-th recorded image only (size; replay is exact only with 1)"
     )
+    telemetry_rate_hz: float = Field(
+        5.0, ge=1.0, le=50.0, description="/vehicle/telemetry, /tf and /vehicle/location, the whole flight"
+    )
 
 
 class RuntimeConfig(_Section):

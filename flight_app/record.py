@@ -77,6 +77,10 @@ from flight_app.sources.frames import depth_to_mm
 log = get_logger("recorder")
 
 IMAGE_TOPICS = ("/camera/color", "/camera/depth", "/perception/labels")
+#: 1-sigma horizontal, vertical position error (m) by MAVLink GPS fix type, for LocationFix's
+#: covariance (APPROXIMATED): typical receiver figures, not the vehicle's own estimate (the telemetry
+#: carries none). No fix (0, 1): covariance UNKNOWN.
+_GPS_SIGMA_M = {2: (10.0, 50.0), 3: (2.5, 5.0), 4: (1.0, 2.0), 5: (0.5, 1.0), 6: (0.02, 0.05)}
 _STOP = object()
 
 
@@ -270,7 +274,9 @@ class FlightRecorder:
 
     def _write(self, topic: str, t_s: float, payload: dict[str, Any]) -> None:
         ns = self._ns(t_s)
-        payload = redact(payload)  # a secret echoed by an LLM never reaches the file
+        # A secret echoed by an LLM never reaches the file; a missing value is left out, not null
+        # (the viewers' JSON-Schema parser takes one type per property).
+        payload = _without_none(redact(payload))
         self._writer.add_message(self._channel(topic), log_time=ns, data=json.dumps(payload).encode(), publish_time=ns)
         self._written += 1
         if topic == "/vehicle/telemetry":
@@ -311,14 +317,22 @@ class FlightRecorder:
             lat, lon, alt = p["global_latlon_alt"]
             fix = LocationFix(frame_id="base_link", latitude=lat, longitude=lon, altitude=alt)
             fix.timestamp.FromNanoseconds(ns)
-            fix.position_covariance_type = LocationFix.PositionCovarianceType.UNKNOWN
+            sigma = _GPS_SIGMA_M.get(int(p.get("gps_fix_type", 0)))
+            if sigma is None:
+                fix.position_covariance.extend([0.0] * 9)
+                fix.position_covariance_type = LocationFix.PositionCovarianceType.UNKNOWN
+            else:
+                h, v = sigma[0] ** 2, sigma[1] ** 2
+                fix.position_covariance.extend([h, 0.0, 0.0, 0.0, h, 0.0, 0.0, 0.0, v])
+                fix.position_covariance_type = LocationFix.PositionCovarianceType.APPROXIMATED
             self._write_proto("/vehicle/location", t_s, fix)
 
     def _scene(self, t_s: float, p: dict[str, Any]) -> None:
         """The STMR window as cubes in the world frame: one per landmark cell, coloured by label."""
-        matrix = np.asarray(p["matrix"], np.int32)
+        matrix = stmr_matrix(p)
         entity = SceneEntity(frame_id="world", id="stmr", frame_locked=False)
         entity.timestamp.FromNanoseconds(self._ns(t_s))
+        entity.lifetime.SetInParent()  # zero: shown until the next window (same id) replaces it
         altitude = -float(p["center_ned"][2])
         for r, c in np.argwhere(matrix > 0).tolist():
             n, e = cell_center_ned(p["center_ned"], p["heading_deg"], p["cells"], p["cell_m"], p["orientation"], r, c)
@@ -436,10 +450,28 @@ def stmr_payload(s: Any, *, step: int, priority_labels: tuple[int, ...]) -> dict
         "cell_m": s.cell_m,
         "orientation": s.orientation,
         "priority_labels": list(priority_labels),
-        "matrix": s.matrix.tolist(),
+        "matrix_rows": [" ".join(str(int(v)) for v in row) for row in s.matrix],
         "text": s.text,
         "legend": {str(k): v for k, v in s.legend.items()},
     }
+
+
+def stmr_matrix(payload: dict[str, Any]) -> npt.NDArray[np.int32]:
+    """A /stmr message's label matrix: ``matrix_rows`` (one string a row), or the ``matrix`` array
+    of arrays that recordings before it hold."""
+    if "matrix_rows" in payload:
+        rows = [[int(v) for v in row.split()] for row in payload["matrix_rows"]]
+        return np.asarray(rows, np.int32).reshape(len(rows), -1)
+    return np.asarray(payload["matrix"], np.int32)
+
+
+def _without_none(value: Any) -> Any:
+    """``value`` with every None-valued key of its dicts left out (lists' dicts included)."""
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    if isinstance(value, list):
+        return [_without_none(v) for v in value]
+    return value
 
 
 def _quaternion(r: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:

@@ -2,6 +2,12 @@
 payload holds, with units in the field names. The recorder registers them with the channels, so a
 reader (Foxglove, ``mcap``, a script) sees the structure; a test validates every message of a
 simulated flight against them. The Foxglove channels use Foxglove's own protobuf schemas instead.
+
+The schemas keep to the subset that Foxglove's and Lichtblick's JSON-Schema channel parser turns into
+message definitions (:func:`viewer_problems` states the rules; a channel outside it is dropped with
+"Error in topic"): every property has one ``type``, an object lists its ``properties`` (a map has an
+empty list), an array's items are not arrays, and a value that may be missing is left out of the
+message instead of being ``null`` (the recorder drops None values).
 """
 
 from __future__ import annotations
@@ -14,8 +20,18 @@ STR: dict[str, Any] = {"type": "string"}
 BOOL: dict[str, Any] = {"type": "boolean"}
 
 
-def _or_null(schema: dict[str, Any]) -> dict[str, Any]:
-    return {"anyOf": [schema, {"type": "null"}]}
+class _Optional(dict):  # type: ignore[type-arg]
+    """A property that may be absent (the value was None when recorded)."""
+
+
+def _opt(schema: dict[str, Any]) -> dict[str, Any]:
+    return _Optional(schema)
+
+
+def _map(value: dict[str, Any], description: str = "") -> dict[str, Any]:
+    """An object keyed by data (label ids, ...): no fixed properties."""
+    out: dict[str, Any] = {"type": "object", "properties": {}, "additionalProperties": value}
+    return {**out, "description": description} if description else out
 
 
 def _vec(n: int, item: dict[str, Any] = NUM) -> dict[str, Any]:
@@ -23,8 +39,10 @@ def _vec(n: int, item: dict[str, Any] = NUM) -> dict[str, Any]:
 
 
 def _obj(title: str | None = None, *, extra: bool = False, **props: Any) -> dict[str, Any]:
-    """An object with exactly these properties, all required (``extra``: more may appear)."""
-    out: dict[str, Any] = {"type": "object", "properties": props, "required": sorted(props)}
+    """An object with exactly these properties, required unless :func:`_opt` (``extra``: more may appear)."""
+    required = sorted(k for k, v in props.items() if not isinstance(v, _Optional))
+    props = {k: dict(v) for k, v in props.items()}
+    out: dict[str, Any] = {"type": "object", "properties": props, "required": required}
     if not extra:
         out["additionalProperties"] = False
     if title:
@@ -33,7 +51,7 @@ def _obj(title: str | None = None, *, extra: bool = False, **props: Any) -> dict
 
 
 NED = _vec(3)
-_HISTORY = _obj(step=INT, action=STR, verdict=STR, reason=STR, position_ned_m=_or_null(NED), heading_deg=_or_null(NUM))
+_HISTORY = _obj(step=INT, action=STR, verdict=STR, reason=STR, position_ned_m=_opt(NED), heading_deg=_opt(NUM))
 _MAPPING: dict[str, Any] = {"voxel_m": NUM, "min_range_m": NUM, "max_range_m": NUM, "decimation": NUM}
 
 #: topic -> (schema name, JSON Schema)
@@ -44,7 +62,7 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "the instruction, its sub-goals, the planner and the mapping parameters (once, at the start)",
             instruction=STR,
             subgoals={"type": "array", "items": _obj(description=STR, landmarks={"type": "array", "items": STR})},
-            label_names={"type": "object", "additionalProperties": STR, "description": "label id -> landmark"},
+            label_names=_map(STR, "label id -> landmark"),
             planner=STR,
             bounds=_obj(max_step_m=NUM, max_vertical_step_m=NUM, max_turn_deg=NUM),
             **_MAPPING,
@@ -93,11 +111,15 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             heading_deg=NUM,
             cells=INT,
             cell_m=NUM,
-            orientation={"enum": ["north-up", "heading-up"]},
+            orientation={"type": "string", "enum": ["north-up", "heading-up"]},
             priority_labels={"type": "array", "items": INT},
-            matrix={"type": "array", "items": {"type": "array", "items": INT}},
+            matrix_rows={
+                "type": "array",
+                "items": STR,
+                "description": "the label matrix, one string of space-separated label ids per row, top row first",
+            },
             text=STR,
-            legend={"type": "object", "additionalProperties": STR},
+            legend=_map(STR, "label id -> landmark"),
         ),
     ),
     "/planner/reply": (
@@ -109,7 +131,7 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             prompt_version=STR,
             prompt=STR,
             raw_reply=STR,
-            action=_or_null(STR),
+            action=_opt(STR),
             reason=STR,
             thought=STR,
             latency_s=NUM,
@@ -129,7 +151,7 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             action=STR,
             kind=STR,
             reason=STR,
-            target=_or_null(_vec(4)),
+            target=_opt(_vec(4)),
         ),
     ),
     "/actions": (
@@ -140,9 +162,9 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             action=STR,
             verdict=STR,
             reason=STR,
-            target_ned_m=_or_null(NED),
-            reached_ned_m=_or_null(NED),
-            final_error_m=_or_null(NUM),
+            target_ned_m=_opt(NED),
+            reached_ned_m=_opt(NED),
+            final_error_m=_opt(NUM),
             duration_s=NUM,
         ),
     ),
@@ -155,18 +177,53 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
         "flight_app.Telemetry",
         _obj(
             "the vehicle as the app saw it (local NED)",
-            position_ned_m=_or_null(NED),
-            velocity_ned_mps=_or_null(NED),
-            yaw_deg=_or_null(NUM),
-            attitude_q_wxyz=_or_null(_vec(4)),
-            global_latlon_alt=_or_null(_vec(3)),
+            position_ned_m=_opt(NED),
+            velocity_ned_mps=_opt(NED),
+            yaw_deg=_opt(NUM),
+            attitude_q_wxyz=_opt(_vec(4)),
+            global_latlon_alt=_opt(_vec(3)),
             flight_mode=STR,
             armed=BOOL,
             in_air=BOOL,
-            battery_pct=_or_null(NUM),
+            battery_pct=_opt(NUM),
             gps_fix_type=INT,
             gps_satellites=INT,
             connected=BOOL,
         ),
     ),
 }
+
+
+def viewer_problems(schema: dict[str, Any], path: str = "") -> list[str]:
+    """Why Foxglove's / Lichtblick's JSON-Schema channel parser would refuse ``schema`` (empty: it
+    takes it). Its rules, as its parser applies them to every property: an object has
+    ``"type": "object"`` and ``properties``; each property has exactly one ``type`` among boolean,
+    string (no contentEncoding but base64), number, integer, object and array (or a ``oneOf`` of
+    numeric constants); an array's items are boolean, string, number, integer or object."""
+    problems: list[str] = []
+    if schema.get("type") != "object":
+        return [f"{path or 'the root'}: type {schema.get('type')!r}, not 'object'"]
+    if not isinstance(schema.get("properties"), dict):
+        return [f"{path or 'the root'}: an object without 'properties'"]
+    scalar = ("boolean", "string", "number", "integer")
+    for name, prop in schema["properties"].items():
+        where = f"{path}.{name}" if path else name
+        kind = prop.get("type")
+        if "oneOf" in prop:
+            if not all(isinstance(alt.get("const"), (int, float)) for alt in prop["oneOf"]):
+                problems.append(f"{where}: oneOf alternatives must be numeric constants")
+        elif not isinstance(kind, str):
+            problems.append(f"{where}: needs one 'type', has {kind!r}" + (" (anyOf)" if "anyOf" in prop else ""))
+        elif kind == "string" and prop.get("contentEncoding") not in (None, "base64"):
+            problems.append(f"{where}: contentEncoding {prop['contentEncoding']!r}")
+        elif kind == "object":
+            problems += viewer_problems(prop, where)
+        elif kind == "array":
+            item = prop.get("items", {})
+            if item.get("type") == "object":
+                problems += viewer_problems(item, f"{where}[]")
+            elif item.get("type") not in scalar or item.get("contentEncoding") is not None:
+                problems.append(f"{where}: array items of type {item.get('type')!r}")
+        elif kind not in scalar:
+            problems.append(f"{where}: type {kind!r}")
+    return problems

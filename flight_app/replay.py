@@ -27,7 +27,7 @@ from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.mapping.stmr import Stmr
 from flight_app.perception.types import Perceptor
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, Subgoal
-from flight_app.record import RecordedMessage, RecordingError, decode_image, read_messages
+from flight_app.record import RecordedMessage, RecordingError, decode_image, read_messages, stmr_matrix
 from flight_app.sources.frames import Frame, depth_from_mm
 
 
@@ -219,7 +219,7 @@ def _compare(pipeline: MappingPipeline, d: dict[str, Any], report: ReplayReport)
         orientation=d["orientation"],
         priority_labels=tuple(d.get("priority_labels", ())),
     )
-    recorded = np.asarray(d["matrix"], np.int16)
+    recorded = stmr_matrix(d).astype(np.int16)
     report.stmr_compared += 1
     diff = int(np.count_nonzero(recorded != s.matrix))
     if diff == 0:

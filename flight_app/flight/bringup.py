@@ -84,6 +84,7 @@ async def build_runner(
         monitor,
         takeoff_altitude_m=config.vehicle.takeoff_altitude_m,
         setpoint_rate_hz=config.safety.limits.setpoint_rate_hz,
+        telemetry_rate_hz=config.recorder.telemetry_rate_hz,
         end_action=config.failsafe.mission_end,
         **options,
     )

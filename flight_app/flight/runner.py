@@ -101,6 +101,7 @@ class FlightRunner:
         *,
         takeoff_altitude_m: float,
         setpoint_rate_hz: float = 20.0,
+        telemetry_rate_hz: float = 5.0,
         end_action: str = "land",
         wait_timeout_s: float = 60.0,
         clock: Clock | None = None,
@@ -112,6 +113,7 @@ class FlightRunner:
         self.monitor = monitor
         self.takeoff_altitude_m = takeoff_altitude_m
         self.period_s = 1.0 / setpoint_rate_hz
+        self.telemetry_period_s = 1.0 / telemetry_rate_hz
         self.end_action = end_action
         self.wait_timeout_s = wait_timeout_s
         self.clock = clock or RealClock()
@@ -234,8 +236,6 @@ class FlightRunner:
                 self.send_times.append(self._now())
                 self.summary.setpoints_sent += 1
                 self._record("/setpoints", {"n": sp.north_m, "e": sp.east_m, "d": sp.down_m, "yaw_deg": sp.yaw_deg})
-            if self.summary.setpoints_sent % 4 == 0:
-                self._record("/vehicle/telemetry", telemetry_payload(state))
             next_tick += self.period_s
             if await self._sleep_or_wake(max(0.0, next_tick - self._now())):
                 next_tick = self._now()  # a new target went out early: the period counts from here
@@ -296,9 +296,33 @@ class FlightRunner:
             self._ramp = None
         self._move = None
 
+    # ------------------------------------------------------------------ telemetry
+    def record_telemetry(self) -> None:
+        """One /vehicle/telemetry sample of the vehicle's state now (the recorder derives /tf and
+        /vehicle/location from it)."""
+        self._record("/vehicle/telemetry", telemetry_payload(self._state()))
+
+    async def _telemetry(self) -> None:
+        """Telemetry at ``telemetry_rate_hz`` for the whole flight, pump or no pump: before arming,
+        the climb, offboard, failsafes, the landing."""
+        while True:
+            self.record_telemetry()
+            await self.clock.sleep(self.telemetry_period_s)
+
     # ------------------------------------------------------------------ the flight
     async def fly(self, actions: Iterable[Action] | AsyncIterator[Action]) -> FlightSummary:
-        """Fly the actions from take-off to landing; never raises for flight problems (see summary)."""
+        """Fly the actions from take-off to landing; never raises for flight problems (see summary).
+        Telemetry is recorded from the call until after the vehicle has disarmed."""
+        async with anyio.create_task_group() as recording:
+            recording.start_soon(self._telemetry)
+            try:
+                summary = await self._fly(actions)
+            finally:
+                self.record_telemetry()  # the state it ends in (on the ground, disarmed)
+                recording.cancel_scope.cancel()
+        return summary
+
+    async def _fly(self, actions: Iterable[Action] | AsyncIterator[Action]) -> FlightSummary:
         try:
             async with anyio.create_task_group() as tg:
                 try:

@@ -78,6 +78,8 @@ class FlightControl(Protocol):
 
     def planner_ok(self) -> None: ...
 
+    def record_telemetry(self) -> None: ...
+
 
 @dataclass(frozen=True)
 class MissionOptions:
@@ -289,6 +291,7 @@ class Mission:
                 finally:
                     await actions.aclose()
                     tg.cancel_scope.cancel()
+            self.runner.record_telemetry()  # after the last image the stages recorded: every one has a pose
         self._finish()
         await self._state_change("done", f"done: {self.result.outcome}", outcome=self.result.outcome)
         return self.result

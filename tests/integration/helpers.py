@@ -151,15 +151,17 @@ def watch_the_loop(cpu_limit_s: float = 0.05) -> Iterator[LoopWatch]:
 
 
 def check_foxglove_recording(path, messages) -> None:
-    """What a Foxglove user gets from a flight recording: every Foxglove channel in Foxglove's own
-    protobuf schema, a frame tree world -> base_link -> camera_color_optical, a LocationFix, the STMR
-    scene, depth as 16UC1; and every app channel valid against its published JSON Schema."""
+    """What a Foxglove / Lichtblick user gets from a flight recording: every Foxglove channel in
+    Foxglove's own protobuf schema, a frame tree world -> base_link -> camera_color_optical from
+    before arming to after the disarm with every image inside it, LocationFix with its 9 covariance
+    values, the STMR scene with lifetimes, depth as 16UC1; and every app channel valid against its
+    published JSON Schema, each schema one the viewers' JSON-Schema parser takes."""
     import json
 
     import jsonschema
     from mcap.reader import make_reader
 
-    from flight_app.recording_schemas import SCHEMAS
+    from flight_app.recording_schemas import SCHEMAS, viewer_problems
 
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
@@ -173,6 +175,9 @@ def check_foxglove_recording(path, messages) -> None:
         else:
             assert topic in SCHEMAS, f"{topic} has no JSON Schema"
             assert json.loads(schema.data) == SCHEMAS[topic][1] and schema.name == SCHEMAS[topic][0]
+    for topic in channels:
+        if topic in SCHEMAS:
+            assert viewer_problems(SCHEMAS[topic][1]) == [], topic
     for m in messages:
         if m.topic in SCHEMAS:
             jsonschema.validate(m.data, SCHEMAS[m.topic][1])
@@ -183,12 +188,23 @@ def check_foxglove_recording(path, messages) -> None:
         (t["parent_frame_id"], t["child_frame_id"]) for m in messages if m.topic == "/tf" for t in m.data["transforms"]
     }
     assert {("world", "base_link"), ("base_link", "camera_color_optical"), ("world", "ned")} <= edges
+    # The transform track covers the whole flight: before arming, after the disarm, every image.
+    tf_ns = [m.log_time_ns for m in messages if m.topic == "/tf"]
+    logs = {m.data["message"]: m.log_time_ns for m in messages if m.topic == "/log"}
+    assert tf_ns[0] < logs["armed"] and tf_ns[-1] > logs["landed and disarmed"], (tf_ns[0], tf_ns[-1], logs)
+    images = [m.log_time_ns for m in messages if m.topic in ("/camera/color", "/camera/depth", "/perception/labels")]
+    assert images and tf_ns[0] <= min(images) and max(images) <= tf_ns[-1]
+    gaps_s = [(b - a) / 1e9 for a, b in zip(tf_ns, tf_ns[1:], strict=False)]
+    assert max(gaps_s) < 2.0, max(gaps_s)  # 5 Hz in every phase, not only while setpoints stream
     fixes = [m.data for m in messages if m.topic == "/vehicle/location"]
     assert fixes and all(-90 <= f["latitude"] <= 90 and -180 <= f["longitude"] <= 180 for f in fixes)
     assert any(f["latitude"] != 0.0 for f in fixes)
+    assert all(len(f["position_covariance"]) == 9 for f in fixes)
+    assert {f["position_covariance_type"] for f in fixes} <= {0, 1}  # UNKNOWN without a fix, else APPROXIMATED
     depth = next(m.data for m in messages if m.topic == "/camera/depth")
     assert depth["encoding"] == "16UC1" and depth["step"] == 2 * depth["width"]
     calibration = next(m.data for m in messages if m.topic == "/camera/calibration")
     assert calibration["distortion_model"] == "plumb_bob" and len(calibration["D"]) == 5
     scenes = [m.data for m in messages if m.topic == "/stmr/scene"]
     assert scenes and any(e["cubes"] for s in scenes for e in s["entities"])
+    assert all(e["lifetime"] == "0s" for s in scenes for e in s["entities"])

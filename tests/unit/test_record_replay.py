@@ -235,7 +235,8 @@ HOSTILE_RECORDINGS = {
     "bit-flipped depth image": _on("/camera/depth", 2, _proto_edit(RawImage, lambda m: _set(data=m.data[40:])(m))),
     "labels undecodable": _on("/perception/labels", 3, _proto_edit(RawImage, _set(encoding="bayer_rggb8"))),
     "depth not protobuf": _on("/camera/depth", 4, lambda data: b"\xff" * 40),
-    "stmr matrix is text": _on("/stmr", 4, _json_edit(lambda d: d.update(matrix="lots"))),
+    "stmr matrix rows not numbers": _on("/stmr", 4, _json_edit(lambda d: d.update(matrix_rows=["lots"]))),
+    "stmr old matrix is text": _on("/stmr", 4, _json_edit(lambda d: (d.pop("matrix_rows"), d.update(matrix="lots")))),
     "stmr cells negative": _on("/stmr", 1, _json_edit(lambda d: d.update(cells=-5))),
     "mission label names a list": _on("/mission", 0, _json_edit(lambda d: d.update(label_names=["a", "b"]))),
     "mission voxel a string": _on("/mission", 0, _json_edit(lambda d: d.update(voxel_m="big"))),
@@ -324,3 +325,39 @@ def test_depth_every_n_keeps_colour_and_labels_of_every_recorded_frame_and_every
     assert stamps["/camera/depth"] == [stamps["/camera/color"][0], stamps["/camera/color"][2]]
     report = replay(path)
     assert report.error is None and report.frames == 2  # only frames with depth are mapped
+
+
+def test_every_app_schema_is_one_the_viewers_parser_takes():
+    """Foxglove's / Lichtblick's JSON-Schema channel parser drops a channel whose schema has a
+    property without one type (anyOf with null, an enum alone), nested arrays or an object without
+    properties: none of ours does, and the rules catch each of those."""
+    from flight_app.recording_schemas import SCHEMAS, viewer_problems
+
+    assert {topic: viewer_problems(schema) for topic, (_, schema) in SCHEMAS.items()} == dict.fromkeys(SCHEMAS, [])
+    bad = {
+        "type": "object",
+        "properties": {
+            "maybe": {"anyOf": [{"type": "number"}, {"type": "null"}]},
+            "orientation": {"enum": ["north-up"]},
+            "matrix": {"type": "array", "items": {"type": "array", "items": {"type": "integer"}}},
+            "names": {"type": "object", "additionalProperties": {"type": "string"}},
+            "blob": {"type": "string", "contentEncoding": "gzip"},
+            "fine": {"type": "array", "items": {"type": "object", "properties": {"x": {"type": "number"}}}},
+        },
+    }
+    assert viewer_problems(bad) == [
+        "maybe: needs one 'type', has None (anyOf)",
+        "orientation: needs one 'type', has None",
+        "matrix: array items of type 'array'",
+        "names: an object without 'properties'",
+        "blob: contentEncoding 'gzip'",
+    ]
+
+
+def test_missing_values_are_left_out_and_old_matrices_still_read():
+    from flight_app.record import _without_none, stmr_matrix
+
+    assert _without_none({"a": None, "b": [{"c": None, "d": 1}], "e": {"f": None}}) == {"b": [{"d": 1}], "e": {}}
+    new = {"matrix_rows": ["0 1 2", "3 0 0"]}
+    old = {"matrix": [[0, 1, 2], [3, 0, 0]]}
+    assert stmr_matrix(new).tolist() == stmr_matrix(old).tolist() == [[0, 1, 2], [3, 0, 0]]
