@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import math
 import os
+import types
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Union, get_args, get_origin
 
 import tomli
 from pydantic import (
@@ -32,7 +33,7 @@ from pydantic import (
 )
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, SettingsError
 
-from flight_app.geo import latlon_to_ne, polygon_problem
+from flight_app.geo import latlon_to_ne, point_in_polygon, polygon_problem
 
 ENV_PREFIX = "FLIGHT_APP_"
 
@@ -260,6 +261,11 @@ class GeofenceConfig(_Section):
             problem = polygon_problem(local)
             if problem is not None:
                 raise ValueError(f"{name} {problem}")
+        if self.polygon_ned_m is not None and not point_in_polygon((0.0, 0.0), self.polygon_ned_m):
+            raise ValueError(
+                "polygon_ned_m does not contain the local origin (0, 0): PX4 starts there, and home is "
+                "there before the first flight"
+            )
         return self
 
 
@@ -553,6 +559,9 @@ def load_config(path: Path | str | None = None) -> AppConfig:
                 for name in unknown
             )
         )
+    mistyped = scalar_type_problems(AppConfig, data)
+    if mistyped:
+        raise ConfigError(f"invalid configuration ({source}):\n" + "\n".join(f"  {m}" for m in mistyped))
     try:
         config = AppConfig(**data)
     except ValidationError as exc:
@@ -596,6 +605,63 @@ def _names_a_key(model: type[BaseModel], path: list[str]) -> bool:
 
 
 _SECRET_KEYS = ("api_key", "token", "password", "secret")
+
+
+def scalar_type_problems(model: type[BaseModel], data: Mapping[str, Any], path: str = "") -> list[str]:
+    """Values of a file whose TOML type is not the field's: pydantic's lax mode would read ``true``
+    as 1.0, ``1`` as true and ``"20"`` as 20; a config file must say what it means. (Environment
+    variables are text by nature and keep pydantic's conversion.) Unknown keys are left to the model."""
+    problems: list[str] = []
+    for key, value in data.items():
+        field = model.model_fields.get(key)
+        if field is not None:
+            problems += _value_problems(field.annotation, value, f"{path}{key}")
+    return problems
+
+
+#: what a TOML value of each field type may be (a float field takes an integer; nothing else converts)
+_WANTED: dict[Any, tuple[type, ...]] = {bool: (bool,), int: (int,), float: (int, float), str: (str,), Path: (str,)}
+_KINDS = {bool: "a boolean", int: "an integer", float: "a number", str: "a string", Path: "a string (a path)"}
+
+
+def _kind_of(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, (int, float)):
+        return "a number"
+    if isinstance(value, str):
+        return "a string"
+    return "a table" if isinstance(value, dict) else "an array" if isinstance(value, list) else type(value).__name__
+
+
+def _value_problems(annotation: Any, value: Any, where: str) -> list[str]:
+    origin, args = get_origin(annotation), get_args(annotation)
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return scalar_type_problems(annotation, value, f"{where}.") if isinstance(value, dict) else []
+    if origin in (Union, types.UnionType):
+        if value is None:
+            return []
+        found = [_value_problems(a, value, where) for a in args if a is not type(None)]
+        return [] if any(not f for f in found) else found[0]
+    if origin is Literal:
+        if any(type(value) is type(a) for a in args):
+            return []
+        wanted = " or ".join(sorted({_KINDS.get(type(a), type(a).__name__) for a in args}))
+        return [f"{where}: must be {wanted}, got {_short_repr(value)} ({_kind_of(value)})"]
+    if origin in (tuple, list) and isinstance(value, list):
+        items = args[:1] * len(value) if len(args) == 1 or (len(args) == 2 and args[1] is Ellipsis) else args
+        return [
+            p
+            for k, (a, v) in enumerate(zip(items, value, strict=False))
+            for p in _value_problems(a, v, f"{where}[{k}]")
+        ]
+    if origin is dict and isinstance(value, dict) and len(args) == 2:
+        return [p for k, v in value.items() for p in _value_problems(args[1], v, f"{where}.{k}")]
+    if annotation in _WANTED and isinstance(value, (bool, int, float, str)):
+        allowed = _WANTED[annotation]
+        if not isinstance(value, allowed) or (isinstance(value, bool) and bool not in allowed):
+            return [f"{where}: must be {_KINDS[annotation]}, got {_short_repr(value)} ({_kind_of(value)})"]
+    return []
 
 
 def format_validation_error(exc: ValidationError, source: str) -> str:

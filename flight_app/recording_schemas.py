@@ -70,7 +70,7 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "/mission/state": (
         "flight_app.MissionState",
-        _obj("a state change (planning, flying, goal reached, done, ...)", extra=True, state=STR),
+        _obj("a state change (planning, flying, declared done, done, ...)", extra=True, state=STR),
     ),
     "/mission/error": ("flight_app.MissionError", _obj("a stage that crashed", stage=STR, error=STR)),
     "/camera/frame": (

@@ -154,12 +154,13 @@ def run(frames: int = 10, manifest: Path | None = None) -> dict[str, Any]:
         if manifest is not None:
             path, models = manifest, "manifest"
         else:
+            from flight_app.testing.models import write_tiny_models
+
             try:  # test equipment: needs the onnx package (flight-app[testing]), not on a Jetson install
-                from flight_app.testing.models import write_tiny_models
-            except ModuleNotFoundError:
-                out["onnx"] = {"skipped": NO_MODELS}
+                path, models = write_tiny_models(Path(tmp)), "tiny generated models (real tensor shapes)"
+            except ModuleNotFoundError as exc:
+                out["onnx"] = {"skipped": f"{NO_MODELS} (no module {exc.name!r} here)"}
                 return out
-            path, models = write_tiny_models(Path(tmp)), "tiny generated models (real tensor shapes)"
         onnx = OnnxPerceptor(path, providers=("tensorrt", "cuda", "cpu"))
         out["onnx"] = {**_time(onnx, fs, mount), "models": models, **onnx.describe()}
     return out

@@ -76,7 +76,7 @@ def handle(args: argparse.Namespace) -> int:
             out(f"outcome: {result.outcome} {result.detail}; steps {len(result.steps)}; recording {path}")
         return (
             EXIT_OK
-            if result.outcome in ("goal reached", "observe_only") and not result.fence_violations
+            if result.outcome in ("declared done", "observe_only") and not result.fence_violations
             else (EXIT_CHECK_FAILED)
         )
 

@@ -85,7 +85,7 @@ def handle(args: argparse.Namespace) -> int:
             f"NE {r['ne_m']:.1f} m  SR {r['sr']}  OSR {r['osr']}  nDTW {r['ndtw']:.3f}  SDTW {r['sdtw']:.3f}  "
             f"steps {r['steps']}  fence violations {r['fence_violations']}  failsafes {len(r['failsafes'])}"
         )
-        if r["outcome"] == "goal reached" and not r["sr"]:
+        if r["outcome"] == "declared done off the goal":
             out(f"the planner stopped, but NOT at the goal: {r['ne_m']:.1f} m from it (success is <= 20 m)")
         elif r["outcome"] != "goal reached":
             out("the mission did not end with the planner reaching its goal")

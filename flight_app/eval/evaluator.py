@@ -110,8 +110,8 @@ def episode_result(outcome: SimOutcome, planner: str, wall_time_s: float) -> dic
     return {
         "name": outcome.scenario.name,
         "planner": planner,
-        "outcome": m.outcome,
-        "detail": m.detail,
+        "outcome": outcome.outcome,
+        "detail": outcome.detail,
         "metrics": outcome.metrics,
         "steps": len(m.steps),
         "gate_rejections": sum(s.verdict == "rejected" for s in m.steps),

@@ -152,12 +152,16 @@ def write_report(
     fence: AppFence | None,
     name: str = "report",
     about: dict[str, str] | None = None,
+    judged: tuple[str, str] | None = None,
 ) -> tuple[Path, Path]:
     """Write ``<name>.png`` and ``<name>.md`` into ``out_dir``; returns their paths. ``about``: what
-    names the flight (flight id, recording, planner, version, date, duration), shown in both."""
+    names the flight (flight id, recording, planner, version, date, duration), shown in both;
+    ``judged``: the outcome and detail against a known goal (sim, eval), shown instead of the
+    mission's own."""
     out_dir.mkdir(parents=True, exist_ok=True)
     png, md = out_dir / f"{name}.png", out_dir / f"{name}.md"
     about = about or {}
+    outcome, detail = judged or (result.outcome, result.detail)
     shown = [s for s in result.steps if s.stmr_text]
     windows = [(s.step, s.position_ned_m[0], s.position_ned_m[1]) for s in shown[:4] if s.position_ned_m]
     fig = report_figure(
@@ -180,7 +184,7 @@ def write_report(
         "",
         f"Instruction: *{result.instruction}*",
         "",
-        f"Outcome: **{result.outcome}**" + (f" ({result.detail})" if result.detail else ""),
+        f"Outcome: **{outcome}**" + (f" ({detail})" if detail else ""),
         "",
         "| NE (m) | SR | OSR | nDTW | SDTW | steps | fence violations | failsafes |",
         "|---|---|---|---|---|---|---|---|",

@@ -119,9 +119,11 @@ class StepRecord:
     stmr_t_s: float = 0.0  # when the STMR the planner got was ready
 
 
-#: What a mission's outcome can be. Only "goal reached" (the planner stopped) is a success.
+#: What a mission's outcome can be. The mission does not know the goal: "declared done" is the
+#: planner's claim. Where the goal is known (sim, eval) :class:`~flight_app.mission.simulated.SimOutcome`
+#: judges the claim: "goal reached" (within the success radius) or "declared done off the goal".
 OUTCOMES = (
-    "goal reached",  # the planner said the instruction is done (stop)
+    "declared done",  # the planner said the instruction is done (stop)
     "step limit",  # max_steps actions without a stop
     "landed by planner",  # the planner chose land (the flight ends, nothing was "reached")
     "returned by planner",  # the planner chose return
@@ -213,7 +215,7 @@ class Mission:
         self._history: list[HistoryEntry] = []
         self.plan: MissionPlan | None = None
         self._outside = False
-        self._source_end = "step limit"  # or "goal reached": how the planner loop ended
+        self._source_end = "step limit"  # or "declared done": how the planner loop ended
 
     # ------------------------------------------------------------------ helpers
     def _now(self) -> float:
@@ -529,8 +531,8 @@ class Mission:
             )
             log.info("mission.step", step=step, action=rec.action, reason=result.reason, statuses=rec.subgoals)
             if result.stop:
-                self._source_end = "goal reached"
-                await self._state_change("goal reached", step=step)
+                self._source_end = "declared done"
+                await self._state_change("declared done", "the planner declared the instruction done", step=step)
                 return
             if result.action is None:
                 self.runner.planner_failed(self._now())

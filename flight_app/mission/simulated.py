@@ -58,10 +58,23 @@ class SimOutcome:
     duration_s: float = 0.0  # from connecting to the end of the mission, on the mission clock
 
     @property
+    def outcome(self) -> str:
+        """The mission's outcome with the planner's claim judged against the known goal: "declared
+        done" becomes "goal reached" only when the flight ended within the success radius (SR 1)."""
+        if self.mission.outcome != "declared done":
+            return self.mission.outcome
+        return "goal reached" if self.metrics.get("sr") == 1 else "declared done off the goal"
+
+    @property
+    def detail(self) -> str:
+        if self.outcome == "declared done off the goal":
+            return f"planner declared done {self.metrics['ne_m']:.1f} m from the goal"
+        return self.mission.detail
+
+    @property
     def ok(self) -> bool:
-        """The planner stopped (says it is done) and the flight stayed inside the fence. Whether it
-        stopped in the right place is SR, which is printed beside it."""
-        return self.mission.outcome == "goal reached" and self.mission.fence_violations == 0
+        """The goal reached (the planner stopped within the success radius) inside the fence."""
+        return self.outcome == "goal reached" and self.mission.fence_violations == 0
 
     def as_dict(self) -> dict[str, Any]:
         m = self.mission
@@ -69,8 +82,8 @@ class SimOutcome:
             "scenario": self.scenario.name,
             "instruction": self.scenario.instruction,
             "planner": m.steps[0].planner if m.steps else None,
-            "outcome": m.outcome,
-            "detail": m.detail,
+            "outcome": self.outcome,
+            "detail": self.detail,
             **self.metrics,
             "steps": len(m.steps),
             "actions": [s.action for s in m.steps],
@@ -249,6 +262,7 @@ async def fly_sim(
             semantic_map=run.semantic_map,
             fence=run.fence,
             about=about,
+            judged=(outcome.outcome, outcome.detail),
         )
     )
     outcome.report_md, outcome.report_png = str(md), str(png)

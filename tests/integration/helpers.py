@@ -156,6 +156,7 @@ def check_foxglove_recording(path, messages) -> None:
     before arming to after the disarm with every image inside it, LocationFix with its 9 covariance
     values, the STMR scene with lifetimes, depth as 16UC1; and every app channel valid against its
     published JSON Schema, each schema one the viewers' JSON-Schema parser takes."""
+    import itertools
     import json
 
     import jsonschema
@@ -194,7 +195,7 @@ def check_foxglove_recording(path, messages) -> None:
     assert tf_ns[0] < logs["armed"] and tf_ns[-1] > logs["landed and disarmed"], (tf_ns[0], tf_ns[-1], logs)
     images = [m.log_time_ns for m in messages if m.topic in ("/camera/color", "/camera/depth", "/perception/labels")]
     assert images and tf_ns[0] <= min(images) and max(images) <= tf_ns[-1]
-    gaps_s = [(b - a) / 1e9 for a, b in zip(tf_ns, tf_ns[1:], strict=False)]
+    gaps_s = [(b - a) / 1e9 for a, b in itertools.pairwise(tf_ns)]
     assert max(gaps_s) < 2.0, max(gaps_s)  # 5 Hz in every phase, not only while setpoints stream
     fixes = [m.data for m in messages if m.topic == "/vehicle/location"]
     assert fixes and all(-90 <= f["latitude"] <= 90 and -180 <= f["longitude"] <= 180 for f in fixes)

@@ -12,6 +12,7 @@ import signal
 import time
 from pathlib import Path
 
+import anyio
 import pytest
 
 from flight_app.config import AppConfig
@@ -82,7 +83,8 @@ async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_
     assert r["outcome"] == "goal reached", r
     assert r["sr"] == 1 and r["ne_m"] <= 20.0 and r["fence_violations"] == 0 and r["failsafes"] == []
     assert r["landed"] and all(sg["status"] == "completed" for sg in r["subgoals"])
-    assert "goal reached" in states and any(s.startswith("sub-goal 2 completed") for s in states)
+    assert "the planner declared the instruction done" in states
+    assert any(s.startswith("sub-goal 2 completed") for s in states)
     assert r["camera"]["frames"] > 10 and r["perception"]["errors"] == 0
     assert loop_watch.callbacks > 1000 and loop_watch.heavy == [], loop_watch.heavy
     assert loop_watch.sleeps == [], loop_watch.sleeps[:3]
@@ -301,8 +303,8 @@ class _Forever:
         (_Forever(Action(kind="turn_right", value=180.0)), 4, "step limit"),
         # Landing at step 0 reaches nothing.
         (_Forever(Action(kind="land")), 4, "landed by planner"),
-        # "Everything is done" at step 0: the planner stopped, but SR tells the truth.
-        (_Forever(Action(kind="hover"), done_at_once=True), 4, "goal reached"),
+        # "Everything is done" at step 0: the planner stopped; judged against the goal, it is not there.
+        (_Forever(Action(kind="hover"), done_at_once=True), 4, "declared done off the goal"),
     ],
     ids=["forward-forever", "turn-forever", "land-at-once", "done-at-once"],
 )
@@ -316,9 +318,11 @@ async def test_outcomes_are_honest_whatever_the_planner_does(tmp_path, planner, 
     assert r["fence_violations"] == 0 and r["landed"]
     if outcome == "failsafe":
         assert any(f["cause"] == "rejections" for f in r["failsafes"]), r["failsafes"]
-    assert out.ok == (outcome == "goal reached")
-    if outcome == "goal reached":
-        assert r["sr"] == 0  # stopped at home, the goal is elsewhere: the report says it
+    assert not out.ok  # exit 1 from `sim`: none of these reached the goal
+    if outcome == "declared done off the goal":
+        assert out.mission.outcome == "declared done" and r["sr"] == 0  # stopped at home, the goal is elsewhere
+        assert r["detail"] == f"planner declared done {r['ne_m']:.1f} m from the goal"
+        assert f"Outcome: **declared done off the goal** ({r['detail']})" in await anyio.Path(r["report"]).read_text()
 
 
 async def test_a_planner_too_slow_for_sub_goals_still_flies_with_the_rule_based_split(tmp_path):
@@ -330,7 +334,7 @@ async def test_a_planner_too_slow_for_sub_goals_still_flies_with_the_rule_based_
     data = _base().model_dump()
     data["planner"]["step_timeout_s"] = 1.0
     out = await _fly(tmp_path, base=AppConfig.model_validate(data), planner_obj=SlowSubgoals())
-    assert out.mission.outcome == "goal reached" and out.metrics["sr"] == 1, out.mission.detail
+    assert out.outcome == "goal reached" and out.metrics["sr"] == 1, out.mission.detail
 
 
 async def test_an_llm_that_echoes_the_api_key_gets_it_written_nowhere(tmp_path, capsys):

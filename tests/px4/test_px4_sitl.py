@@ -117,6 +117,24 @@ def test_legal_steps_that_walk_out_of_the_fence_are_rejected_and_the_witness_sta
     assert px4.witness.snapshot().max_distance_from_home_m < 40.0
 
 
+def test_a_landing_near_the_fence_edge_does_not_ground_the_next_flight(px4):
+    """PX4 moves home (and its GF_MAX_HOR_DIST cylinder) to wherever it lands; the app's fence stays
+    at the local origin. After legal steps end 80-100 m out in the 100 m fence, the check still
+    passes and a third flight flies (back towards the centre, judged by the witness)."""
+    _apply(px4)
+    assert _fly(px4, SQUARE)["outcome"] == "completed"
+    walk = _fly(px4, "; ".join(["forward 20"] * 8 + ["land"]))
+    assert walk["landed"] and "rejected" in [a["verdict"] for a in walk["actions"]], walk
+    px4.witness.wait_for(lambda s: not s.armed, 5.0)
+    assert 75.0 < px4.witness.snapshot().max_distance_from_home_m < 100.0
+    check = _app("safety-check", "--config", str(px4.config), "--json")
+    items = {i["name"]: i for i in json.loads(check.stdout)["items"]}
+    assert check.returncode == 0, [i for i in items.values() if i["status"] == "FAIL"]
+    third = _fly(px4, "up 2; turn_right 180; forward 20; land")
+    assert third["outcome"] == "completed" and third["landed"], third
+    assert px4.witness.snapshot().arm_changes.count(True) == 3
+
+
 def test_the_builtin_mission_reaches_the_goal_on_px4(px4, tmp_path):
     _apply(px4)
     out = _app("sim", "--vehicle", "udpin://0.0.0.0:14540", "--out", str(tmp_path / "sim"), "--json", timeout=360)

@@ -102,11 +102,46 @@ def test_hard_ceilings_cannot_be_loosened(tmp_path):
         ("[safety.geofence]\npolygon_latlon_deg = [[47.0, 8.0], [47.5, 8.0], [47.5, 8.5]]\n", "reaches"),
         ('[camera]\nsource = "realsense"\n', "ground_truth' works only with the simulated camera"),
         ("[safety.geofence]\nmax_distance_from_home_m = 245\n", "beyond the profile's GF_MAX_HOR_DIST"),
+        # A fence that leaves out where PX4 starts (and home is, before the first flight).
+        ("[safety.geofence]\npolygon_ned_m = [[10, 10], [10, 60], [60, 60], [60, 10]]\n", "local origin"),
     ],
 )
 def test_cross_field_checks(tmp_path, text, match):
     with pytest.raises(ConfigError, match=match):
         load_config(_write(tmp_path, text))
+
+
+@pytest.mark.parametrize(
+    ("text", "line"),
+    [
+        ("[safety.limits]\nmax_step_m = true\n", "safety.limits.max_step_m: must be a number, got True (a boolean)"),
+        ('[safety.limits]\nmax_step_m = "20"\n', "safety.limits.max_step_m: must be a number, got '20' (a string)"),
+        ("[recorder]\nenabled = 1\n", "recorder.enabled: must be a boolean, got 1 (a number)"),
+        ('[recorder]\nenabled = "yes"\n', "recorder.enabled: must be a boolean, got 'yes' (a string)"),
+        ("[recorder]\ndirectory = 5\n", "recorder.directory: must be a string (a path), got 5 (a number)"),
+        ("[planner.llm]\nmodel = 7\n", "planner.llm.model: must be a string, got 7 (a number)"),
+        ("[camera]\nfps = 30.0\n", "camera.fps: must be an integer, got 30.0 (a number)"),
+        (
+            "[safety.geofence]\npolygon_ned_m = [[-5, -5], [-5, true], [5, 5]]\n",
+            "safety.geofence.polygon_ned_m[1][1]: must be a number, got True (a boolean)",
+        ),
+        (
+            "[px4_profile.params]\nGF_ACTION = true\n",
+            "px4_profile.params.GF_ACTION: must be an integer, got True (a boolean)",
+        ),
+    ],
+)
+def test_values_are_not_coerced_between_booleans_strings_and_numbers(tmp_path, text, line):
+    with pytest.raises(ConfigError) as info:
+        load_config(_write(tmp_path, text))
+    assert str(info.value).splitlines()[1:] == [f"  {line}"]
+
+
+def test_numbers_may_be_written_as_integers_and_the_environment_is_text(tmp_path, monkeypatch):
+    config = load_config(_write(tmp_path, "[safety.limits]\nmax_step_m = 15\n"))
+    assert config.safety.limits.max_step_m == 15.0
+    monkeypatch.setenv("FLIGHT_APP_RECORDER__ENABLED", "false")
+    assert load_config(_write(tmp_path, "")).recorder.enabled is False
 
 
 def test_environment_overrides_the_file(tmp_path, monkeypatch):

@@ -290,3 +290,19 @@ def test_bench_perception_with_a_bad_manifest_is_a_clear_error(models, tmp_path,
     )
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-2000:]
     assert ("boxes_renamed" if kind == "bad" else str(target)) in out.stderr
+
+
+def test_bench_perception_on_an_install_without_onnx_says_what_to_install():
+    """The drone's install has no test extras: the stand-in models cannot be written, and the
+    benchmark says so in its table (the other stages still run) instead of a traceback."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; sys.modules['onnx'] = None; "  # as if `pip install flight-app` without [testing]
+        "from flight_app.cli import main; sys.exit(main(['bench', 'perception', '--frames', '1']))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr[-2000:]
+    (line,) = [x for x in out.stdout.splitlines() if x.startswith("  onnx: ")]
+    assert "install flight-app[testing]" in line and "no module 'onnx'" in line

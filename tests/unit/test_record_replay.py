@@ -333,7 +333,9 @@ def test_every_app_schema_is_one_the_viewers_parser_takes():
     properties: none of ours does, and the rules catch each of those."""
     from flight_app.recording_schemas import SCHEMAS, viewer_problems
 
-    assert {topic: viewer_problems(schema) for topic, (_, schema) in SCHEMAS.items()} == dict.fromkeys(SCHEMAS, [])
+    assert {topic: viewer_problems(schema) for topic, (_, schema) in SCHEMAS.items()} == {
+        topic: [] for topic in SCHEMAS
+    }
     bad = {
         "type": "object",
         "properties": {

@@ -62,7 +62,7 @@ def test_landmark_colours_stay_clear_of_the_fixed_layers():
 
 def test_report_files_have_the_same_size_and_name_the_flight(tmp_path):
     step = StepRecord(0, "heuristic", "forward 20", "accepted", "", position_ned_m=FLOWN[1])
-    result = MissionResult(instruction="fly to the red building", outcome="goal reached", steps=[step])
+    result = MissionResult(instruction="fly to the red building", outcome="declared done", steps=[step])
     about = {"flight": "F-1", "recording": "F-1.mcap", "planner": "heuristic", "version": "0.1.0",
              "date": "2026-12-16 18:00 UTC", "duration": "88 s"}  # fmt: skip
     sizes = set()
