@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from flight_app.compute import realtime_refused
-from flight_app.config import AppConfig, px4_value_meaning
+from flight_app.config import AppConfig, GeofenceConfig, px4_value_meaning
 from flight_app.geo import latlon_to_ne, ne_to_latlon, point_in_polygon, point_segment_distance
 from flight_app.safety.geofence import AppFence, FenceError
 from flight_app.vehicle.base import FenceCircle, Px4Fence, Vehicle, VehicleError
@@ -57,14 +57,21 @@ def app_fence(config: AppConfig, state: VehicleState) -> AppFence:
     return AppFence.from_config(config.safety.geofence, home, latlon)
 
 
+#: How far the local origin's lat/lon, as the app derives it from home (lat/lon and local NED, from
+#: two telemetry streams), may move between flights: PX4 re-measures home at each landing. The
+#: uploaded circle is this much wider than the margin asks, so the margin holds after any landing.
+HOME_REMEASURE_M = 0.5
+
+
 def expected_px4_fence(config: AppConfig, fence: AppFence, home_latlon: tuple[float, float]) -> Px4Fence:
     """The inclusion fence the app uploads to PX4: a circle around the app fence's centre (PX4's local
-    origin, fixed while home moves) reaching ``px4_fence_margin_m`` beyond the app fence's farthest
-    point. It does not change between flights, so a second flight needs no new upload."""
+    origin, fixed while home moves) reaching ``px4_fence_margin_m`` (+ ``HOME_REMEASURE_M``) beyond
+    the app fence's farthest point. It does not change between flights, so a later flight needs no
+    new upload."""
     dn = fence.origin_ne[0] - fence.home_ned_m[0]
     de = fence.origin_ne[1] - fence.home_ned_m[1]
     lat, lon = ne_to_latlon(dn, de, home_latlon[0], home_latlon[1])
-    radius = round(fence.max_extent_m() + config.safety.geofence.px4_fence_margin_m, 1)
+    radius = round(fence.max_extent_m() + config.safety.geofence.px4_fence_margin_m + HOME_REMEASURE_M, 1)
     return Px4Fence(circles=(FenceCircle(round(lat, 7), round(lon, 7), radius),))
 
 
@@ -80,6 +87,43 @@ def _clearance_in_px4_fence(p_ne: tuple[float, float], px4: Px4Fence, home: tupl
         d = min(point_segment_distance(p_ne, pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts)))
         best = max(best, d if point_in_polygon(p_ne, pts) else -d)
     return best
+
+
+def _inside_px4_item(
+    fence: AppFence,
+    home_ne: tuple[float, float],
+    circle_clear_m: float,
+    home_clear_m: float,
+    cylinder_m: float,
+    gf: GeofenceConfig,
+) -> CheckItem:
+    """The app fence inside both of PX4's horizontal fences by the margin: the uploaded circle
+    (``circle_clear_m``: its least distance beyond the app fence) and the GF_MAX_HOR_DIST cylinder,
+    which PX4 draws around the *current* home (moved to the last landing spot). A FAIL names the
+    fence that is too close and what would fix it."""
+    name, margin = "app fence inside PX4 fence", gf.px4_fence_margin_m
+    if math.isinf(circle_clear_m) and cylinder_m <= 0:
+        return CheckItem(name, "FAIL", "PX4 has no horizontal fence at all")
+    parts, problems = [], []
+    if not math.isinf(circle_clear_m):
+        parts.append(f"PX4's fence {circle_clear_m:.1f} m beyond it")
+        if circle_clear_m < margin - 0.05:  # the uploaded radius is rounded to 0.1 m
+            problems.append(f"PX4's fence is only {circle_clear_m:.1f} m beyond the app fence (need {margin:g} m)")
+        if home_clear_m <= 0:
+            problems.append("home is OUTSIDE PX4's fence")
+    if cylinder_m > 0:
+        reach = fence.max_distance_from(home_ne)
+        parts.append(f"GF_MAX_HOR_DIST {cylinder_m:g} m around home {cylinder_m - reach:.1f} m beyond it")
+        if cylinder_m - reach < margin - 0.05:
+            moved = math.hypot(home_ne[0] - fence.origin_ne[0], home_ne[1] - fence.origin_ne[1])
+            problems.append(
+                f"PX4's GF_MAX_HOR_DIST cylinder ({cylinder_m:g} m) is drawn around home, {moved:.0f} m from the "
+                f"fence centre since the last landing: the app fence reaches {reach:.0f} m from it, so PX4 would "
+                f"return before the app's own fence; set GF_MAX_HOR_DIST >= {reach + margin:.0f} m (or restart "
+                "PX4 where the fence is centred)"
+            )
+    detail = "; ".join(problems) if problems else f"{'; '.join(parts)} (need >= {margin:g} m)"
+    return CheckItem(name, "FAIL" if problems else "PASS", detail)
 
 
 def _matches(have: int | float, want: int | float, tol: float) -> bool:
@@ -313,8 +357,8 @@ async def _fence_items(
         on_vehicle = await vehicle.download_geofence()
     except VehicleError as exc:
         return [*items, CheckItem("px4 geofence", "FAIL", str(exc))]
-    # Home (and so the derived origin) is re-measured each time: allow GPS noise of half a metre.
-    same = on_vehicle.same_as(expected, tol_deg=5e-6, tol_m=0.5)
+    # Home (and so the derived origin) is re-measured each time: allow that much drift of the centre.
+    same = on_vehicle.same_as(expected, tol_deg=HOME_REMEASURE_M / 111_000.0, tol_m=HOME_REMEASURE_M)
     items.append(
         CheckItem(
             "px4 geofence",
@@ -332,20 +376,9 @@ async def _fence_items(
         for p in fence.boundary_samples()
     )
     home_clear = _clearance_in_px4_fence((0.0, 0.0), on_vehicle, home_ll)
-    cylinder = float(params.get("GF_MAX_HOR_DIST", 0.0))
-    if cylinder > 0:  # PX4's cylinder is around the current home, which moves between flights
-        worst = min(worst, cylinder - fence.max_distance_from(home_ne))
-    margin = gf.px4_fence_margin_m
-    if math.isinf(worst):
-        items.append(CheckItem("app fence inside PX4 fence", "FAIL", "PX4 has no horizontal fence at all"))
-    else:
-        ok = worst >= margin - 0.05 and home_clear > 0
-        detail = (
-            f"closest approach {worst:.1f} m (need >= {margin:g} m); home {'inside' if home_clear > 0 else 'OUTSIDE'}"
-        )
-        items.append(CheckItem("app fence inside PX4 fence", "PASS" if ok else "FAIL", detail))
+    items.append(_inside_px4_item(fence, home_ne, worst, home_clear, float(params.get("GF_MAX_HOR_DIST", 0.0)), gf))
     vertical = float(params.get("GF_MAX_VER_DIST", 0.0))
-    v_ok = vertical <= 0 or vertical >= gf.ceiling_m + min(margin, 10.0)
+    v_ok = vertical <= 0 or vertical >= gf.ceiling_m + min(gf.px4_fence_margin_m, 10.0)
     items.append(
         CheckItem(
             "ceiling inside PX4 fence",

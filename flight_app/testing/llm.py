@@ -101,6 +101,7 @@ class FakeLlmServer(LoopbackServer):
         self._script = list(script)
         self._responder = responder
         self.requests: list[dict[str, Any]] = []
+        self.answered = 0  # replies written to the end (a slow or endless one counts only once it is done)
         self._lock = threading.Lock()
         super().__init__(self._handler(), "fake-llm")
 
@@ -148,6 +149,7 @@ class FakeLlmServer(LoopbackServer):
                 # The client may give up (deadline, size cap): that is the point of those modes.
                 with contextlib.suppress(BrokenPipeError, ConnectionResetError):
                     self._serve(reply, request)
+                    server.answered += 1
 
             def _serve(self, reply: FakeReply, request: dict[str, Any]) -> None:
                 if reply.mode == "status":

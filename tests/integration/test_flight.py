@@ -6,7 +6,6 @@ Each scenario flies through the same bring-up path as `flight-app fly` and ends 
 from __future__ import annotations
 
 import asyncio
-import itertools
 import math
 
 import pytest
@@ -111,17 +110,13 @@ async def test_telemetry_freeze_stops_the_move_at_once_then_lands(sim):
     landing is seen from the heartbeat's armed flag while everything else stays frozen."""
     px4, port = sim
     cfg = flight_config(port, failsafe={"telemetry_stale_land_after_s": 1.5})
-    max_age_s = cfg.vehicle.telemetry_max_age_s
-    samples: list[tuple[float, tuple[float, float, float]]] = []
-    frozen_at: list[float] = []
+    samples: list[tuple[float, float, float]] = []
 
     async def freeze(runner):
         await until(lambda: px4.snapshot()["position_ned"][0] > 4.0, 30)
-        frozen_at.append(asyncio.get_running_loop().time())
         px4.freeze_telemetry = True
         while True:
-            sp = px4.snapshot()["setpoint_ned"]
-            samples.append((asyncio.get_running_loop().time(), sp))
+            samples.append(px4.snapshot()["setpoint_ned"])
             await asyncio.sleep(0.02)
 
     summary = await fly(cfg, "forward 20; land", during=freeze)
@@ -129,12 +124,10 @@ async def test_telemetry_freeze_stops_the_move_at_once_then_lands(sim):
     assert causes[0] == ("telemetry", "hover"), causes
     assert ("telemetry", "land") in causes
     assert not any(cause == "gps" for cause, _ in causes), causes
-    t0 = frozen_at[0]
-    # The last time the setpoint moved, measured from the freeze: the staleness limit + 0.5 s at most.
-    moved = [t for (t, a), (_, b) in itertools.pairwise(samples) if a != b and t > t0]
-    assert moved and moved[-1] - t0 <= max_age_s + 0.5, moved[-1] - t0
-    at_freeze, final_sp = samples[0][1], samples[-1][1]
-    assert final_sp[0] - at_freeze[0] <= 8.0 * (max_age_s + 0.5)  # the ramp (8 m/s) stopped, not flown on blind
+    # The setpoint stopped short of the target (20 m): not flown on blind. How soon it stopped (the
+    # staleness limit + a tick) is timed in virtual time, where load cannot stretch it:
+    # tests/unit/test_failsafes_in_process.py::test_telemetry_freeze_hovers_at_once_then_lands.
+    final_sp = samples[-1]
     assert final_sp[0] < 19.0
     assert px4.snapshot()["landed"] and not px4.snapshot()["armed"]
     assert summary.landed and not summary.armed  # seen from the heartbeat while telemetry is frozen

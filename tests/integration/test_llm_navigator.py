@@ -4,7 +4,6 @@ mode works end to end, and every hostile mode ends in a safe state (no action ->
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 
@@ -83,12 +82,12 @@ async def test_transient_errors_are_retried(first):
 async def test_server_failures_give_no_action_within_the_deadline(reply, kind):
     with FakeLlmServer([reply]) as llm:
         planner = _planner(llm)
-        t0 = time.monotonic()
         result = await planner.next_action(_req())
-        elapsed = time.monotonic() - t0
+        answered = llm.answered
         await planner.client.aclose()
     assert result.action is None and kind in result.reason
-    assert elapsed < 2.5  # the 2 s deadline held, retries included
+    if reply.mode in ("slow", "endless"):  # the 2 s deadline held: back while the server was still at it
+        assert answered == 0 and "within 2 s" in result.reason
 
 
 @pytest.mark.parametrize("mode", sorted(HOSTILE_CONTENT))

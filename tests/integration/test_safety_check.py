@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
+from pydantic import ValidationError
 
 from flight_app.flight import bringup
 from flight_app.sim.px4 import INT32
@@ -82,8 +83,19 @@ async def test_px4_fence_too_small_for_the_app_fence(sim, tmp_path):
 
 
 async def test_app_fence_not_containing_home(sim, tmp_path):
+    """A NED polygon without the origin is a config error; a lat/lon one is placed at home, so only
+    the check can tell (here: a square 300-600 m north-east of the simulated PX4's home)."""
     _, port = sim
-    cfg = _config(port, tmp_path, safety={"geofence": {"polygon_ned_m": [[50, 50], [50, 80], [80, 80], [80, 50]]}})
+    with pytest.raises(ValidationError, match="does not contain the local origin"):
+        _config(port, tmp_path, safety={"geofence": {"polygon_ned_m": [[50, 50], [50, 80], [80, 80], [80, 50]]}})
+    lat, lon = 47.397742, 8.545594
+    square = [
+        [lat + 0.003, lon + 0.004],
+        [lat + 0.003, lon + 0.008],
+        [lat + 0.006, lon + 0.008],
+        [lat + 0.006, lon + 0.004],
+    ]
+    cfg = _config(port, tmp_path, safety={"geofence": {"polygon_latlon_deg": square}})
     report, _ = await bringup.safety_check(cfg)
     items = {i.name: i for i in report.items}
     assert items["app geofence"].status == "FAIL" and "home is not inside" in items["app geofence"].detail
@@ -121,3 +133,29 @@ async def test_a_missing_api_key_file_is_a_fail_line_not_a_traceback(sim, tmp_pa
     report, _ = await bringup.safety_check(cfg)
     item = next(i for i in report.items if i.name == "llm api key")
     assert item.status == "FAIL" and "cannot read" in item.detail and not report.passed
+
+
+def test_a_home_moved_to_the_fence_edge_is_judged_against_the_cylinder_around_it():
+    """PX4 draws its GF_MAX_HOR_DIST cylinder around the current home, which moves to each landing
+    spot; the app fence stays around the local origin. 94 m out, the default 250 m cylinder still
+    holds the 100 m fence by 56 m; a 150 m one would make PX4 return on the far side, and the
+    check says exactly that."""
+    from flight_app.config import GeofenceConfig
+    from flight_app.flight.preflight import _inside_px4_item
+    from flight_app.safety.geofence import AppFence
+
+    gf = GeofenceConfig()
+    fence = AppFence.from_config(gf, (94.0, 0.0, 0.0))
+    ok = _inside_px4_item(fence, (94.0, 0.0), 10.5, 16.5, 250.0, gf)
+    assert (ok.status, ok.detail) == (
+        "PASS",
+        "PX4's fence 10.5 m beyond it; GF_MAX_HOR_DIST 250 m around home 56.0 m beyond it (need >= 10 m)",
+    )
+    tight = _inside_px4_item(fence, (94.0, 0.0), 10.5, 16.5, 150.0, gf)
+    assert tight.status == "FAIL" and tight.detail == (
+        "PX4's GF_MAX_HOR_DIST cylinder (150 m) is drawn around home, 94 m from the fence centre since the last "
+        "landing: the app fence reaches 194 m from it, so PX4 would return before the app's own fence; set "
+        "GF_MAX_HOR_DIST >= 204 m (or restart PX4 where the fence is centred)"
+    )
+    close = _inside_px4_item(fence, (94.0, 0.0), 9.7, 16.5, 250.0, gf)
+    assert close.status == "FAIL" and close.detail == "PX4's fence is only 9.7 m beyond the app fence (need 10 m)"

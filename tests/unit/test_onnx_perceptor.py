@@ -13,7 +13,7 @@ import tomli_w
 
 from flight_app.mapping.geometry import Intrinsics
 from flight_app.perception.manifest import ManifestError, load_manifest, sha256_of
-from flight_app.perception.onnx_models import OnnxPerceptor
+from flight_app.perception.onnx_models import PROVIDERS, OnnxPerceptor
 from flight_app.perception.processing import (
     WordPiece,
     cxcywh_to_xyxy,
@@ -64,8 +64,14 @@ def test_known_box_and_mask_come_out_where_expected(perceptor):
 
 
 def test_providers_in_use_and_warm_up_are_reported(perceptor):
+    """The providers asked for (TensorRT, CUDA, CPU) that this onnxruntime offers, in that order:
+    CPU alone here, TensorRT / CUDA first on a Jetson or a GPU ground station."""
+    import onnxruntime as ort
+
+    offered = set(ort.get_available_providers())
+    wanted = [PROVIDERS[p] for p in ("tensorrt", "cuda", "cpu") if PROVIDERS[p] in offered]
     d = perceptor.describe()
-    assert d["backend"] == "onnx" and d["providers"] == ["CPUExecutionProvider"]  # no GPU here
+    assert d["backend"] == "onnx" and d["providers"] == wanted
     assert d["warmup_ms"] > 0 and set(d["files"]) == {"detector", "tokenizer", "encoder", "decoder"}
 
 
