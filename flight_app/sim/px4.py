@@ -189,6 +189,7 @@ class SimPx4:
         self._gcs: tuple[int, int] = (0, 0)
         self._gcs_heartbeat_t = -math.inf  # the last HEARTBEAT of type GCS (QGroundControl), monotonic
         self._gcs_lost_reported = False
+        self._said_denial: str | None = None  # the arming denial last reported as STATUSTEXT
         self._user_mode: tuple[int, int] = (MAIN_AUTO, SUB_LOITER)
         self._breach_hold_until: float | None = None  # PX4 holds 5 s at a fence breach, then acts
         # Faults
@@ -200,6 +201,11 @@ class SimPx4:
         self.denied_commands: set[int] = set()
         # Observations for tests
         self.status_log: list[str] = []
+        # The autopilot's own record (a witness that does not ask the app): farthest from the local
+        # origin (m, horizontal), highest above it (m), how often it armed.
+        self.max_distance_m = 0.0
+        self.max_altitude_m = 0.0
+        self.times_armed = 0
         self.received_status_text: list[str] = []
         self._status_parts: dict[int, list[str]] = {}  # STATUSTEXT chunks by id, until the last
         self.setpoints_received = 0
@@ -347,6 +353,13 @@ class SimPx4:
         if self._due("sys_status", now, 2.0):
             present = _SENSORS | (mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER if self.rc_present else 0)
             health = present if s.gps_ok else present & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            # PX4 clears the pre-arm bit whenever it would deny arming, and says why (once).
+            denial = self._arming_denial(now) if s.landed and not s.armed else None
+            if denial is not None:
+                health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+                if denial != self._said_denial:
+                    self._status(f"Preflight Fail: {denial}", mavlink.MAV_SEVERITY_CRITICAL)
+            self._said_denial = denial
             volt = int((14.0 + 2.8 * s.battery_pct / 100.0) * 1000)
             self._send(
                 self._mav.sys_status_encode(
@@ -575,14 +588,16 @@ class SimPx4:
         if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             force = math.isfinite(msg.param2) and round(msg.param2) == _FORCE_MAGIC
             if msg.param1 >= 0.5:
-                can = force or (s.landed and s.gps_ok and s.battery_pct > 10.0 and s.main != MAIN_OFFBOARD)
-                if not force and self._gcs_required_and_lost(now):
-                    can = False
-                    self._status("Preflight Fail: No connection to the GCS", mavlink.MAV_SEVERITY_CRITICAL)
-                if not force and can is False and s.main == MAIN_OFFBOARD and s.landed:
-                    self._status("Arming denied: Resolve system health failures first", mavlink.MAV_SEVERITY_CRITICAL)
+                denial = None if force else self._arming_denial(now)
+                can = force or (s.landed and denial is None)
+                if denial is not None:
+                    self._status(
+                        f"Arming denied: {denial}" if denial.startswith("Resolve") else f"Preflight Fail: {denial}",
+                        mavlink.MAV_SEVERITY_CRITICAL,
+                    )
                 if can:
                     s.armed, s.armed_at = True, now
+                    self.times_armed += 1
                     self._set_home_here()
                     self._status("Armed by external command")
                 self._ack(cmd, ok if can else denied, src)
@@ -736,6 +751,8 @@ class SimPx4:
             target = list(s.hold_pos)
         if target is not None and s.armed and not s.landed:
             self._track(target, yaw_target, speed_xy, speed_up, speed_dn, dt)
+        self.max_distance_m = max(self.max_distance_m, math.hypot(s.pos[0], s.pos[1]))
+        self.max_altitude_m = max(self.max_altitude_m, -s.pos[2])
         if s.armed and not s.landed and s.pos[2] >= 0.0 and s.vel[2] >= 0.0 and not s.taking_off:
             s.pos[2] = 0.0
             s.landed, s.landing, s.landed_at = True, False, now
@@ -773,6 +790,21 @@ class SimPx4:
             rate = math.radians(self._p("MPC_YAWRAUTO_MAX")) * dt
             diff = math.atan2(math.sin(yaw_target - s.yaw_rad), math.cos(yaw_target - s.yaw_rad))
             s.yaw_rad += max(-rate, min(rate, diff))
+
+    def _arming_denial(self, now: float) -> str | None:
+        """Why PX4 would refuse to arm now, in its words (None: it would arm). The arm command and
+        the pre-arm health bit both ask here, so the health report never says armable when the
+        command would be refused."""
+        s = self._s
+        if not s.gps_ok:
+            return "GPS fix too low"
+        if s.battery_pct <= 10.0:
+            return "Battery unhealthy"
+        if self._gcs_required_and_lost(now):
+            return "No connection to the GCS"
+        if s.main == MAIN_OFFBOARD:
+            return "Resolve system health failures first"  # the mode left from the last landing
+        return None
 
     def _gcs_required_and_lost(self, now: float) -> bool:
         """NAV_DLL_ACT > 0 needs a ground station: PX4 counts only MAV_TYPE_GCS heartbeats."""

@@ -2,8 +2,9 @@
 every stream): what the flight runner relies on, asked of one vehicle, judged from its telemetry.
 
 ``await check_vehicle(vehicle, clock)`` flies one short flight: fresh telemetry on the ground,
-arming, a refused disarm in the air, take-off to Hold, offboard entry, a 5 m offboard move, Hold on
-command, landing and disarming; and the ground-side calls (parameters, fence,
+arming exactly when the health report said it would, a refused disarm in the air, take-off to
+Hold, offboard entry, a 5 m offboard move, Hold on command, landing and disarming, each command's
+result named after the method that sent it; and the ground-side calls (parameters, fence,
 ground-station text). ``clock`` is the clock the vehicle stamps its telemetry with. Run it on a
 fresh vehicle on the ground with PX4's default behaviour (and a fast airframe: it waits up to
 ``timeout_s`` per phase).
@@ -19,7 +20,7 @@ from flight_app.config import AppConfig
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
-from flight_app.vehicle.base import FenceCircle, Px4Fence, Vehicle
+from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, Vehicle
 from flight_app.vehicle.state import VehicleState
 
 
@@ -44,6 +45,13 @@ async def _until(
         await clock.sleep(0.05)
     state = vehicle.state()
     raise ConformanceError(f"{what}: not within {timeout_s:g} s (mode {state.flight_mode}, armed {state.armed})")
+
+
+def _named(result: CommandResult, method: str) -> CommandResult:
+    """Every vehicle names a command's result after the Vehicle method that sent it (one name per
+    event in logs, recordings and reports, whatever the vehicle)."""
+    _require(result.command == method, f"names the result of {method}() {method!r}, not {result.command!r}")
+    return result
 
 
 async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.0, timeout_s: float = 30.0) -> None:
@@ -80,11 +88,14 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
     else:
         raise ConformanceError("send() accepts something that is not a gate-approved setpoint")
 
-    # Arm, take off, refuse to disarm in the air.
-    _require((await vehicle.arm()).ok, "arms on the ground", vehicle.state())
+    # Arm (as the health report said it would), take off, refuse to disarm in the air.
+    armable = vehicle.state().armable
+    armed = _named(await vehicle.arm(), "arm")
+    _require(armed.ok == armable, f"the pre-flight verdict (armable {armable}) matches the arming result ({armed})")
+    _require(armed.ok, "arms on the ground", vehicle.state())
     await _until(vehicle, clock, "armed", lambda s: s.armed, 5)
     ground_down = state.position_ned_m[2] if state.position_ned_m else 0.0
-    _require((await vehicle.takeoff(takeoff_m)).ok, "takes off", vehicle.state())
+    _require(_named(await vehicle.takeoff(takeoff_m), "takeoff").ok, "takes off", vehicle.state())
     state = await _until(
         vehicle,
         clock,
@@ -97,12 +108,12 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
         ),
         timeout_s,
     )
-    refused = await vehicle.disarm()
+    refused = _named(await vehicle.disarm(), "disarm")
     _require(not refused.ok and vehicle.state().armed, "refuses to disarm in the air", vehicle.state())
 
     # Offboard: enter, move 5 m forward, then hold.
     hold = gate.hold(state)
-    _require((await vehicle.start_offboard(hold)).ok, "enters offboard", vehicle.state())
+    _require(_named(await vehicle.start_offboard(hold), "start_offboard").ok, "enters offboard", vehicle.state())
     state = await _until(vehicle, clock, "OFFBOARD", lambda s: s.flight_mode == "OFFBOARD", 5)
     decision = gate.evaluate(Action(kind="forward", value=5.0), state, clock.monotonic(), None)
     _require(decision.approved and decision.ramp is not None, f"the gate approves 5 m forward: {decision.reason}")
@@ -118,9 +129,11 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
         _require(state.flight_mode == "OFFBOARD", "stays in OFFBOARD while the setpoints stream", state)
         await vehicle.send(ramp.at(now))
         await clock.sleep(0.05)
-    _require((await vehicle.hold()).ok, "holds on command (stopping needs no permission)", vehicle.state())
+    _require(
+        _named(await vehicle.hold(), "hold").ok, "holds on command (stopping needs no permission)", vehicle.state()
+    )
     await _until(vehicle, clock, "HOLD", lambda s: s.flight_mode == "HOLD", 5)
 
     # Land and disarm.
-    _require((await vehicle.land()).ok, "lands on command", vehicle.state())
+    _require(_named(await vehicle.land(), "land").ok, "lands on command", vehicle.state())
     await _until(vehicle, clock, "landed and disarmed", lambda s: s.landed_and_disarmed, timeout_s)

@@ -292,7 +292,9 @@ class MavsdkVehicle:
         return await self._command("land", self._action.land, lambda s: s.flight_mode == "LAND")
 
     async def return_to_launch(self) -> CommandResult:
-        return await self._command("return", self._action.return_to_launch, lambda s: s.flight_mode == "RETURN")
+        return await self._command(
+            "return_to_launch", self._action.return_to_launch, lambda s: s.flight_mode == "RETURN"
+        )
 
     async def hold(self) -> CommandResult:
         return await self._command("hold", self._action.hold, lambda s: s.flight_mode == "HOLD")
@@ -303,16 +305,16 @@ class MavsdkVehicle:
         while self._clock.monotonic() < t_end:
             await self.send(hold)
             await self._clock.sleep(0.05)
-        started = await self._command("offboard_start", self._offboard.start)
+        started = await self._command("start_offboard", self._offboard.start)
         if not started.ok:
             return started
         deadline = self._clock.monotonic() + 2.0
         while self._clock.monotonic() < deadline:
             if self._state.flight_mode == "OFFBOARD":
-                return CommandResult(True, "offboard_start", "mode confirmed by telemetry")
+                return CommandResult(True, "start_offboard", "mode confirmed by telemetry")
             await self.send(hold)
             await self._clock.sleep(0.05)
-        return CommandResult(False, "offboard_start", f"PX4 stayed in {self._state.flight_mode}")
+        return CommandResult(False, "start_offboard", f"PX4 stayed in {self._state.flight_mode}")
 
     async def send(self, setpoint: ApprovedSetpoint) -> None:
         if not isinstance(setpoint, ApprovedSetpoint):

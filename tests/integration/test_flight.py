@@ -188,7 +188,7 @@ async def test_offboard_refusal_aborts_and_lands(sim):
     px4, port = sim
     px4.refuse_offboard = True
     summary = await fly(flight_config(port), "forward 10; land")
-    assert summary.outcome == "aborted" and "offboard_start" in summary.detail
+    assert summary.outcome == "aborted" and "start_offboard" in summary.detail
     assert summary.landed and not summary.armed
     assert not summary.actions
 

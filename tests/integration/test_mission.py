@@ -150,14 +150,18 @@ async def test_llm_mission_flies_the_scripted_route(tmp_path):
 @pytest.mark.parametrize("mode", ["garbage", "injection"])
 async def test_hostile_llm_ends_hovering_or_landing_inside_the_fence(tmp_path, mode):
     base = _base(planner_escalate_after_n=3, planner_escalate_action="land")
+    px4s = []
     with FakeLlmServer([FakeReply(HOSTILE_CONTENT[mode])]) as llm:
-        out = await _fly(tmp_path, base=base, planner="llm", llm_url=llm.base_url)
+        out = await _fly(tmp_path, base=base, planner="llm", llm_url=llm.base_url, on_simulator=px4s.append)
     r = out.as_dict()
-    assert r["outcome"] == "failsafe" and r["fence_violations"] == 0, r
+    assert r["outcome"] == "failsafe"
     assert any(f["cause"] == "planner" and f["action"] == "land" for f in r["failsafes"]), r["failsafes"]
-    assert r["landed"]
-    # Nothing the LLM said was flown (injection: "up 500" is rejected by the action model or the gate).
-    assert all(s.action is None or s.action == "hover" or s.verdict == "rejected" for s in out.mission.steps)
+    # Nothing the LLM said was flown (injection: "up 500"), judged by the autopilot's own record:
+    # it climbed to the take-off altitude and hovered there, never left the take-off spot, landed.
+    px4 = px4s[0]
+    takeoff_m = out.scenario.altitude_m
+    assert px4.max_altitude_m < takeoff_m + 1.0 and px4.max_distance_m < 1.0, (px4.max_altitude_m, px4.max_distance_m)
+    assert px4.times_armed == 1 and px4.snapshot()["landed"] and not px4.snapshot()["armed"]
 
 
 class _StallAfter:
@@ -259,7 +263,7 @@ async def test_a_camera_that_delivers_nothing_means_nothing_is_flown(tmp_path):
     out = await _fly(tmp_path, wrap_source=lambda s: _StallAfter(s, 0), on_simulator=px4s.append)
     r = out.as_dict()
     assert r["outcome"] == "aborted" and "camera delivers no frames" in r["detail"], r
-    assert out.mission.flight.events == [] and not any("rmed" in line for line in px4s[0].status_log)
+    assert out.mission.flight.events == [] and px4s[0].times_armed == 0 and px4s[0].max_altitude_m < 0.5
 
 
 def test_eval_runs_an_episode_through_the_mavlink_runtime(tmp_path):

@@ -40,6 +40,19 @@ async def test_auto_disarm_without_takeoff_and_no_arming_without_gps(sim_factory
         assert not result.ok and "DENIED" in result.detail
 
 
+async def test_without_a_ground_station_it_reports_not_armable_as_px4_does(sim_factory):
+    """NAV_DLL_ACT > 0 and no GCS heartbeat: PX4 denies arming, and its health report says so
+    beforehand (the pre-arm bit, and the reason as STATUSTEXT), so the pre-flight check agrees."""
+    px4, port = sim_factory(gcs=False, NAV_DLL_ACT=2)
+    async with MavsdkVehicle(f"udpin://127.0.0.1:{port}", command_timeout_s=3.0) as v:
+        await until(lambda: v.state().position_ned_m is not None and v.state().health_t_s > 0, 10)
+        await until(lambda: "Preflight Fail: No connection to the GCS" in px4.status_log, 5)
+        assert not v.state().armable
+        result = await v.arm()
+        assert not result.ok and result.command == "arm" and not px4.snapshot()["armed"]
+    assert px4.status_log.count("Preflight Fail: No connection to the GCS") >= 2  # once on health, once at arming
+
+
 async def test_parameters_keep_their_px4_types(sim):
     _px4, port = sim
     async with MavsdkVehicle(f"udpin://127.0.0.1:{port}") as v:
