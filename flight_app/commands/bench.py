@@ -43,6 +43,15 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     bpc.add_argument("--frames", type=positive_int, default=10)
     bpc.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
     bpc.set_defaults(handler=handle_one)
+    bst = bench_sub.add_parser(
+        "station",
+        parents=[common],
+        help="offloaded perception: round trip to a real `flight-app station` on 127.0.0.1 vs the same models here",
+    )
+    bst.add_argument("--json", action="store_true", help="print one JSON document")
+    bst.add_argument("--frames", type=positive_int, default=20)
+    bst.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
+    bst.set_defaults(handler=handle_one)
     for name, help_text in (
         ("pump", "setpoint interval jitter and loop stalls during a mission with a slow planner"),
         ("e2e", "frame -> setpoint latency during a mission, planner time excluded"),
@@ -84,6 +93,7 @@ BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]]
     "render": ("render", lambda m, a: m.run(frames=a.frames), "format_table"),
     "matching": ("matching", lambda m, a: m.run(), "format_table"),
     "perception": ("perception", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
+    "station": ("station", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
     "pump": ("runtime", lambda m, a: m.run(a.planner_delay, load=a.load, camera_px=a.camera), "format_pump"),
     "e2e": ("runtime", lambda m, a: m.run(a.planner_delay, load=a.load, camera_px=a.camera), "format_e2e"),
     "soak": ("soak", lambda m, a: m.run(sim_hours=a.sim_hours), "format_table"),

@@ -17,10 +17,16 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import select
+import signal
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -166,3 +172,60 @@ class FakeGroundStation(LoopbackServer):
                 self.reply(status, data, headers)
 
         return Handler
+
+
+class StationProcess:
+    """A real ground station in its own process: ``flight-app station`` (KServe's model server) on
+    127.0.0.1, or any command that prints a ``station: ... http://HOST:PORT`` line when it listens.
+    ``url`` once it listens; :meth:`wait_ready` until its model is ready; :meth:`stop` (SIGINT)."""
+
+    def __init__(self, args: Sequence[str], start_timeout_s: float = 60.0) -> None:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # unbuffered: select() then sees what readline() has not read yet
+        self.proc = subprocess.Popen(list(args), stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, bufsize=0)
+        assert self.proc.stdout is not None
+        t_end, line = time.monotonic() + start_timeout_s, ""
+        while not line.startswith("station: ") and time.monotonic() < t_end:
+            ready, _, _ = select.select([self.proc.stdout], [], [], max(0.0, t_end - time.monotonic()))
+            line = self.proc.stdout.readline().decode() if ready else ""
+            if ready and not line:
+                break  # it exited
+        if not line.startswith("station: "):
+            self.stop()
+            raise RuntimeError(f"the station did not start: {line!r}")
+        self.url = "http://" + line.split("http://")[1].split()[0]
+
+    @classmethod
+    def cli(cls, manifest: Path, port: int = 0) -> StationProcess:
+        """``flight-app station --manifest MANIFEST`` on 127.0.0.1 (``port`` 0: a free one)."""
+        cmd = [sys.executable, "-m", "flight_app", "station", "--manifest", str(manifest), "--port", str(port)]
+        return cls([*cmd, "--log-level", "warning"])
+
+    def wait_ready(self, timeout_s: float = 60.0) -> str:
+        from flight_app.perception.remote import RemotePerceptor, StationError
+
+        t_end = time.monotonic() + timeout_s
+        with RemotePerceptor(self.url, timeout_s=2.0) as p:
+            while True:
+                try:
+                    return p.probe()
+                except StationError:
+                    if time.monotonic() > t_end:
+                        raise
+                    time.sleep(0.1)
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+
+    def __enter__(self) -> StationProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

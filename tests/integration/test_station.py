@@ -7,12 +7,7 @@ is offloaded to it, with the station stopped and restarted mid-flight."""
 from __future__ import annotations
 
 import asyncio
-import os
-import select
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import httpx
@@ -24,9 +19,10 @@ from flight_app.flight.preflight import _station_item
 from flight_app.mapping.geometry import Intrinsics
 from flight_app.perception.kserve import HEADER_LENGTH, OUTPUTS, Tensor, decode, encode
 from flight_app.perception.onnx_models import OnnxPerceptor
-from flight_app.perception.remote import RemotePerceptor, StationError
+from flight_app.perception.remote import RemotePerceptor
 from flight_app.record import read_messages
 from flight_app.sources.frames import Frame, FrameSource
+from flight_app.testing.ground_station import StationProcess
 from flight_app.testing.models import write_tiny_models
 from tests.integration.helpers import FAST_PX4
 
@@ -46,52 +42,6 @@ serve(load, host="127.0.0.1", port=0, on_listening=lambda h, p: print(f"station:
 """
 
 
-class Station:
-    """A station process; ``url`` once it listens (its "station: ..." line names the address)."""
-
-    def __init__(self, args: list[str]) -> None:
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        # unbuffered: select() sees what readline() has not read yet
-        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, bufsize=0)
-        assert self.proc.stdout is not None
-        t_end, line = time.monotonic() + 60.0, ""
-        while not line.startswith("station: ") and time.monotonic() < t_end:
-            ready, _, _ = select.select([self.proc.stdout], [], [], max(0.0, t_end - time.monotonic()))
-            line = self.proc.stdout.readline().decode() if ready else ""
-            if ready and not line:
-                break  # it exited
-        if not line.startswith("station: "):
-            self.stop()
-            raise RuntimeError(f"the station did not start: {line!r}")
-        self.url = "http://" + line.split("http://")[1].split()[0]
-
-    @classmethod
-    def cli(cls, manifest: Path, port: int = 0) -> Station:
-        cmd = [sys.executable, "-m", "flight_app", "station", "--manifest", str(manifest), "--port", str(port)]
-        return cls([*cmd, "--log-level", "warning"])
-
-    def wait_ready(self, timeout_s: float = 60.0) -> str:
-        t_end = time.monotonic() + timeout_s
-        with RemotePerceptor(self.url, timeout_s=2.0) as p:
-            while True:
-                try:
-                    return p.probe()
-                except StationError:
-                    if time.monotonic() > t_end:
-                        raise
-                    time.sleep(0.1)
-
-    def stop(self) -> None:
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
-
-
 @pytest.fixture(scope="module")
 def models(tmp_path_factory) -> Path:
     return write_tiny_models(tmp_path_factory.mktemp("station-models"))
@@ -99,7 +49,7 @@ def models(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def station(models):
-    s = Station.cli(models)
+    s = StationProcess.cli(models)
     s.wait_ready()
     yield s
     s.stop()
@@ -165,7 +115,7 @@ async def test_preflight_passes_when_ready_and_fails_when_not_loaded_or_not_read
     assert missing.status == "FAIL"
     assert missing.detail == f"model 'grounding_dino' is not loaded on {station.url} (HTTP 404)"
     gate = tmp_path / "loaded"
-    loading = Station([sys.executable, "-c", GATED, str(models), str(gate)])
+    loading = StationProcess([sys.executable, "-c", GATED, str(models), str(gate)])
     try:
         not_ready = await _station_item(config(loading.url))
         assert not_ready.status == "FAIL"
@@ -182,7 +132,9 @@ async def test_preflight_passes_when_ready_and_fails_when_not_loaded_or_not_read
 class _StopStationAt:
     """Wraps a source: at frame ``stop_at`` it stops the station, at ``restart_at`` starts it again."""
 
-    def __init__(self, inner: FrameSource, station: Station, models: Path, stop_at: int, restart_at: int) -> None:
+    def __init__(
+        self, inner: FrameSource, station: StationProcess, models: Path, stop_at: int, restart_at: int
+    ) -> None:
         self.inner, self.station, self.models = inner, station, models
         self.stop_at, self.restart_at, self.n = stop_at, restart_at, 0
         self.port = int(station.url.rsplit(":", 1)[1])
@@ -199,7 +151,7 @@ class _StopStationAt:
         if self.n == self.stop_at:
             await asyncio.to_thread(self.station.stop)
         elif self.n == self.restart_at:
-            self.station = await asyncio.to_thread(Station.cli, self.models, self.port)
+            self.station = await asyncio.to_thread(StationProcess.cli, self.models, self.port)
         return await self.inner.read()
 
 
@@ -207,7 +159,7 @@ class _StopStationAt:
 async def test_a_mission_offloads_perception_and_survives_the_station_going_away(models, tmp_path):
     from flight_app.mission.simulated import fly_sim
 
-    station = Station.cli(models)
+    station = StationProcess.cli(models)
     station.wait_ready()
     wrapped: list[_StopStationAt] = []
 
