@@ -89,7 +89,7 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
         raise ConformanceError("send() accepts something that is not a gate-approved setpoint")
 
     # Arm (as the health report said it would), take off, refuse to disarm in the air.
-    armable = vehicle.state().armable
+    armable = (await _until(vehicle, clock, "a health report", lambda s: math.isfinite(s.health_t_s), 10)).armable
     armed = _named(await vehicle.arm(), "arm")
     _require(armed.ok == armable, f"the pre-flight verdict (armable {armable}) matches the arming result ({armed})")
     _require(armed.ok, "arms on the ground", vehicle.state())

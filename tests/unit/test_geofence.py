@@ -68,7 +68,7 @@ def test_latlon_polygon_is_converted_at_home():
     [
         # config validation refuses it already; the fence checks again (defence in depth)
         (GeofenceConfig.model_construct(polygon_ned_m=((0, 0), (10, 10), (0, 10), (10, 0))), "crosses itself"),
-        (GeofenceConfig(polygon_ned_m=((100, 100), (100, 200), (200, 200))), "home is not inside"),
+        (GeofenceConfig.model_construct(polygon_ned_m=((100, 100), (100, 200), (200, 200))), "home is not inside"),
         (GeofenceConfig(polygon_latlon_deg=((47.0, 8.0), (47.01, 8.0), (47.01, 8.01))), "needs the home position"),
     ],
 )
