@@ -266,15 +266,6 @@ def camera_to_ned(pose: Pose, mount: CameraMount) -> tuple[FloatArray, FloatArra
     return r, t
 
 
-def transform_points(points: npt.NDArray[np.floating], r: FloatArray, t: FloatArray) -> FloatArray:
-    """Apply ``p' = r @ p + t`` to (N, 3) points; float64 out (NED coordinates can be kilometres)."""
-    pts = np.asarray(points)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {pts.shape}")
-    out: FloatArray = pts.astype(np.float64, copy=False) @ r.T + t
-    return out
-
-
 def depth_to_ned(
     depth_m: npt.NDArray[np.floating],
     intr: Intrinsics,

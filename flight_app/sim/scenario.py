@@ -81,14 +81,6 @@ def approach_point(obj: SceneObject, frm: tuple[float, float], standoff_m: float
     return float(n + dn * k), float(e + de * k)
 
 
-def _distinct(world: World, obj: SceneObject, within_m: float) -> bool:
-    """No other object with the same caption within ``within_m`` (the instruction is unambiguous)."""
-    return not any(
-        o.instance_id != obj.instance_id and o.caption == obj.caption and math.dist(o.centre, obj.centre) < within_m
-        for o in world.objects
-    )
-
-
 def _nearest_of_its_kind(world: World, obj: SceneObject, frm: tuple[float, float], ahead_only: bool = False) -> bool:
     """Seen from ``frm``, "the <caption>" means ``obj``: no object with its caption is nearer (by
     5 m); with ``ahead_only``, only objects north of ``frm`` count (what the camera sees first)."""

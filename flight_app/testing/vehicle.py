@@ -24,8 +24,9 @@ from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, Vehicl
 from flight_app.vehicle.state import VehicleState
 
 
-class ConformanceError(AssertionError):
-    """The vehicle does not behave as the flight runner needs."""
+class ConformanceError(Exception):
+    """The vehicle does not behave as the flight runner needs (an error of the vehicle under test,
+    not of the test: an AssertionError would vanish under ``python -O``)."""
 
 
 def _require(ok: bool, what: str, state: VehicleState | None = None) -> None:

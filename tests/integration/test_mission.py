@@ -25,6 +25,7 @@ from flight_app.replay import replan, replay
 from flight_app.safety.actions import Action
 from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
 from flight_app.testing.llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply
+from flight_app.testing.sources import SourceWrapper
 from tests.integration.helpers import FAST_PX4, check_foxglove_recording, watch_the_loop
 
 pytestmark = pytest.mark.integration
@@ -164,18 +165,12 @@ async def test_hostile_llm_ends_hovering_or_landing_inside_the_fence(tmp_path, m
     assert px4.times_armed == 1 and px4.snapshot()["landed"] and not px4.snapshot()["armed"]
 
 
-class _StallAfter:
+class _StallAfter(SourceWrapper):
     """Wraps a source: after ``n`` frames it stops delivering (every read times out)."""
 
     def __init__(self, inner: FrameSource, n: int) -> None:
-        self.inner, self.n = inner, n
-
-    async def __aenter__(self):
-        await self.inner.__aenter__()
-        return self
-
-    async def __aexit__(self, *exc):
-        await self.inner.__aexit__(*exc)
+        super().__init__(inner)
+        self.n = n
 
     async def read(self) -> Frame:
         if self.n <= 0:

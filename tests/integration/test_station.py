@@ -24,6 +24,7 @@ from flight_app.record import read_messages
 from flight_app.sources.frames import Frame, FrameSource
 from flight_app.testing.ground_station import StationProcess
 from flight_app.testing.models import write_tiny_models
+from flight_app.testing.sources import SourceWrapper
 from tests.integration.helpers import FAST_PX4
 
 pytestmark = pytest.mark.integration
@@ -129,22 +130,16 @@ async def test_preflight_passes_when_ready_and_fails_when_not_loaded_or_not_read
     assert gone.status == "FAIL" and "ConnectError" in gone.detail
 
 
-class _StopStationAt:
+class _StopStationAt(SourceWrapper):
     """Wraps a source: at frame ``stop_at`` it stops the station, at ``restart_at`` starts it again."""
 
     def __init__(
         self, inner: FrameSource, station: StationProcess, models: Path, stop_at: int, restart_at: int
     ) -> None:
-        self.inner, self.station, self.models = inner, station, models
+        super().__init__(inner)
+        self.station, self.models = station, models
         self.stop_at, self.restart_at, self.n = stop_at, restart_at, 0
         self.port = int(station.url.rsplit(":", 1)[1])
-
-    async def __aenter__(self):
-        await self.inner.__aenter__()
-        return self
-
-    async def __aexit__(self, *exc):
-        await self.inner.__aexit__(*exc)
 
     async def read(self) -> Frame:
         self.n += 1
