@@ -200,7 +200,7 @@ def test_run_flies_one_authorized_instruction_then_only_observes(tmp_path, sim_p
     flown = run_app("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes", "--json", timeout=240)
     assert flown.returncode == 0, flown.stderr[-3000:]
     result = json.loads(flown.stdout)
-    assert result["outcome"] == "goal reached" and result["fence_violations"] == 0, result["detail"]
+    assert result["outcome"] == "declared done" and result["fence_violations"] == 0, result["detail"]
     assert [s["status"] for s in result["plan"]] == ["completed", "completed"]
     assert result["flight"]["landed"] and result["recording"].endswith(".mcap")
     assert not instruction.exists() and (tmp_path / "instruction.txt.taken").exists()
