@@ -161,7 +161,7 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
     )
     return {
         "sim_hours": sim_hours,
-        "outcome": m.outcome,
+        "outcome": outcome.outcome,
         "wall_time_s": round(wall_s, 1),
         "speed_up": round(outcome.duration_s / max(wall_s, 1e-9), 1),
         "steps": len(m.steps),

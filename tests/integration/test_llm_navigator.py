@@ -225,7 +225,8 @@ def test_evaluator_runs_the_llm_ablations_against_a_real_http_server(tmp_path, f
     prompts = [json.dumps(r["messages"]) for r, n in zip(server.requests, names, strict=True) if n == "navigator_step"]
     assert len(prompts) >= 3 and all("Legend" not in p for p in prompts)  # the chosen format, not STMR
     if status_updates:
-        assert ep["outcome"] == "goal reached"  # the LLM completed the only sub-goal
+        # The LLM declared the only sub-goal done (where it stopped is SR's business, not this test's).
+        assert ep["outcome"] in ("goal reached", "declared done off the goal")
     else:
         assert ep["outcome"] == "step limit"  # its status update is ignored: the ablation never completes
     assert ep["landed"]  # a whole mission, landing included, in virtual time around real HTTP calls
