@@ -17,7 +17,10 @@ from flight_app.planning.types import MissionPlan, Subgoal
 MAX_SUBGOALS = 12
 MAX_LANDMARKS = 8
 
-_SPLIT = re.compile(r"[.;!?]|,?\s*\b(?:and then|then|after that|afterwards|finally|next)\b\s*,?", re.I)
+# "next" starts a new step ("next, turn left") unless it is "next to" (a relation inside the clause).
+_SPLIT = re.compile(r"[.;!?]|,?\s*\b(?:and then|then|after that|afterwards|finally|next(?!\s+to\b))\b\s*,?", re.I)
+#: Words that pick one of several same-caption objects: not part of the landmark's name.
+_ORDINALS = {"first", "second", "third", "fourth", "fifth", "last", "nearest", "closest", "farthest", "next"}
 _STOP = {
     "to",
     "toward",
@@ -79,8 +82,11 @@ _WORD = re.compile(r"[a-z][a-z0-9-]*|\S")
 def _phrases(clause: str) -> list[str]:
     out: list[str] = []
     for m in _ARTICLE.finditer(clause):
-        words = []
-        for w in _WORD.findall(clause[m.end() :].lower())[:4]:
+        words: list[str] = []
+        tokens = _WORD.findall(clause[m.end() :].lower())
+        while tokens and tokens[0] in _ORDINALS:  # "the first red building" names a red building
+            tokens.pop(0)
+        for w in tokens[:4]:
             if w in _STOP or not w[0].isalpha():
                 break
             words.append(w)

@@ -84,3 +84,25 @@ def test_topo_and_metric_formats():
     assert "behind: nothing seen" in metric
     turned = render_metric(m.stmr([0.0, 0.0, -10.0], heading_deg=90.0))
     assert "left: red building 25 m" in turned  # facing east, north is to the left
+
+
+@pytest.mark.parametrize(
+    ("instruction", "subgoals"),
+    [
+        # "next to" is a relation inside the clause, not the start of a new step
+        ("Land next to the parking lot.", [("Land next to the parking lot", ("parking lot",))]),
+        (
+            "Fly to the yellow house next to the parking lot. Next, land by the pond.",
+            [("Fly to the yellow house next to the parking lot", ("yellow house", "parking lot")),
+             ("land by the pond", ("pond",))],
+        ),
+        # an ordinal picks one of several objects; it is not part of the landmark's name
+        (
+            "Fly past the first red brick building and stop at the second",
+            [("Fly past the first red brick building and stop at the second", ("red brick building",))],
+        ),
+    ],
+)  # fmt: skip
+def test_the_rule_based_split_keeps_relations_and_drops_ordinals(instruction, subgoals):
+    plan = rule_based_plan(instruction)
+    assert [(s.description, s.landmarks) for s in plan.subgoals] == subgoals
