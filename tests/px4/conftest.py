@@ -20,7 +20,7 @@ from tests.px4.witness import Witness
 def px4_package(tmp_path_factory: pytest.TempPathFactory) -> Path:
     found = sitl_dir()
     if found is None:
-        why = "no PX4 SITL: set PX4_SITL_DIR to a directory with run_sih.sh / stop_sih.sh (see README)"
+        why = "no PX4 SITL: set PX4_SITL_DIR to a directory with run_sih.sh / stop_sih.sh (see docs/px4.md)"
         if os.environ.get("PX4_SITL_REQUIRED") == "1":
             pytest.fail(why)
         pytest.skip(why)

@@ -1,6 +1,6 @@
 """Parity: one scripted flight, twice in a row, against the real PX4 SITL and against the simulated
 PX4 (with PX4's defaults), compared by what an observer sees: the sequence of modes, the arming
-results, and the kinds of PX4 message. The README's table of what the simulated PX4 reproduces is
+results, and the kinds of PX4 message. docs/px4.md's table of what the simulated PX4 reproduces is
 backed by this test."""
 
 from __future__ import annotations
