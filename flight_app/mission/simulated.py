@@ -67,7 +67,7 @@ class SimOutcome:
 
     @property
     def detail(self) -> str:
-        if self.outcome == "declared done off the goal":
+        if self.outcome == "declared done off the goal" and "ne_m" in self.metrics:
             return f"planner declared done {self.metrics['ne_m']:.1f} m from the goal"
         return self.mission.detail
 
