@@ -690,7 +690,7 @@ def config_to_toml_dict(config: AppConfig) -> dict[str, Any]:
     """The effective configuration as plain TOML-able data; secrets masked, None values left out,
     relative paths (the defaults, against the working directory) written as the absolute paths they
     mean, so the output loads back to the same configuration from any folder."""
-    data: dict[str, Any] = _drop_none(_absolute_paths(config).model_dump(mode="json"))
+    data: dict[str, Any] = drop_none(_absolute_paths(config).model_dump(mode="json"))
     return data
 
 
@@ -707,9 +707,11 @@ def _absolute_paths(model: BaseModel) -> Any:
     return model.model_copy(update=updates) if updates else model
 
 
-def _drop_none(value: Any) -> Any:
+def drop_none(value: Any) -> Any:
+    """``value`` with every None-valued key of its dicts left out (lists' dicts included): TOML has
+    no null, and the recording's JSON leaves a missing value out."""
     if isinstance(value, dict):
-        return {k: _drop_none(v) for k, v in value.items() if v is not None}
+        return {k: drop_none(v) for k, v in value.items() if v is not None}
     if isinstance(value, list):
-        return [_drop_none(v) for v in value]
+        return [drop_none(v) for v in value]
     return value

@@ -68,6 +68,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from flight_app.clock import Clock, RealClock
+from flight_app.config import drop_none
 from flight_app.logs import get_logger, redact, set_log_sink
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.stmr import cell_center_ned
@@ -276,7 +277,7 @@ class FlightRecorder:
         ns = self._ns(t_s)
         # A secret echoed by an LLM never reaches the file; a missing value is left out, not null
         # (the viewers' JSON-Schema parser takes one type per property).
-        payload = _without_none(redact(payload))
+        payload = drop_none(redact(payload))
         self._writer.add_message(self._channel(topic), log_time=ns, data=json.dumps(payload).encode(), publish_time=ns)
         self._written += 1
         if topic == "/vehicle/telemetry":
@@ -463,15 +464,6 @@ def stmr_matrix(payload: dict[str, Any]) -> npt.NDArray[np.int32]:
         rows = [[int(v) for v in row.split()] for row in payload["matrix_rows"]]
         return np.asarray(rows, np.int32).reshape(len(rows), -1)
     return np.asarray(payload["matrix"], np.int32)
-
-
-def _without_none(value: Any) -> Any:
-    """``value`` with every None-valued key of its dicts left out (lists' dicts included)."""
-    if isinstance(value, dict):
-        return {k: _without_none(v) for k, v in value.items() if v is not None}
-    if isinstance(value, list):
-        return [_without_none(v) for v in value]
-    return value
 
 
 def _quaternion(r: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:

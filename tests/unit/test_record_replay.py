@@ -357,9 +357,10 @@ def test_every_app_schema_is_one_the_viewers_parser_takes():
 
 
 def test_missing_values_are_left_out_and_old_matrices_still_read():
-    from flight_app.record import _without_none, stmr_matrix
+    from flight_app.config import drop_none
+    from flight_app.record import stmr_matrix
 
-    assert _without_none({"a": None, "b": [{"c": None, "d": 1}], "e": {"f": None}}) == {"b": [{"d": 1}], "e": {}}
+    assert drop_none({"a": None, "b": [{"c": None, "d": 1}], "e": {"f": None}}) == {"b": [{"d": 1}], "e": {}}
     new = {"matrix_rows": ["0 1 2", "3 0 0"]}
     old = {"matrix": [[0, 1, 2], [3, 0, 0]]}
     assert stmr_matrix(new).tolist() == stmr_matrix(old).tolist() == [[0, 1, 2], [3, 0, 0]]
