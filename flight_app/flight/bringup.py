@@ -180,10 +180,16 @@ async def safety_check(
 
 
 def actions_to_origin(
-    position_ne_m: tuple[float, float], yaw_deg: float, max_step_m: float, *, tolerance_m: float = 2.0
+    position_ne_m: tuple[float, float],
+    yaw_deg: float,
+    max_step_m: float,
+    *,
+    tolerance_m: float = 2.0,
+    final_yaw_deg: float = 0.0,
 ) -> list[Action]:
-    """Turn toward the local origin, fly there in legal steps, face north, land: how an evaluation
-    brings an external autopilot back to where every episode starts (the gate checks each step)."""
+    """Turn toward the local origin, fly there in legal steps, turn to ``final_yaw_deg``, land: how
+    an evaluation brings an external autopilot back to where an episode starts (the gate checks each
+    step)."""
     n, e = position_ne_m
     dist = math.hypot(n, e)
     actions: list[Action] = []
@@ -194,7 +200,7 @@ def actions_to_origin(
         heading = bearing
         steps = math.ceil(dist / max_step_m)
         actions += [Action(kind="forward", value=round(dist / steps, 2))] * steps
-    actions += _turn(-heading)
+    actions += _turn(final_yaw_deg - heading)
     return [*actions, Action(kind="land")]
 
 
@@ -205,16 +211,18 @@ def _turn(delta_deg: float) -> list[Action]:
     return [Action(kind="turn_right" if delta > 0 else "turn_left", value=round(abs(delta), 1))]
 
 
-async def back_to_start(config: AppConfig) -> FlightSummary | None:
-    """Fly an external autopilot back to the local origin, facing north, when it is more than a few
-    metres away (e.g. where the last evaluation episode landed); None when it is already there."""
+async def back_to_start(config: AppConfig, *, yaw_deg: float = 0.0) -> FlightSummary | None:
+    """Fly an external autopilot back to the local origin and turn it to ``yaw_deg`` (an episode's
+    start heading) when it is more than a few metres or degrees off (e.g. where the last evaluation
+    episode landed); None when it is already there."""
     async with connected(config) as vehicle:
         state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
         if state.position_ned_m is None or state.yaw_deg is None:
             raise VehicleError("no position from the vehicle: cannot bring it back to the start")
         n, e, _ = state.position_ned_m
-        north_facing = abs((state.yaw_deg + 180.0) % 360.0 - 180.0) < 5.0
-        if math.hypot(n, e) <= 2.0 and north_facing:
+        facing = abs((state.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0) < 5.0
+        if math.hypot(n, e) <= 2.0 and facing:
             return None
         await apply_profile(config, vehicle)
-    return await fly(config, actions_to_origin((n, e), state.yaw_deg, config.safety.limits.max_step_m))
+    steps = actions_to_origin((n, e), state.yaw_deg, config.safety.limits.max_step_m, final_yaw_deg=yaw_deg)
+    return await fly(config, steps)

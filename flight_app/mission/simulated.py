@@ -178,14 +178,14 @@ async def fly_sim(
     kinematic: KinematicVehicle | None = None
     vehicle_url = vehicle
     if vehicle == "kinematic":
-        kinematic = KinematicVehicle(current_clock(), params=dict(px4_params or {}))
+        kinematic = KinematicVehicle(current_clock(), params=dict(px4_params or {}), yaw_deg=scenario.start_yaw_deg)
         vehicle_url = base.vehicle.url
         if on_simulator is not None:
             on_simulator(kinematic)
     elif vehicle == "mavlink":
         port = free_udp_port()
         vehicle_url = f"udpin://127.0.0.1:{port}"
-        px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params).start()
+        px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params, yaw_deg=scenario.start_yaw_deg).start()
         # The simulated ground station: with the approved profile (NAV_DLL_ACT) PX4 arms only with one.
         gcs = GcsHeartbeat(px4.port).start()
         if on_simulator is not None:

@@ -46,7 +46,9 @@ class KinematicVehicle:
         home_latlon_alt: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
         battery_drain_pct_s: float = 0.02,
         params: dict[str, int | float] | None = None,
+        yaw_deg: float = 0.0,
     ) -> None:
+        """``yaw_deg``: the heading it stands at on the ground before take-off (0 = north)."""
         self.clock = clock or RealClock()
         self.origin = home_latlon_alt
         self.params: dict[str, int | float] = {
@@ -56,7 +58,7 @@ class KinematicVehicle:
         self.drain_pct_s = battery_drain_pct_s
         self.pos = [0.0, 0.0, 0.0]  # NED m
         self.vel = (0.0, 0.0, 0.0)
-        self.yaw_deg = 0.0
+        self.yaw_deg = yaw_deg % 360.0
         self.home = (0.0, 0.0, 0.0)
         self.mode = "HOLD"
         self.user_mode = "HOLD"

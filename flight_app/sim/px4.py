@@ -142,7 +142,8 @@ class SimPx4:
 
     ``target`` is where MAVLink goes: ``udpout://HOST:PORT`` (like PX4 SITL, the default, sends to
     the app listening on ``udpin://0.0.0.0:14540``) or ``udpin://HOST:PORT`` (listen; reply to the
-    first sender). ``params`` overrides PX4's defaults (values keep PX4's types).
+    first sender). ``params`` overrides PX4's defaults (values keep PX4's types). ``yaw_deg``: the
+    heading it stands at on the ground when it starts (0 = north).
     """
 
     def __init__(
@@ -155,6 +156,7 @@ class SimPx4:
         params: Mapping[str, float] | None = None,
         battery_drain_pct_s: float = 0.02,
         sysid: int = 1,
+        yaw_deg: float = 0.0,
     ) -> None:
         scheme, _, hostport = target.partition("://")
         host, _, port = hostport.rpartition(":")
@@ -178,7 +180,7 @@ class SimPx4:
             kind = self.params[name][1]
             self.params[name] = (float(value) if kind == FLOAT else int(value), kind)
         self._drain = battery_drain_pct_s
-        self._s = _State()
+        self._s = _State(yaw_rad=math.radians(yaw_deg % 360.0))
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
         self._running = False
