@@ -1,29 +1,31 @@
 """The evaluation task suites: seeded episodes in the procedural worlds, stored as versioned JSON.
 
-Every episode is one world (its seed) with the UAV starting at the origin (a road intersection)
-facing north, an instruction, the reference path and the goal, like an AerialVLN episode:
+Two generations, both shipped in ``flight_app/eval/suites``:
 
-* ``simple`` (like the paper's simple set): 1-2 landmarks, the first 40-90 m ahead, the second
-  25-70 m from it: paths of ~40-130 m.
-* ``complex`` (like AerialVLN-S): 4-5 landmarks, each 70-150 m from the previous one, paths of
-  ~160-440 m (mean ~280 m), with longer instructions.
+* **v2** (``flight-app-tasks/2``; ``simple``, ``directional``, ``referential``, ``complex``,
+  ``paraphrase``): instructions as people give directions, generated from route programs over the
+  world's geometry by :mod:`flight_app.eval.episodes` (which says what makes an episode
+  followable) and rendered to English by :mod:`flight_app.eval.phrasing`. Each episode carries its
+  program, its tags (``flight_app.route.TAGS``), its distractors and how it ends; it starts at the
+  origin (an intersection) at a heading drawn over the full circle. ``<split>-mini`` is the first
+  10 episodes of a split, for slow planners.
+* **v1** (``flight-app-tasks/1``; ``simple-v1``, ``complex-v1``): chains of landmark captions from
+  the origin facing north ("Head for the blue warehouse. Then fly over to the radio tower."), every
+  target the nearest of its caption, 1-2 landmarks (paths ~40-130 m) or 4-5 (~160-440 m). Kept so
+  that earlier results stay comparable; "fly to the nearest matching cell" wins them by
+  construction.
 
-Instructions come from templates with varied wording ("Head for the blue warehouse. Then fly over
-to the radio tower."), naming each landmark by its caption ("the tall white building"); every
-clause ends at a sentence end or "then / after that / next / finally", so the rule-based sub-goal
-splitter and an LLM see the same structure. Landmarks are picked at random among the candidates
-(seeded), so path lengths vary.
+File format::
 
-File format (``schema = "flight-app-tasks/1"``)::
-
-    {"schema": "flight-app-tasks/1", "split": "simple", "generator": {"first_world_seed": 0, ...},
-     "episodes": [{"name": "simple-0000", "seed": 12, "instruction": "...", "altitude_m": 20.0,
-                   "start_ned_m": [0, 0, 0], "start_yaw_deg": 0.0,
+    {"schema": "flight-app-tasks/2", "split": "simple", "generator": {...}, "dropped": {...},
+     "episodes": [{"name": "simple-0000", "seed": 100000, "instruction": "...", "altitude_m": 20.0,
+                   "start_ned_m": [0, 0, 0], "start_yaw_deg": 212.4,
                    "reference_path_ned_m": [[0, 0, 0], [0, 0, -20], ...], "goal_ned_m": [n, e, d],
-                   "landmark_ids": [71, 98]}, ...]}
+                   "landmark_ids": [71], "program": [{"kind": "goto", "target": {...}}, ...],
+                   "tags": ["ordinal", "stop"], "distractor_ids": [12, 40], "stop": "land"}, ...]}
 
-Positions are local NED metres of the world (origin = take-off point). Pure apart from reading and
-writing the file.
+Positions are local NED metres of the world (origin = take-off point). A v1 file has no program,
+tags, distractors or stop. Pure apart from reading and writing the file.
 """
 
 from __future__ import annotations
@@ -38,8 +40,11 @@ import numpy as np
 from flight_app.sim.scenario import Scenario, landmark_chain, scenario_from_chain
 from flight_app.sim.world import generate_world
 
-SCHEMA = "flight-app-tasks/1"
-SPLITS = ("simple", "complex")
+SCHEMA = "flight-app-tasks/2"
+SCHEMA_V1 = "flight-app-tasks/1"
+SPLITS = ("simple", "complex")  # the v1 landmark-chain generator's splits
+V2_SPLITS = ("simple", "directional", "referential", "complex", "paraphrase")
+MINI_EPISODES = 10
 _FIRST = ("Fly to the {}", "Head for the {}", "Go to the {}", "Take off and fly toward the {}", "Find the {}")
 _NEXT = (
     ", then go to the {}",
@@ -98,49 +103,128 @@ def _round(v: Any) -> Any:
         return round(v, 3)
     if isinstance(v, (list, tuple)):
         return [_round(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _round(x) for k, x in v.items()}
     return v
 
 
-def suite_document(split: str, episodes: list[Scenario], **generator: Any) -> dict[str, Any]:
+def suite_document(
+    split: str, episodes: list[Scenario], dropped: dict[str, int] | None = None, **generator: Any
+) -> dict[str, Any]:
     return {
         "schema": SCHEMA,
         "split": split,
         "generator": generator,
+        "dropped": dict(sorted((dropped or {}).items())),
         "episodes": [{k: _round(v) for k, v in e.as_dict().items()} for e in episodes],
     }
 
 
-def save_suite(path: Path, split: str, episodes: list[Scenario], **generator: Any) -> None:
+def save_suite(
+    path: Path, split: str, episodes: list[Scenario], dropped: dict[str, int] | None = None, **generator: Any
+) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(suite_document(split, episodes, **generator), indent=1) + "\n")
+    path.write_text(json.dumps(suite_document(split, episodes, dropped, **generator), indent=1) + "\n")
+
+
+_FIELDS: dict[str, tuple[type, ...]] = {
+    "name": (str,),
+    "seed": (int,),
+    "instruction": (str,),
+    "altitude_m": (int, float),
+    "start_ned_m": (list,),
+    "start_yaw_deg": (int, float),
+    "reference_path_ned_m": (list,),
+    "goal_ned_m": (list,),
+    "landmark_ids": (list,),
+}
+_V2_FIELDS: dict[str, tuple[type, ...]] = {
+    "program": (list,),
+    "tags": (list,),
+    "distractor_ids": (list,),
+    "stop": (str,),
+}
+
+
+def _point(v: Any, field: str) -> tuple[float, ...]:
+    if not isinstance(v, list) or len(v) != 3 or not all(isinstance(c, (int, float)) for c in v):
+        raise ValueError(f"{field} must be [north, east, down] metres, got {v!r:.60}")
+    return tuple(float(c) for c in v)
+
+
+def _episode(e: Any, index: int, v2: bool) -> Scenario:
+    where = f"episode {index}" + (f" ({e['name']})" if isinstance(e, dict) and isinstance(e.get("name"), str) else "")
+    if not isinstance(e, dict):
+        raise ValueError(f"{where}: not an object")
+    fields = {**_FIELDS, **(_V2_FIELDS if v2 else {})}
+    for field, types in fields.items():
+        if field not in e:
+            raise ValueError(f"{where}: missing field {field!r}")
+        if not isinstance(e[field], types) or isinstance(e[field], bool):
+            raise ValueError(f"{where}: field {field!r} has the wrong type ({type(e[field]).__name__})")
+    try:
+        path = tuple(_point(p, "reference_path_ned_m") for p in e["reference_path_ned_m"])
+        if len(path) < 2:
+            raise ValueError("reference_path_ned_m needs at least two points")
+        extra: dict[str, Any] = {}
+        if v2:
+            from flight_app.route import TAGS, step_from_dict
+
+            for step in e["program"]:
+                step_from_dict(step)
+            unknown = set(e["tags"]) - set(TAGS)
+            if unknown:
+                raise ValueError(f"tags: unknown {sorted(unknown)}")
+            if e["stop"] not in ("", "land", "hover"):
+                raise ValueError(f"stop must be land, hover or empty, got {e['stop']!r}")
+            extra = {
+                "program": tuple(e["program"]),
+                "tags": tuple(e["tags"]),
+                "distractor_ids": tuple(int(i) for i in e["distractor_ids"]),
+                "stop": e["stop"],
+            }
+        return Scenario(
+            name=e["name"],
+            seed=e["seed"],
+            instruction=e["instruction"],
+            altitude_m=float(e["altitude_m"]),
+            start_ned_m=_point(e["start_ned_m"], "start_ned_m"),  # type: ignore[arg-type]
+            start_yaw_deg=float(e["start_yaw_deg"]),
+            reference_path_ned_m=path,  # type: ignore[arg-type]
+            goal_ned_m=_point(e["goal_ned_m"], "goal_ned_m"),  # type: ignore[arg-type]
+            landmark_ids=tuple(int(i) for i in e["landmark_ids"]),
+            **extra,
+        )
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
 
 
 def parse_suite(doc: Any) -> tuple[str, list[Scenario]]:
-    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
-        raise ValueError(f"not a {SCHEMA} task file")
-    split = str(doc.get("split"))
-    eps = []
-    for e in doc.get("episodes", []):
-        eps.append(
-            Scenario(
-                name=str(e["name"]),
-                seed=int(e["seed"]),
-                instruction=str(e["instruction"]),
-                altitude_m=float(e["altitude_m"]),
-                start_ned_m=tuple(e["start_ned_m"]),
-                start_yaw_deg=float(e["start_yaw_deg"]),
-                reference_path_ned_m=tuple(tuple(p) for p in e["reference_path_ned_m"]),
-                goal_ned_m=tuple(e["goal_ned_m"]),
-                landmark_ids=tuple(int(i) for i in e["landmark_ids"]),
-            )
-        )
-    return split, eps
+    """A suite document (v1 or v2); ValueError naming the episode and the field that is wrong."""
+    schema = doc.get("schema") if isinstance(doc, dict) else None
+    if schema not in (SCHEMA, SCHEMA_V1):
+        raise ValueError(f"not a {SCHEMA} (or {SCHEMA_V1}) task file")
+    episodes = doc.get("episodes", [])
+    if not isinstance(episodes, list):
+        raise ValueError("episodes must be a list")
+    return str(doc.get("split")), [_episode(e, i, schema == SCHEMA) for i, e in enumerate(episodes)]
 
 
-def load_suite(split_or_path: str) -> tuple[str, list[Scenario]]:
-    """A shipped suite by split name (``flight_app/eval/suites/<split>-v1.json``) or a file path."""
-    if split_or_path in SPLITS:
-        text = resources.files("flight_app.eval").joinpath(f"suites/{split_or_path}-v1.json").read_text()
+def shipped_names() -> tuple[str, ...]:
+    return (*V2_SPLITS, *(f"{s}-mini" for s in V2_SPLITS), *(f"{s}-v1" for s in SPLITS))
+
+
+def load_suite(name_or_path: str) -> tuple[str, list[Scenario]]:
+    """A shipped suite by name (:func:`shipped_names`: ``simple`` is
+    ``flight_app/eval/suites/simple-v2.json``, ``simple-mini`` its first 10 episodes, ``simple-v1``
+    the landmark chains) or a file path."""
+    mini = name_or_path.endswith("-mini") and name_or_path[: -len("-mini")] in V2_SPLITS
+    base = name_or_path[: -len("-mini")] if mini else name_or_path
+    if base in V2_SPLITS:
+        text = resources.files("flight_app.eval").joinpath(f"suites/{base}-v2.json").read_text()
+    elif base in (f"{s}-v1" for s in SPLITS):
+        text = resources.files("flight_app.eval").joinpath(f"suites/{base}.json").read_text()
     else:
-        text = Path(split_or_path).read_text()
-    return parse_suite(json.loads(text))
+        text = Path(name_or_path).read_text()
+    split, episodes = parse_suite(json.loads(text))
+    return (f"{split}-mini", episodes[:MINI_EPISODES]) if mini else (split, episodes)

@@ -35,6 +35,12 @@ class Scenario:
     reference_path_ned_m: tuple[Ned, ...]
     goal_ned_m: Ned
     landmark_ids: tuple[int, ...]
+    #: The route program the instruction says (``flight_app.route`` steps as dicts); empty for the
+    #: landmark-chain episodes of the first suites.
+    program: tuple[dict[str, Any], ...] = ()
+    tags: tuple[str, ...] = ()  # ``flight_app.route.TAGS`` the instruction uses
+    distractor_ids: tuple[int, ...] = ()  # objects of a referent's caption that it does not mean
+    stop: str = ""  # how the instruction ends: "land", "hover" or "" (not said)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -64,9 +70,10 @@ class Scenario:
 def widen_fence(geofence: dict[str, Any], scenario: Scenario) -> None:
     """Grow a geofence config section (in place) so that it holds ``scenario`` with 60 m to spare
     and 10 m above its altitude; never shrinks it."""
-    reach = max(abs(v) for p in scenario.reference_path_ned_m for v in p[:2])
+    reach = max(math.hypot(p[0], p[1]) for p in scenario.reference_path_ned_m)
+    top = max(scenario.altitude_m, *(-p[2] for p in scenario.reference_path_ned_m))
     geofence["max_distance_from_home_m"] = max(geofence["max_distance_from_home_m"], reach + 60.0)
-    geofence["ceiling_m"] = max(geofence["ceiling_m"], scenario.altitude_m + 10.0)
+    geofence["ceiling_m"] = max(geofence["ceiling_m"], top + 10.0)
 
 
 def approach_point(obj: SceneObject, frm: tuple[float, float], standoff_m: float) -> tuple[float, float]:

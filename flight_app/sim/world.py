@@ -72,6 +72,9 @@ class World:
     captions: dict[int, str] = field(default_factory=dict)
     instance_class: dict[int, int] = field(default_factory=dict)
     seed: int = 0
+    road_lines_m: tuple[
+        float, ...
+    ] = ()  # the centre lines of the north-south roads (east m) and east-west ones (north m)
 
     def ground_at(
         self, north: npt.NDArray[np.floating], east: npt.NDArray[np.floating]
@@ -219,7 +222,7 @@ def generate_world(seed: int = 0, half_size_m: float = 200.0, block_m: float = 8
             (0.0, 50.0),
         )
     )
-    return World(half_size_m, gclass, ginst, objects, captions, inst_class, seed)
+    return World(half_size_m, gclass, ginst, objects, captions, inst_class, seed, tuple(float(x) for x in lines))
 
 
 @dataclass(frozen=True)

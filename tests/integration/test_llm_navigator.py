@@ -216,7 +216,7 @@ def test_evaluator_runs_the_llm_ablations_against_a_real_http_server(tmp_path, f
 
     with FakeLlmServer(responder=respond) as server:
         opts = EvalOptions(planner="llm", llm_url=server.base_url, spatial_format=fmt, status_updates=status_updates)
-        rep = evaluate("simple", load_suite("simple")[1][:1], opts, out_dir=tmp_path, workers=1)
+        rep = evaluate("simple", load_suite("simple-v1")[1][:1], opts, out_dir=tmp_path, workers=1)
     (ep,) = rep["episodes"]
     assert rep["run"] == f"llm-{fmt}" + ("" if status_updates else "-nostatus")
     assert ep["llm_tokens"] > 0 and ep["steps"] >= 3 and ep["fence_violations"] == 0

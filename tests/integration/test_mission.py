@@ -265,7 +265,7 @@ def test_eval_runs_an_episode_through_the_mavlink_runtime(tmp_path):
     from flight_app.eval.evaluator import EvalOptions, evaluate
     from flight_app.eval.tasks import load_suite
 
-    _, eps = load_suite("simple")
+    _, eps = load_suite("simple-v1")
     opts = EvalOptions(vehicle="mavlink", px4_params=tuple(FAST_PX4.items()))
     rep = evaluate("simple", eps[:1], opts, out_dir=tmp_path, workers=1)
     (ep,) = rep["episodes"]

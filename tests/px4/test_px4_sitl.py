@@ -220,7 +220,7 @@ def test_eval_runs_episodes_one_after_another_on_px4_and_brings_it_back_between_
     """`eval --vehicle URL`: each episode starts at the origin facing north, so the vehicle is flown
     back (through the gate) after the first lands at its goal; profile and fence applied each time."""
     out = _app(
-        "eval", "--suite", "simple", "--episodes", "2", "--vehicle", "udpin://0.0.0.0:14540",
+        "eval", "--suite", "simple-v1", "--episodes", "2", "--vehicle", "udpin://0.0.0.0:14540",
         "--out", str(tmp_path / "eval"), "--json", timeout=400,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]

@@ -28,8 +28,8 @@ from flight_app.sim.scenario import builtin_scenario
 
 
 @pytest.mark.parametrize("split", ["simple", "complex"])
-def test_shipped_suites_are_what_the_generator_makes(split):
-    name, shipped = load_suite(split)
+def test_shipped_v1_suites_are_what_the_generator_makes(split):
+    name, shipped = load_suite(f"{split}-v1")
     assert name == split and len(shipped) >= 50
     fresh = parse_suite(suite_document(split, generate_suite(split, len(shipped))))[1]
     assert [e.instruction for e in fresh] == [e.instruction for e in shipped]
@@ -38,7 +38,7 @@ def test_shipped_suites_are_what_the_generator_makes(split):
 
 
 def test_splits_differ_in_size_and_every_instruction_parses_into_its_landmarks():
-    simple, complex_ = load_suite("simple")[1], load_suite("complex")[1]
+    simple, complex_ = load_suite("simple-v1")[1], load_suite("complex-v1")[1]
 
     def length(e):
         pts = e.reference_path_ned_m[1:]
@@ -67,7 +67,7 @@ def _fly_episode(ep, tmp_path, **options):
 
 
 def test_an_episode_flies_the_whole_mission_in_virtual_time(tmp_path):
-    r = _fly_episode(load_suite("simple")[1][0], tmp_path)
+    r = _fly_episode(load_suite("simple-v1")[1][0], tmp_path)
     assert r["outcome"] == "goal reached" and r["metrics"]["sr"] == 1 and r["fence_violations"] == 0
     assert r["landed"] and not r["failsafes"]  # armed, took off, flew, landed and disarmed: the real runtime
     # The mission clock covers checks, climb, flight and landing (how much faster than real time it
@@ -78,7 +78,7 @@ def test_an_episode_flies_the_whole_mission_in_virtual_time(tmp_path):
 
 
 def test_gate_rejections_and_the_step_cap_are_counted(tmp_path):
-    ep = load_suite("simple")[1][0]
+    ep = load_suite("simple-v1")[1][0]
     # 30 m exceeds the configured 20 m step limit (rejected); then turning in place until the script ends.
     script = ScriptedPlanner(parse_actions("forward 30; " + "; ".join(["turn_left 90"] * 4)))
     config = eval_config(EvalOptions(max_steps=5))

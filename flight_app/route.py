@@ -1,0 +1,227 @@
+"""Route programs: the structured meaning of a navigation instruction, and what its words pick out.
+
+A program is a list of steps a pilot would recognise ("turn left", "fly about 40 m", "follow the
+road to the second intersection", "go to the second red building on your right", "land"). The
+evaluation's generator writes programs over a world and renders them into English; the rules
+planner parses English back into a program; one executor flies a program on the map. The geometry
+of what a reference means lives here, once, so that the generator (over the world's objects) and
+the executor (over the objects it has mapped) resolve "the second red building" the same way.
+
+Conventions: positions are local NED ``(north_m, east_m)``; headings are degrees clockwise from
+north; relative angles are positive to the right. A referent is resolved from the pose the UAV has
+when the clause starts. Pure; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+Side = Literal["left", "right"]
+RoadArm = Literal["ahead", "left", "right", "behind"]
+StopKind = Literal["land", "hover"]
+#: The road arms' angles from the heading, degrees (positive right).
+ARM_DEG: dict[str, float] = {"ahead": 0.0, "right": 90.0, "behind": 180.0, "left": -90.0}
+#: Tags an episode can carry: which kinds of language its instruction uses.
+TAGS = ("direction", "distance", "road", "count", "ordinal", "side", "relation", "heading", "stop", "altitude")
+
+
+@dataclass(frozen=True)
+class Referent:
+    """A description of one object: its caption and what singles it out among objects of that caption.
+
+    * ``ordinal`` k (1-based): the k-th one ahead, counted by distance along the heading.
+    * ``side``: only those on that side of the heading (lateral offset beyond 2 m).
+    * ``anchor``: the one nearest to any object captioned ``anchor`` ("the house next to the pond").
+    * none of these: the nearest one.
+    """
+
+    caption: str
+    ordinal: int | None = None
+    side: Side | None = None
+    anchor: str | None = None
+
+
+@dataclass(frozen=True)
+class Turn:
+    """Turn in place by ``angle_deg`` (positive right): 45, 90 or 180 degrees."""
+
+    angle_deg: float
+    kind: str = field(default="turn", init=False)
+
+
+@dataclass(frozen=True)
+class Move:
+    """Fly ``distance_m`` straight ahead at the current heading."""
+
+    distance_m: float
+    kind: str = field(default="move", init=False)
+
+
+@dataclass(frozen=True)
+class Climb:
+    """Change altitude by ``delta_m`` (positive up)."""
+
+    delta_m: float
+    kind: str = field(default="climb", init=False)
+
+
+@dataclass(frozen=True)
+class FollowRoad:
+    """Turn onto the road ``arm`` of the intersection the UAV is at and follow it until the
+    ``intersections``-th intersection after this one, stopping over its centre."""
+
+    arm: RoadArm
+    intersections: int
+    kind: str = field(default="road", init=False)
+
+
+@dataclass(frozen=True)
+class GoTo:
+    """Fly to ``target`` and stop ``standoff_m`` outside it, on the side the UAV comes from."""
+
+    target: Referent
+    kind: str = field(default="goto", init=False)
+
+
+@dataclass(frozen=True)
+class Stop:
+    """End the mission: land or hover where the UAV is."""
+
+    how: StopKind
+    kind: str = field(default="stop", init=False)
+
+
+Step = Turn | Move | Climb | FollowRoad | GoTo | Stop
+
+
+def step_tags(step: Step) -> set[str]:
+    """The language tags one step uses."""
+    if isinstance(step, Turn):
+        return {"direction"}
+    if isinstance(step, Move):
+        return {"distance"}
+    if isinstance(step, Climb):
+        return {"altitude"}
+    if isinstance(step, FollowRoad):
+        return {"road", "direction"} | ({"count"} if step.intersections > 1 else set())
+    if isinstance(step, Stop):
+        return {"stop"}
+    t = step.target
+    return {k for k, on in (("ordinal", t.ordinal), ("side", t.side), ("relation", t.anchor)) if on}
+
+
+def program_tags(steps: Sequence[Step], start_yaw_deg: float) -> tuple[str, ...]:
+    """All tags of a program, in :data:`TAGS` order; ``heading`` when the start heading is not north
+    and the first step depends on it (a turn, a distance, a road arm or a side)."""
+    tags: set[str] = set()
+    for s in steps:
+        tags |= step_tags(s)
+    first = steps[0] if steps else None
+    relative = isinstance(first, (Turn, Move, FollowRoad)) or (isinstance(first, GoTo) and first.target.side)
+    if relative and abs((start_yaw_deg + 180.0) % 360.0 - 180.0) > 10.0:
+        tags.add("heading")
+    return tuple(t for t in TAGS if t in tags)
+
+
+# ---------------------------------------------------------------- (de)serialisation
+_KINDS: dict[str, type[Any]] = {
+    "turn": Turn,
+    "move": Move,
+    "climb": Climb,
+    "road": FollowRoad,
+    "goto": GoTo,
+    "stop": Stop,
+}
+
+
+def step_to_dict(step: Step) -> dict[str, Any]:
+    return asdict(step)
+
+
+def step_from_dict(d: Any) -> Step:
+    """One step from its JSON form; ValueError naming the field that is wrong."""
+    if not isinstance(d, dict) or d.get("kind") not in _KINDS:
+        raise ValueError(f"step kind must be one of {sorted(_KINDS)}, got {d!r:.60}")
+    args = {k: v for k, v in d.items() if k != "kind"}
+    if d["kind"] == "goto":
+        target = args.get("target")
+        if not isinstance(target, dict) or not isinstance(target.get("caption"), str):
+            raise ValueError("goto.target must be an object with a caption")
+        args["target"] = Referent(**target)
+    try:
+        step: Step = _KINDS[d["kind"]](**args)
+    except TypeError as exc:
+        raise ValueError(f"{d['kind']}: {exc}") from None
+    return step
+
+
+# ---------------------------------------------------------------- geometry of a reference
+@dataclass(frozen=True)
+class Candidate:
+    """Something a referent can pick out: an id, a caption and a footprint centre (north, east)."""
+
+    key: int
+    caption: str
+    centre_ne_m: tuple[float, float]
+
+
+def relative(frm: tuple[float, float], heading_deg: float, to: tuple[float, float]) -> tuple[float, float]:
+    """(along_m, lateral_m) of ``to`` seen from ``frm`` facing ``heading_deg`` (lateral positive right)."""
+    dn, de = to[0] - frm[0], to[1] - frm[1]
+    h = math.radians(heading_deg)
+    return (dn * math.cos(h) + de * math.sin(h), -dn * math.sin(h) + de * math.cos(h))
+
+
+#: What "on your left / right" needs: at least this far to the side of the heading.
+SIDE_MIN_M = 2.0
+
+
+def names(words: str, caption: str) -> bool:
+    """Whether ``words`` name an object captioned ``caption``: every word of them is in it ("white
+    building" names a "tall white building" too, as the content-word matcher labels it)."""
+    return set(words.split()) <= set(caption.split())
+
+
+def ranked(
+    ref: Referent, candidates: Sequence[Candidate], frm: tuple[float, float], heading_deg: float
+) -> list[tuple[float, Candidate]]:
+    """Candidates ``ref``'s caption names (:func:`names`) that its other words allow, best first,
+    with the score that ranks them (smaller is better: distance, along-track distance or distance
+    to the anchor). An ordinal counts only candidates ahead; its k-th entry is the answer (see
+    :func:`resolve`)."""
+    same = [c for c in candidates if names(ref.caption, c.caption)]
+    if ref.side is not None:
+        sign = 1.0 if ref.side == "right" else -1.0
+        same = [c for c in same if sign * relative(frm, heading_deg, c.centre_ne_m)[1] > SIDE_MIN_M]
+    if ref.ordinal is not None:
+        ahead = [(relative(frm, heading_deg, c.centre_ne_m)[0], c) for c in same]
+        return sorted(((a, c) for a, c in ahead if a > 0.0), key=lambda t: t[0])
+    if ref.anchor is not None:
+        anchors = [c.centre_ne_m for c in candidates if names(ref.anchor, c.caption)]
+        if not anchors:
+            return []
+        return sorted(((min(math.dist(c.centre_ne_m, a) for a in anchors), c) for c in same), key=lambda t: t[0])
+    return sorted(((math.dist(c.centre_ne_m, frm), c) for c in same), key=lambda t: t[0])
+
+
+def resolve(
+    ref: Referent, candidates: Sequence[Candidate], frm: tuple[float, float], heading_deg: float
+) -> Candidate | None:
+    """The candidate ``ref`` picks out from the pose (``frm``, ``heading_deg``), or None."""
+    order = ranked(ref, candidates, frm, heading_deg)
+    k = (ref.ordinal or 1) - 1
+    return order[k][1] if len(order) > k else None
+
+
+def margin_m(ref: Referent, candidates: Sequence[Candidate], frm: tuple[float, float], heading_deg: float) -> float:
+    """How clearly ``ref`` picks its answer: the score gap to the nearest rival in the ranking
+    (infinite when it has none). The generator keeps only references with a clear margin."""
+    order = ranked(ref, candidates, frm, heading_deg)
+    k = (ref.ordinal or 1) - 1
+    if len(order) <= k:
+        return 0.0
+    gaps = [abs(order[k][0] - order[j][0]) for j in (k - 1, k + 1) if 0 <= j < len(order)]
+    return min(gaps) if gaps else math.inf
