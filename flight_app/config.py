@@ -116,6 +116,9 @@ class PerceptionConfig(_Section):
     )
     matcher: Literal["tfidf", "content-words"] = Field("tfidf", description="see `flight-app bench matching`")
     match_threshold: float = Field(0.8, ge=0.0, le=1.0, description="TF-IDF cosine; the paper's 0.8")
+    noise: Literal["none", "detector", "harsh"] = Field(
+        "none", description="backend 'ground_truth': detector-like misses, confusions and false positives"
+    )
     remote_url: str | None = Field(None, description="KServe v2 / Triton HTTP base URL of the ground station")
     remote_timeout_s: float = Field(1.0, gt=0.0, le=30.0)
     remote_retries: int = Field(1, ge=0, le=5)
@@ -168,7 +171,9 @@ class LlmConfig(_Section):
 
 
 class PlannerConfig(_Section):
-    kind: Literal["heuristic", "llm", "random", "sampling"] = "heuristic"
+    kind: Literal["heuristic", "llm", "random", "sampling", "rules", "oracle"] = Field(
+        "heuristic", description="oracle: an evaluation episode's own route program (`flight-app eval` only)"
+    )
     spatial_format: Literal["stmr", "topo", "metric"] = "stmr"
     history_len: int = Field(10, ge=0, le=100)
     status_updates: bool = Field(True, description="false: the LLM cannot change sub-goal statuses (ablation)")

@@ -159,3 +159,28 @@ def aggregate(scores: list[EpisodeScore]) -> dict[str, float]:
     out["hit_step_cap"] = float(np.mean([float(r["hit_step_cap"]) for r in rows]))
     out["episodes"] = float(len(scores))
     return out
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a rate (95 % with the default ``z``); (0, 1) with no episodes.
+    Unlike the normal approximation it stays inside [0, 1] and is honest at 0 / n and n / n."""
+    if n <= 0:
+        return (0.0, 1.0)
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be within 0..{n}, got {successes}")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def mcnemar_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value for paired successes: under the null each discordant episode
+    is a fair coin, so the p-value is the binomial tail of the smaller count, doubled (at most 1)."""
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    k = min(only_a, only_b)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)

@@ -23,9 +23,28 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     ev = sub.add_parser(
         "eval", parents=[common], help="fly a task suite's episodes as missions and report NE / SR / nDTW ..."
     )
-    ev.add_argument("--suite", default="simple", help="simple | complex | a task file (default simple)")
+    ev.add_argument(
+        "--suite",
+        default="simple",
+        help="simple | directional | referential | complex | paraphrase (each also as NAME-mini: 10 episodes) | "
+        "simple-v1 | complex-v1 (landmark chains) | a task file (default simple)",
+    )
     ev.add_argument("--episodes", type=positive_int, help="only the first N episodes")
-    ev.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], default="heuristic")
+    ev.add_argument(
+        "--planner", choices=["heuristic", "rules", "oracle", "llm", "random", "sampling"], default="heuristic"
+    )
+    ev.add_argument(
+        "--matcher",
+        choices=["content-words", "tfidf"],
+        default="content-words",
+        help="landmark matcher of the perceptor (tfidf: the paper's, the ablation)",
+    )
+    ev.add_argument(
+        "--perception-noise",
+        choices=["none", "detector", "harsh"],
+        default="none",
+        help="ground-truth perception with detector-like errors (docs/evaluation.md)",
+    )
     ev.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
     ev.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the server's only one")
     ev.add_argument("--format", choices=["stmr", "topo", "metric"], default="stmr", help="LLM spatial format")
@@ -48,13 +67,34 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     ev.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
     ev.add_argument("--out", metavar="DIR", default="eval-out", help="results; rerun to resume (default eval-out)")
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    ev.add_argument(
+        "--compare",
+        nargs=2,
+        metavar=("A.json", "B.json"),
+        help="compare two runs' results-*.json on their shared episodes (paired; McNemar) instead of flying",
+    )
     ev.set_defaults(handler=handle)
 
 
+def _compare(paths: list[str], as_json: bool) -> int:
+    from flight_app.eval.evaluator import compare, compare_table
+
+    try:
+        a, b = (json.loads(Path(p).read_text()) for p in paths)
+        result = compare(a, b)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        err(f"flight-app: cannot compare {paths[0]} and {paths[1]}: {exc}")
+        return EXIT_USAGE
+    out(json.dumps(result) if as_json else compare_table(result))
+    return EXIT_OK
+
+
 def handle(args: argparse.Namespace) -> int:
-    from flight_app.eval.evaluator import EvalOptions, evaluate, markdown_table
+    from flight_app.eval.evaluator import EvalOptions, evaluate, markdown_table, tag_table
     from flight_app.eval.tasks import load_suite
 
+    if args.compare:
+        return _compare(args.compare, args.json)
     load(None, args, lookup=False)  # an evaluation is defined by its options, not by a local config
     try:
         split, episodes = load_suite(args.suite)
@@ -64,6 +104,8 @@ def handle(args: argparse.Namespace) -> int:
     episodes = episodes[: args.episodes] if args.episodes else episodes
     opts = EvalOptions(
         planner=args.planner,
+        matcher=args.matcher,
+        perception_noise=args.perception_noise,
         llm_url=args.llm_url,
         llm_model=args.llm_model,
         spatial_format=args.format,
@@ -79,6 +121,9 @@ def handle(args: argparse.Namespace) -> int:
         out(json.dumps({k: report[k] for k in ("split", "run", "options", "summary")}))
     else:
         out(markdown_table([report]))
+        if report["summary"].get("sr_by_tag"):
+            out("")
+            out(tag_table([report]))
         s = report["summary"]
         if s.get("speedup_x"):
             out(f"flew {s['simulated_s']:.0f} s of simulated flight {s['speedup_x']:g}x faster than real time")

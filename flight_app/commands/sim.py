@@ -26,7 +26,9 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     msim.add_argument("--config", metavar="FILE", help=CONFIG_HELP)
     msim.add_argument("--seed", type=int, default=0, help="world and scenario seed (default 0)")
-    msim.add_argument("--planner", choices=["heuristic", "llm", "random", "sampling"], help="default: the config's")
+    msim.add_argument(
+        "--planner", choices=["heuristic", "rules", "llm", "random", "sampling"], help="default: the config's"
+    )
     msim.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
     msim.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the config's")
     msim.add_argument(

@@ -31,7 +31,9 @@ import numpy as np
 
 from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
+from flight_app.metrics import SUCCESS_RADIUS_M, mcnemar_p, wilson_interval
 from flight_app.mission.simulated import SimOutcome, fly_sim
+from flight_app.route import TAGS
 from flight_app.sim.scenario import Scenario
 
 METRICS = ("ne_m", "sr", "osr", "ndtw", "sdtw")
@@ -40,6 +42,8 @@ METRICS = ("ne_m", "sr", "osr", "ndtw", "sdtw")
 @dataclass(frozen=True)
 class EvalOptions:
     planner: str = "heuristic"
+    matcher: str = "content-words"  # the perceptor's landmark matcher (tfidf: the paper's)
+    perception_noise: str = "none"  # none | detector | harsh (flight_app.perception.ground_truth)
     llm_url: str | None = None
     llm_model: str | None = None
     spatial_format: str = "stmr"
@@ -53,6 +57,10 @@ class EvalOptions:
     @property
     def run_name(self) -> str:
         name = self.planner
+        if self.matcher != "content-words":
+            name += f"-{self.matcher}"
+        if self.perception_noise != "none":
+            name += f"-{self.perception_noise}"
         if self.planner == "llm":
             name += f"-{self.spatial_format}" + ("" if self.status_updates else "-nostatus")
         if self.cells != 20:
@@ -95,6 +103,12 @@ def eval_config(opts: EvalOptions) -> AppConfig:
             "llm": {k: v for k, v in (("base_url", opts.llm_url), ("model", opts.llm_model)) if v},
         },
         "mapping": {"stmr_cells": opts.cells},
+        # Content words: all of them (threshold 1); TF-IDF at the paper's 0.8.
+        "perception": {
+            "matcher": opts.matcher,
+            "match_threshold": 1.0 if opts.matcher == "content-words" else 0.8,
+            "noise": opts.perception_noise,
+        },
         "camera": {"sim_fps": EVAL_CAMERA_FPS},
         "recorder": {"enabled": False},
         "runtime": {"compute": "thread"},
@@ -102,17 +116,54 @@ def eval_config(opts: EvalOptions) -> AppConfig:
     return AppConfig.model_validate(data)
 
 
+#: Outcomes that end a mission the way "stop / hover" asks (the planner declared it done, hovering).
+_HOVERED = ("goal reached", "declared done off the goal")
+
+
+def wrong_referent(scenario: Scenario, final_ne_m: tuple[float, float], metrics: dict[str, Any]) -> bool | None:
+    """The flight ended off the goal but within the success radius of one of the episode's
+    distractors (an object of a referent's caption it did not mean); None without distractors."""
+    if not scenario.distractor_ids:
+        return None
+    if metrics.get("sr"):
+        return False
+    from flight_app.eval.episodes import referent_objects
+    from flight_app.sim.scenario import approach_point
+    from flight_app.sim.world import generate_world
+
+    objects = {o.instance_id: o for o in referent_objects(generate_world(scenario.seed))}
+    return any(
+        math.dist(approach_point(objects[i], final_ne_m, 0.0), final_ne_m) <= SUCCESS_RADIUS_M
+        for i in scenario.distractor_ids
+        if i in objects
+    )
+
+
+def stop_obeyed(scenario: Scenario, outcome: str) -> bool | None:
+    """Whether the mission ended as the instruction's last words say (land / stop); None when it
+    says neither."""
+    if scenario.stop == "land":
+        return outcome == "landed by planner"
+    if scenario.stop == "hover":
+        return outcome in _HOVERED
+    return None
+
+
 def episode_result(outcome: SimOutcome, planner: str, wall_time_s: float) -> dict[str, Any]:
     """One episode's row, the same for every vehicle: what the mission result and the independent
     telemetry (path, fence violations) say."""
     m = outcome.mission
     latencies = [s.latency_s for s in m.steps if s.verdict != "stop" or s.latency_s]
+    final = m.path_ned_m[-1] if m.path_ned_m else outcome.scenario.start_ned_m
     return {
         "name": outcome.scenario.name,
         "planner": planner,
         "outcome": outcome.outcome,
         "detail": outcome.detail,
         "metrics": outcome.metrics,
+        "tags": list(outcome.scenario.tags),
+        "stop_obeyed": stop_obeyed(outcome.scenario, outcome.outcome),
+        "wrong_referent": wrong_referent(outcome.scenario, (final[0], final[1]), outcome.metrics),
         "steps": len(m.steps),
         "gate_rejections": sum(s.verdict == "rejected" for s in m.steps),
         "planner_failures": sum(s.verdict == "no action" for s in m.steps),
@@ -135,15 +186,25 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
     if opts.vehicle == "kinematic":
         params = {**KINEMATIC_AIRFRAME, **params}
     elif opts.external:
-        # Every episode starts at the local origin facing north: bring the vehicle back first.
+        # Every episode starts at the local origin, at its own heading: bring the vehicle there first.
         from flight_app.flight.bringup import back_to_start
 
         await back_to_start(
-            config.model_copy(update={"vehicle": config.vehicle.model_copy(update={"url": opts.vehicle})})
+            config.model_copy(update={"vehicle": config.vehicle.model_copy(update={"url": opts.vehicle})}),
+            yaw_deg=scenario.start_yaw_deg,
         )
+    planner = None
+    if opts.planner == "oracle":
+        from flight_app.planning.executor import OraclePlanner
+        from flight_app.route import step_from_dict
+
+        if not scenario.program:
+            raise ValueError(f"{scenario.name} has no route program: the oracle flies v2 suites only")
+        planner = OraclePlanner([step_from_dict(d) for d in scenario.program])
     o = await fly_sim(
         config,
         scenario=scenario,
+        planner_obj=planner,
         vehicle=opts.vehicle,
         out_dir=out_dir / opts.vehicle_dir / scenario.name,
         px4_params=params,
@@ -156,11 +217,11 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
 def _run_one(scenario_dict: dict[str, Any], opts_dict: dict[str, Any], out_dir: str) -> dict[str, Any]:
     """The worker process body (module level, so it pickles). The kinematic vehicle flies in
     virtual time (:func:`flight_app.clock.run_virtual`), the others on the wall clock."""
-    from flight_app.eval.tasks import parse_suite
+    from flight_app.eval.tasks import SCHEMA, parse_suite
     from flight_app.logs import configure_logging
 
     configure_logging(level="warning")
-    _, (scenario,) = parse_suite({"schema": "flight-app-tasks/1", "split": "", "episodes": [scenario_dict]})
+    _, (scenario,) = parse_suite({"schema": SCHEMA, "split": "", "episodes": [scenario_dict]})
     opts_dict = {**opts_dict, "px4_params": tuple(tuple(p) for p in opts_dict.get("px4_params", ()))}
     opts = EvalOptions(**opts_dict)
     episode = _episode(scenario, opts, Path(out_dir))
@@ -230,19 +291,41 @@ def evaluate(
         "episodes": ordered,
     }
     (out_dir / f"results-{split}-{opts.run_name}.json").write_text(json.dumps(report, indent=1))
-    (out_dir / f"results-{split}-{opts.run_name}.md").write_text(markdown_table([report]) + "\n")
+    (out_dir / f"results-{split}-{opts.run_name}.md").write_text(
+        markdown_table([report]) + "\n\n" + tag_table([report]) + "\n"
+    )
     cv2.imwrite(str(out_dir / f"trajectories-{split}-{opts.run_name}.png"), trajectory_grid(episodes, ordered))
     cv2.imwrite(str(out_dir / f"metrics-{split}-{opts.run_name}.png"), metrics_chart([report]))
     return report
+
+
+def _rate(flags: list[bool]) -> dict[str, Any]:
+    """A rate with its 95 % Wilson interval and its count."""
+    lo, hi = wilson_interval(sum(flags), len(flags))
+    return {
+        "n": len(flags),
+        "rate": round(sum(flags) / len(flags), 3) if flags else None,
+        "ci": [round(lo, 3), round(hi, 3)],
+    }
 
 
 def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     n = len(rows)
     if n == 0:
         return {"episodes": 0}
+    success = [bool(r["metrics"]["sr"]) for r in rows]
     return {
         "episodes": n,
         **{k: round(float(np.mean([r["metrics"][k] for r in rows])), 3) for k in METRICS},
+        "sr_ci": _rate(success)["ci"],
+        "osr_ci": _rate([bool(r["metrics"]["osr"]) for r in rows])["ci"],
+        "sr_by_tag": {
+            t: _rate([bool(r["metrics"]["sr"]) for r in rows if t in r.get("tags", ())])
+            for t in TAGS
+            if any(t in r.get("tags", ()) for r in rows)
+        },
+        "wrong_referent": _rate([r["wrong_referent"] for r in rows if r.get("wrong_referent") is not None]),
+        "stop_obeyed": _rate([r["stop_obeyed"] for r in rows if r.get("stop_obeyed") is not None]),
         "steps": round(float(np.mean([r["steps"] for r in rows])), 1),
         "fence_violations": int(sum(r.get("fence_violations", 0) for r in rows)),
         "failsafes": int(sum(len(r.get("failsafes", [])) for r in rows)),
@@ -254,18 +337,77 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """Two runs on the same episodes, paired: how many each alone got right, the SR difference and
+    the exact McNemar p-value (the episodes both or neither got right say nothing about which is
+    better)."""
+    sa = {r["name"]: bool(r["metrics"]["sr"]) for r in a["episodes"]}
+    sb = {r["name"]: bool(r["metrics"]["sr"]) for r in b["episodes"]}
+    common = [k for k in sa if k in sb]
+    if not common:
+        raise ValueError("the two runs share no episode")
+    only_a = sum(sa[k] and not sb[k] for k in common)
+    only_b = sum(sb[k] and not sa[k] for k in common)
+    both = sum(sa[k] and sb[k] for k in common)
+    return {
+        "a": a["run"],
+        "b": b["run"],
+        "split": a["split"],
+        "episodes": len(common),
+        "both": both,
+        "only_a": only_a,
+        "only_b": only_b,
+        "neither": len(common) - both - only_a - only_b,
+        "sr_difference": round((only_a - only_b) / len(common), 3),
+        "mcnemar_p": round(mcnemar_p(only_a, only_b), 4),
+    }
+
+
+def compare_table(c: dict[str, Any]) -> str:
+    return "\n".join(
+        [
+            "| split | A | B | episodes | both | A only | B only | neither | SR(A) - SR(B) | McNemar p |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+            f"| {c['split']} | {c['a']} | {c['b']} | {c['episodes']} | {c['both']} | {c['only_a']} | {c['only_b']} "
+            f"| {c['neither']} | {c['sr_difference']:+.2f} | {c['mcnemar_p']:.3g} |",
+        ]
+    )
+
+
+def _ci(rate: dict[str, Any] | None) -> str:
+    if not rate or not rate.get("n"):
+        return "-"
+    lo, hi = rate["ci"]
+    return f"{rate['rate']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
 def markdown_table(reports: list[dict[str, Any]]) -> str:
+    """The main table: one row a run, SR with its 95 % Wilson interval."""
     lines = [
-        "| split | planner | episodes | NE (m) | SR | OSR | nDTW | SDTW | steps | fence viol. | failsafes | wall (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| split | planner | episodes | NE (m) | SR [95% CI] | OSR | nDTW | SDTW | wrong ref. | stop obeyed | steps "
+        "| fence viol. | failsafes | wall (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in reports:
         s = r["summary"]
+        lo, hi = s.get("sr_ci", (0.0, 1.0))
         lines.append(
-            f"| {r['split']} | {r['run']} | {s['episodes']} | {s['ne_m']:.1f} | {s['sr']:.2f} | {s['osr']:.2f} "
-            f"| {s['ndtw']:.3f} | {s['sdtw']:.3f} | {s['steps']:.1f} | {s['fence_violations']} | {s['failsafes']} "
+            f"| {r['split']} | {r['run']} | {s['episodes']} | {s['ne_m']:.1f} | {s['sr']:.2f} [{lo:.2f}, {hi:.2f}] "
+            f"| {s['osr']:.2f} | {s['ndtw']:.3f} | {s['sdtw']:.3f} | {_ci(s.get('wrong_referent'))} "
+            f"| {_ci(s.get('stop_obeyed'))} | {s['steps']:.1f} | {s['fence_violations']} | {s['failsafes']} "
             f"| {s['wall_time_s']:.0f} |"
         )
+    return "\n".join(lines)
+
+
+def tag_table(reports: list[dict[str, Any]]) -> str:
+    """SR per language tag (episodes using it), with 95 % Wilson intervals: one row a run."""
+    tags = [t for t in TAGS if any(t in r["summary"].get("sr_by_tag", {}) for r in reports)]
+    lines = ["| split | planner | " + " | ".join(tags) + " |", "|---|---|" + "---|" * len(tags)]
+    for r in reports:
+        by = r["summary"].get("sr_by_tag", {})
+        cells = [f"{_ci(by.get(t))} (n={by[t]['n']})" if t in by else "-" for t in tags]
+        lines.append(f"| {r['split']} | {r['run']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 

@@ -106,10 +106,10 @@ def build_perceptor(config: AppConfig, world: World | None = None) -> Perceptor:
     if p.backend == "ground_truth":
         if world is None:
             raise PerceptionError("perception backend 'ground_truth' works only with the simulated camera")
-        from flight_app.perception.ground_truth import GroundTruthPerceptor
+        from flight_app.perception.ground_truth import NOISE_PROFILES, GroundTruthPerceptor
 
         classes = {i: CLASSES[c] for i, c in world.instance_class.items()}
-        return GroundTruthPerceptor(classes, matcher=matcher)
+        return GroundTruthPerceptor(classes, matcher=matcher, noise=NOISE_PROFILES[p.noise], seed=world.seed)
     from flight_app.perception.onnx_models import OnnxPerceptor
 
     def local() -> OnnxPerceptor:
@@ -154,6 +154,10 @@ def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callabl
         from flight_app.planning.baselines import SamplingPlanner
 
         return SamplingPlanner(seed=seed), None
+    if kind == "rules":
+        from flight_app.planning.executor import RulesPlanner
+
+        return RulesPlanner(), None
     if kind == "llm":
         from flight_app.planning.llm_client import ChatClient
         from flight_app.planning.llm_planner import LlmPlanner
@@ -162,6 +166,8 @@ def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callabl
         cfg = config.planner
         planner = LlmPlanner(client, spatial_format=cfg.spatial_format, status_updates=cfg.status_updates)
         return planner, client.aclose
+    if kind == "oracle":
+        raise ValueError("planner 'oracle' flies an episode's own route program: only `flight-app eval` has one")
     raise ValueError(f"planner {kind!r} cannot fly a mission (scripted plans are for `flight-app fly`)")
 
 

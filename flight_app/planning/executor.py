@@ -1,0 +1,379 @@
+"""Fly a route program on the map: the executor behind the ``rules`` and ``oracle`` planners.
+
+The executor keeps what the STMR windows showed it (a 5 m grid of labels in local NED, so things
+stay known after they leave the 100 m window) and runs the program one step at a time, answering
+one action per planner call, always inside the action bounds the gate enforces:
+
+* turn / move / climb: executed relative to the pose the step started from;
+* road: turn by the arm's angle, take the road's direction from the road cells ahead (their mean
+  bearing within 40 degrees), count intersections as the places where road cells reach 10-30 m to
+  the side of the road, and stop over the k-th one;
+* go to a referent: look left and right first (45 degrees each way), then resolve the referent
+  with :func:`flight_app.route.resolve` over the mapped objects (connected groups of cells of one
+  label, ordered as the words say); while it is not resolved, fly ahead along the step's heading,
+  up to ``search_m``; stop ``standoff_m`` outside its nearest mapped cell;
+* stop: land, or hover and declare the instruction done.
+
+A step that cannot go on (nothing found after the search, a move the gate keeps refusing) is a
+planner failure with the reason, never a guess. Pure apart from holding state between calls.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight_app.planning.rules import ClauseError, ParsedClause, parse_instruction
+from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult, Subgoal
+from flight_app.route import ARM_DEG, Candidate, Climb, FollowRoad, GoTo, Move, Step, Stop, Turn, relative, resolve
+from flight_app.safety.actions import Action
+
+GRID_M = 5.0
+ROAD = "road"
+_VERSION = "route-executor-1"
+
+
+def _wrap(deg: float) -> float:
+    return (deg + 180.0) % 360.0 - 180.0
+
+
+def _bearing(frm: tuple[float, float], to: tuple[float, float]) -> float:
+    return math.degrees(math.atan2(to[1] - frm[1], to[0] - frm[0])) % 360.0
+
+
+def _turn(delta_deg: float, max_turn_deg: float) -> Action:
+    v = float(round(min(abs(delta_deg), max_turn_deg), 1))
+    return Action(kind="turn_right" if delta_deg > 0 else "turn_left", value=max(v, 1.0))
+
+
+class MapMemory:
+    """Labels seen so far on a fixed 5 m grid (local NED), fed one STMR window at a time (the
+    latest window's label of a cell wins)."""
+
+    def __init__(self) -> None:
+        self.cells: dict[tuple[int, int], int] = {}
+
+    def update(self, request: PlanRequest) -> None:
+        s = request.stmr
+        rows, cols = np.nonzero(s.matrix > 0)
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            n, e = s.cell_center_ned(r, c)
+            self.cells[(round(n / GRID_M), round(e / GRID_M))] = int(s.matrix[r, c])
+
+    def of(self, label: int) -> list[tuple[float, float]]:
+        return [(i * GRID_M, j * GRID_M) for (i, j), v in self.cells.items() if v == label]
+
+    def objects(self, label: int, caption: str) -> list[tuple[Candidate, list[tuple[float, float]]]]:
+        """Connected groups of ``label`` cells as candidates, with their cells. The STMR marks a cell
+        when any of it is seen, so mapped objects grow by about a cell and two neighbours can touch:
+        groups are formed over the core cells (at least 3 of 8 neighbours alike, 4-connected),
+        and a label with no core cell (only small things seen) uses all of its cells."""
+        cells = {k for k, v in self.cells.items() if v == label}
+        core = {(i, j) for i, j in cells if sum((i + a, j + b) in cells for a in (-1, 0, 1) for b in (-1, 0, 1)) >= 4}
+        todo = core or cells
+        out: list[tuple[Candidate, list[tuple[float, float]]]] = []
+        while todo:
+            seed = todo.pop()
+            group, stack = [seed], [seed]
+            while stack:
+                i, j = stack.pop()
+                for k in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
+                    if k in todo:
+                        todo.remove(k)
+                        group.append(k)
+                        stack.append(k)
+            pts = [(i * GRID_M, j * GRID_M) for i, j in group]
+            centre = (float(np.mean([p[0] for p in pts])), float(np.mean([p[1] for p in pts])))
+            out.append((Candidate(len(out), caption, centre), pts))
+        return out
+
+
+@dataclass
+class _Progress:
+    """Where the current step started and how far it got."""
+
+    index: int = 0
+    started: bool = False
+    start_ne: tuple[float, float] = (0.0, 0.0)
+    start_heading_deg: float = 0.0
+    start_altitude_m: float = 0.0
+    phase: int = 0
+    heading_deg: float = 0.0  # a road's direction, once known
+    searched_m: float = 0.0
+    target_ne: tuple[float, float] | None = None
+    scan: list[float] = field(default_factory=list)
+
+
+class RouteExecutor:
+    """Runs ``steps``; ``labels`` maps each phrase the steps name (and "road") to its map label."""
+
+    def __init__(
+        self, steps: Sequence[Step], labels: dict[str, int], *, standoff_m: float = 5.0, search_m: float = 150.0
+    ) -> None:
+        self.steps = list(steps)
+        self.labels = labels
+        self.standoff_m = standoff_m
+        self.search_m = search_m
+        self.memory = MapMemory()
+        self.p = _Progress()
+
+    @property
+    def index(self) -> int:
+        return self.p.index
+
+    def act(self, req: PlanRequest) -> tuple[Action | None, str, bool]:
+        """(action, reason, stop). ``action`` None: the step cannot go on (``reason`` says why)."""
+        self.memory.update(req)
+        while self.p.index < len(self.steps):
+            step = self.steps[self.p.index]
+            if not self.p.started:
+                self.p = _Progress(
+                    self.p.index,
+                    True,
+                    req.position_ned_m[:2],
+                    req.heading_deg,
+                    req.altitude_m,
+                    scan=[45.0, -90.0, 45.0],
+                )
+            out = self._step(step, req)
+            if out is not None:
+                return out
+            self.p = _Progress(self.p.index + 1)
+        return Action(kind="hover"), "route finished", True
+
+    # ---------------------------------------------------------------- one step
+    def _step(self, step: Step, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
+        """The next action of ``step``, or None when it is done."""
+        if isinstance(step, Turn):
+            return self._face((self.p.start_heading_deg + step.angle_deg) % 360.0, req, "turn")
+        if isinstance(step, Move):
+            h = math.radians(self.p.start_heading_deg)
+            n0, e0 = self.p.start_ne
+            to = (n0 + step.distance_m * math.cos(h), e0 + step.distance_m * math.sin(h))
+            return self._fly_to(to, req, 1.5, f"move {step.distance_m:g} m")
+        if isinstance(step, Climb):
+            diff = self.p.start_altitude_m + step.delta_m - req.altitude_m
+            if abs(diff) < 0.7:
+                return None
+            v = float(round(min(abs(diff), req.bounds.max_vertical_step_m), 1))
+            return Action(kind="up" if diff > 0 else "down", value=v), f"climb {step.delta_m:+g} m", False
+        if isinstance(step, FollowRoad):
+            return self._road(step, req)
+        if isinstance(step, GoTo):
+            return self._goto(step, req)
+        if isinstance(step, Stop):
+            if step.how == "land":
+                return Action(kind="land"), "land as the instruction says", False
+            return Action(kind="hover"), "stop as the instruction says", True
+        raise TypeError(f"unknown step {step!r}")
+
+    def _face(self, heading_deg: float, req: PlanRequest, why: str) -> tuple[Action | None, str, bool] | None:
+        delta = _wrap(heading_deg - req.heading_deg)
+        if abs(delta) < 3.0:
+            return None
+        return _turn(delta, req.bounds.max_turn_deg), why, False
+
+    def _fly_to(
+        self, to: tuple[float, float], req: PlanRequest, tolerance_m: float, why: str
+    ) -> tuple[Action | None, str, bool] | None:
+        here = req.position_ned_m[:2]
+        dist = math.dist(here, to)
+        if dist <= tolerance_m:
+            return None
+        if self._refused(req):
+            return None, f"{why}: the gate refused the last move ({req.history[-1].reason})", False
+        turn = self._face(_bearing(here, to), req, why) if dist > 3.0 else None
+        if turn is not None and abs(_wrap(_bearing(here, to) - req.heading_deg)) > 8.0:
+            return turn
+        step = float(round(min(req.bounds.max_step_m, dist), 1))
+        along, lateral = relative(here, req.heading_deg, to)
+        if dist <= 3.0 and abs(lateral) > abs(along):
+            return Action(kind="right" if lateral > 0 else "left", value=max(0.1, round(abs(lateral), 1))), why, False
+        return Action(kind="forward" if along >= 0 else "back", value=max(0.1, step)), why, False
+
+    @staticmethod
+    def _refused(req: PlanRequest) -> bool:
+        """The gate refused the last two moves: asking a third time will not help."""
+        h = req.history[-2:]
+        return len(h) == 2 and all(e.verdict == "rejected" and not e.action.startswith("turn") for e in h)
+
+    def _road(self, step: FollowRoad, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
+        p = self.p
+        road = self.labels.get(ROAD)
+        if road is None:
+            return None, "no road label to follow", False
+        if p.phase == 0:  # turn onto the arm
+            turned = self._face(
+                (p.start_heading_deg + ARM_DEG[step.arm]) % 360.0, req, f"turn onto the road {step.arm}"
+            )
+            if turned is not None:
+                return turned
+            p.phase, p.heading_deg = 1, req.heading_deg
+        here = req.position_ned_m[:2]
+        if p.phase == 1:  # take the road's direction from what is ahead
+            ahead = [
+                c
+                for c in self.memory.of(road)
+                if 12.0 <= math.dist(c, here) <= 50.0 and abs(_wrap(_bearing(here, c) - req.heading_deg)) <= 40.0
+            ]
+            if len(ahead) < 3:
+                p.searched_m += 5.0
+                if p.searched_m > 20.0:
+                    return None, f"no road {step.arm} in view", False
+                return Action(kind="forward", value=5.0), "look for the road", False
+            angles = np.radians([_bearing(here, c) for c in ahead])
+            p.heading_deg = math.degrees(math.atan2(np.sin(angles).sum(), np.cos(angles).sum())) % 360.0
+            p.start_ne, p.phase = here, 2
+        crossings = self._intersections(p.start_ne, p.heading_deg, road)
+        if len(crossings) >= step.intersections:
+            s = crossings[step.intersections - 1]
+            h = math.radians(p.heading_deg)
+            to = (p.start_ne[0] + s * math.cos(h), p.start_ne[1] + s * math.sin(h))
+            return self._fly_to(to, req, 2.5, f"to intersection {step.intersections}")
+        turned = self._face(p.heading_deg, req, "along the road")
+        if turned is not None:
+            return turned
+        along = relative(p.start_ne, p.heading_deg, here)[0]
+        if along > 400.0:
+            return None, f"no intersection {step.intersections} within 400 m", False
+        return Action(kind="forward", value=float(min(15.0, req.bounds.max_step_m))), "follow the road", False
+
+    def _intersections(self, origin: tuple[float, float], heading_deg: float, road: int) -> list[float]:
+        """Along-road distances (m) of the intersections ahead of ``origin``: clusters of road cells
+        10-30 m to either side of the road."""
+        side = sorted(
+            a
+            for a, lat in (relative(origin, heading_deg, c) for c in self.memory.of(road))
+            if a > 12.0 and 10.0 <= abs(lat) <= 30.0
+        )
+        clusters: list[list[float]] = []
+        for a in side:
+            if clusters and a - clusters[-1][-1] <= 10.0:
+                clusters[-1].append(a)
+            else:
+                clusters.append([a])
+        return [float(np.mean(c)) for c in clusters if len(c) >= 2]
+
+    def _goto(self, step: GoTo, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
+        p = self.p
+        ref = step.target
+        label = self.labels.get(ref.caption)
+        if label is None:
+            return None, f"no map label for {ref.caption!r}", False
+        while p.scan:  # look left and right before deciding
+            turn = p.scan.pop(0)
+            return _turn(turn, req.bounds.max_turn_deg), f"look around for the {ref.caption}", False
+        objects = self.memory.objects(label, ref.caption)
+        candidates = [c for c, _ in objects]
+        if ref.anchor is not None and ref.anchor in self.labels:
+            anchors = self.memory.objects(self.labels[ref.anchor], ref.anchor)
+            candidates += [Candidate(1000 + c.key, c.caption, c.centre_ne_m) for c, _ in anchors]
+        here = req.position_ned_m[:2]
+        hit = resolve(ref, candidates, p.start_ne, p.start_heading_deg)
+        if p.target_ne is not None and (hit is None or math.dist(p.target_ne, here) < 25.0):
+            to = p.target_ne  # committed: close enough that the answer will not change
+        elif hit is not None:
+            cells = objects[hit.key][1]
+            near = min(cells, key=lambda c: math.dist(c, here))
+            d = math.dist(near, here)
+            k = max(0.0, d - self.standoff_m - GRID_M / 2) / max(d, 1e-6)
+            to = (here[0] + (near[0] - here[0]) * k, here[1] + (near[1] - here[1]) * k)
+            p.target_ne = to
+        else:
+            if p.searched_m >= self.search_m:
+                return None, f"the {ref.caption} is not in sight after {self.search_m:g} m", False
+            turned = self._face(p.start_heading_deg, req, f"search for the {ref.caption}")
+            if turned is not None:
+                return turned
+            p.searched_m += 10.0
+            return Action(kind="forward", value=10.0), f"search ahead for the {ref.caption}", False
+        return self._fly_to(to, req, 2.0, f"to the {ref.caption}")
+
+
+# ---------------------------------------------------------------- the planners
+def plan_of(instruction: str, parsed: Sequence[ParsedClause]) -> tuple[MissionPlan, list[Step]]:
+    """The mission plan (one sub-goal a step, described by its clause) and the steps."""
+    subgoals: list[Subgoal] = []
+    steps: list[Step] = []
+    for clause in parsed:
+        for s in clause.steps:
+            words: tuple[str, ...] = ()
+            if isinstance(s, GoTo):
+                words = tuple(w for w in (s.target.caption, s.target.anchor) if w)
+            elif isinstance(s, FollowRoad):
+                words = (ROAD,)
+            desc = clause.text if len(clause.steps) == 1 else f"{clause.text} ({s.kind})"
+            subgoals.append(Subgoal(desc, words))
+            steps.append(s)
+    return MissionPlan(" ".join(instruction.split()), tuple(subgoals)), steps
+
+
+class _ProgramPlanner:
+    """A planner that flies a program with :class:`RouteExecutor`; sub-goal statuses follow it."""
+
+    name = "program"
+
+    def __init__(self) -> None:
+        self._executor: RouteExecutor | None = None
+        self._error = ""
+
+    def _start(self, plan: MissionPlan, steps: list[Step]) -> MissionPlan:
+        labels = {phrase: plan.label_of(phrase) for phrase in plan.vocabulary}
+        self._executor = RouteExecutor(steps, labels)
+        return plan
+
+    async def subgoals(self, instruction: str) -> MissionPlan:
+        raise NotImplementedError
+
+    async def next_action(self, request: PlanRequest) -> PlanResult:
+        plan = request.plan
+        if self._executor is None:
+            return PlanResult(None, self._error or "no route", plan=plan, prompt_version=_VERSION)
+        action, reason, stop = self._executor.act(request)
+        done = min(self._executor.index, len(plan.subgoals))
+        for i in range(done):
+            if plan.subgoals[i].status != "completed":
+                plan = plan.with_status(i, "completed")
+        if done < len(plan.subgoals) and plan.subgoals[done].status == "todo":
+            plan = plan.with_status(done, "in process")
+        if stop:
+            for i, sg in enumerate(plan.subgoals):
+                if sg.status != "completed":
+                    plan = plan.with_status(i, "completed")
+        return PlanResult(action, reason, plan=plan, stop=stop, prompt_version=_VERSION)
+
+
+class RulesPlanner(_ProgramPlanner):
+    """Parses the instruction with :mod:`flight_app.planning.rules` and flies it. An instruction it
+    cannot read gives a one-sub-goal plan and no action at all: the planner-failure path (hover, then
+    the configured escalation) with the clause named."""
+
+    name = "rules"
+
+    async def subgoals(self, instruction: str) -> MissionPlan:
+        try:
+            parsed = parse_instruction(instruction)
+        except (ClauseError, ValueError) as exc:
+            self._error = f"rules planner: {exc}"
+            return MissionPlan(" ".join(instruction.split()) or "-", (Subgoal(instruction.strip() or "-", ()),))
+        plan, steps = plan_of(instruction, parsed)
+        return self._start(plan, steps)
+
+
+class OraclePlanner(_ProgramPlanner):
+    """Flies the episode's own program (the generator's truth) with the same executor: the upper
+    bound that separates reading the words from finding things on the map."""
+
+    name = "oracle"
+
+    def __init__(self, steps: Sequence[Step]) -> None:
+        super().__init__()
+        self._steps = list(steps)
+
+    async def subgoals(self, instruction: str) -> MissionPlan:
+        parsed = [ParsedClause(s.kind, (s,)) for s in self._steps]
+        plan, steps = plan_of(instruction, parsed)
+        return self._start(plan, steps)
