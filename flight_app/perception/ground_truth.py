@@ -3,8 +3,12 @@
 Each instance in view (at least ``min_pixels``) is offered to the matcher with its class name (what a
 detector prompted with the landmark words would call it) and its caption (what a captioner would
 say); the best matching landmark becomes its label, the rest are dropped, exactly as with a real
-detector. :class:`GroundTruthNoise` emulates real detectors: missed instances, false positives
-(a random box labelled with a random landmark) and masks eroded at their edges. Pure numpy.
+detector. :class:`GroundTruthNoise` emulates real detectors: recall that grows with an instance's
+size in the image, misses that last several frames (a detector that misses an object in one frame
+tends to miss it in the next), labels confused between landmarks that share a head noun ("white
+building" / "grey office building"), false positives on real surfaces (a box on the road or the
+grass labelled with a landmark) and masks eroded at their edges. :data:`NOISE_PROFILES` are the
+named settings of ``perception.noise``. Pure numpy.
 """
 
 from __future__ import annotations
@@ -23,9 +27,43 @@ from flight_app.sources.frames import Frame
 
 @dataclass(frozen=True)
 class GroundTruthNoise:
-    miss_rate: float = 0.0  # probability that an instance in view is not detected
-    false_positives_per_frame: float = 0.0  # Poisson mean of invented detections
+    miss_rate: float = 0.0  # probability that an instance in view is not detected (any size)
+    false_positives_per_frame: float = 0.0  # Poisson mean of invented detections on real surfaces
     erosion_px: int = 0  # masks shrink by this many pixels at their edges
+    #: Recall by size: p(detect) = recall_max * px / (px + recall_half_px), px the instance's pixels
+    #: at 320 x 240 (scaled with the image); 0 turns it off.
+    recall_half_px: float = 0.0
+    recall_max: float = 1.0
+    miss_run_frames: float = 1.0  # mean length (frames) of a run of misses once one starts
+    confusion_rate: float = 0.0  # a detection labelled as another landmark with the same head noun
+
+
+#: ``perception.noise`` profiles. The figures are assumptions, not a fit to a detector: anchored
+#: loosely on Grounding DINO's zero-shot COCO AP of 48.4 (Swin-T; 52.5 Swin-L), where small objects
+#: score about half the AP of large ones, "detector" detects a 12 x 12 px object (150 px at
+#: 320 x 240) half the time and a 40 x 40 px one 87 % of the time, misses last 3 frames on average,
+#: 5 % of detections take a same-head-noun landmark's label and 0.2 boxes a frame land on the
+#: ground; "harsh" doubles each (and halves the large-object recall's headroom).
+NOISE_PROFILES: dict[str, GroundTruthNoise] = {
+    "none": GroundTruthNoise(),
+    "detector": GroundTruthNoise(
+        false_positives_per_frame=0.2,
+        erosion_px=1,
+        recall_half_px=150.0,
+        recall_max=0.95,
+        miss_run_frames=3.0,
+        confusion_rate=0.05,
+    ),
+    "harsh": GroundTruthNoise(
+        false_positives_per_frame=0.4,
+        erosion_px=2,
+        recall_half_px=300.0,
+        recall_max=0.9,
+        miss_run_frames=6.0,
+        confusion_rate=0.10,
+    ),
+}
+_SURFACES = ("grass", "road", "parking lot", "water")  # the surfaces a false positive lands on
 
 
 def erode(mask: npt.NDArray[np.bool_], px: int) -> npt.NDArray[np.bool_]:
@@ -70,6 +108,7 @@ class GroundTruthPerceptor:
         self._rng = np.random.default_rng(seed)
         self._vocabulary: tuple[str, ...] = ()
         self._match_cache: dict[tuple[int, str | None], tuple[int, float] | None] = {}
+        self._miss_left: dict[int, int] = {}  # instance id -> frames its current run of misses lasts
 
     def set_vocabulary(self, landmarks: Sequence[str]) -> None:
         self._vocabulary = tuple(landmarks)
@@ -84,6 +123,7 @@ class GroundTruthPerceptor:
         if not self._vocabulary:
             return Perception(frame.seq, frame.t_s, note="no vocabulary")
         ids, counts = np.unique(frame.instance, return_counts=True)
+        scale = (320 * 240) / frame.instance.size
         found: list[Instance] = []
         for inst_id, count in zip(ids.tolist(), counts.tolist(), strict=True):
             if inst_id == 0 or count < self.min_pixels:
@@ -93,7 +133,7 @@ class GroundTruthPerceptor:
             if key not in self._match_cache:
                 self._match_cache[key] = best_match(self.matcher, self._vocabulary, self.classes.get(inst_id), caption)
             match = self._match_cache[key]
-            if match is None or self._rng.random() < self.noise.miss_rate:
+            if match is None or self._missed(inst_id, count * scale):
                 continue
             mask = frame.instance == inst_id
             if self.noise.erosion_px:
@@ -101,17 +141,51 @@ class GroundTruthPerceptor:
                 if not mask.any():
                     continue
             idx, score = match
+            idx = self._confused(idx)
             found.append(Instance(mask, idx + 1, self._vocabulary[idx], float(score), box_of(mask), caption))
         found.extend(self._false_positives(frame))
         return Perception(frame.seq, frame.t_s, tuple(found))
 
+    def _missed(self, inst_id: int, pixels_320: float) -> bool:
+        """Whether this frame misses the instance: an ongoing run of misses, the size-dependent
+        recall, or the flat miss rate. A new miss starts a run of geometric length
+        (mean ``miss_run_frames``)."""
+        n = self.noise
+        if self._miss_left.get(inst_id, 0) > 0:
+            self._miss_left[inst_id] -= 1
+            return True
+        p = n.recall_max * pixels_320 / (pixels_320 + n.recall_half_px) if n.recall_half_px else n.recall_max
+        p *= 1.0 - n.miss_rate
+        if p >= 1.0 or self._rng.random() < p:
+            return False
+        if n.miss_run_frames > 1.0:
+            self._miss_left[inst_id] = int(self._rng.geometric(1.0 / n.miss_run_frames)) - 1
+        return True
+
+    def _confused(self, idx: int) -> int:
+        """``idx``, or with ``confusion_rate`` another landmark whose last word is the same."""
+        if not self.noise.confusion_rate or self._rng.random() >= self.noise.confusion_rate:
+            return idx
+        head = self._vocabulary[idx].split()[-1]
+        others = [i for i, v in enumerate(self._vocabulary) if i != idx and v.split()[-1] == head]
+        return others[int(self._rng.integers(len(others)))] if others else idx
+
     def _false_positives(self, frame: Frame) -> list[Instance]:
-        n = int(self._rng.poisson(self.noise.false_positives_per_frame)) if self.noise.false_positives_per_frame else 0
-        h, w = frame.instance.shape if frame.instance is not None else (0, 0)
+        """Invented detections, each a box centred on a pixel of a real surface (grass, road, parking
+        lot, water: not the sky, not an object) with a random landmark's label."""
+        rate = self.noise.false_positives_per_frame
+        n = int(self._rng.poisson(rate)) if rate else 0
+        if not n or frame.instance is None:
+            return []
+        h, w = frame.instance.shape
+        things = [i for i, c in self.classes.items() if c not in _SURFACES]
+        rows, cols = np.nonzero(~np.isin(frame.instance, things) & (frame.depth_m > 0))  # depth 0: the sky
         out = []
-        for _ in range(n):
+        for _ in range(n if rows.size else 0):
+            k = int(self._rng.integers(rows.size))
             bw, bh = int(self._rng.integers(8, max(9, w // 4))), int(self._rng.integers(8, max(9, h // 4)))
-            x0, y0 = int(self._rng.integers(0, w - bw)), int(self._rng.integers(0, h - bh))
+            x0 = int(np.clip(cols[k] - bw // 2, 0, w - bw))
+            y0 = int(np.clip(rows[k] - bh // 2, 0, h - bh))
             mask = np.zeros((h, w), np.bool_)
             mask[y0 : y0 + bh, x0 : x0 + bw] = True
             idx = int(self._rng.integers(0, len(self._vocabulary)))

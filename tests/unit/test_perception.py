@@ -1,6 +1,7 @@
 """Landmark matching, the ground-truth perceptor and the perception stage."""
 
 import asyncio
+import itertools
 
 import numpy as np
 import pytest
@@ -216,3 +217,45 @@ def test_lookup_table_preprocessing_matches_the_reference_and_reuses_its_buffer(
         padded, s = sam(rgb)
         want, want_s = sam_image(rgb, 128, sam_mean, sam_std)
         assert s == want_s and np.abs(padded - want).max() < 1e-5  # the padding is cleared on a new size
+
+
+def test_the_detector_noise_profile_has_the_rates_it_states():
+    """Over many frames of one view: recall by size (as a renewal of detections and runs of
+    misses), the mean miss run, the confusion between same-head-noun landmarks and the false
+    positives per frame, each within sampling error of the profile's figures."""
+    from flight_app.perception.ground_truth import NOISE_PROFILES
+
+    world = _world()
+    frame = _frame(world, Pose.from_euler_deg((0.0, 0.0, -10.0), yaw_deg=0.0), CameraMount(pitch_deg=-20.0))
+    noise = NOISE_PROFILES["detector"]
+    p = GroundTruthPerceptor(_classes(world), noise=noise, seed=3)
+    p.set_vocabulary(["red brick building", "white building"])
+    frames = 3000
+    seen = {7: [], 8: []}
+    confused = fps = 0
+    for _ in range(frames):
+        found = p.perceive(frame).instances
+        fps += sum(i.caption is None for i in found)
+        by_caption = {i.caption: i for i in found if i.caption}
+        for k, caption in ((7, "red brick building"), (8, "white building")):
+            seen[k].append(caption in by_caption)
+            confused += caption in by_caption and by_caption[caption].phrase != caption
+    for k in (7, 8):
+        px = float((frame.instance == k).sum()) * (320 * 240) / frame.instance.size
+        q = noise.recall_max * px / (px + noise.recall_half_px)
+        expected = q / (q + (1 - q) * noise.miss_run_frames)  # detections vs runs of misses
+        assert np.mean(seen[k]) == pytest.approx(expected, abs=0.04), k
+        runs = [len(list(g)) for missed, g in itertools.groupby(seen[k], key=lambda s: not s) if missed]
+        assert np.mean(runs) == pytest.approx(noise.miss_run_frames, rel=0.15)
+    detections = sum(map(sum, seen.values()))
+    assert confused / detections == pytest.approx(noise.confusion_rate, abs=0.015)
+    assert fps / frames == pytest.approx(noise.false_positives_per_frame, abs=0.03)
+
+
+def test_harsh_noise_doubles_the_detector_profile():
+    from flight_app.perception.ground_truth import NOISE_PROFILES
+
+    d, h = NOISE_PROFILES["detector"], NOISE_PROFILES["harsh"]
+    for name in ("false_positives_per_frame", "erosion_px", "recall_half_px", "miss_run_frames", "confusion_rate"):
+        assert getattr(h, name) == 2 * getattr(d, name), name
+    assert 1 - h.recall_max == pytest.approx(2 * (1 - d.recall_max))
