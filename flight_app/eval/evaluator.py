@@ -121,11 +121,13 @@ _HOVERED = ("goal reached", "declared done off the goal")
 
 
 def wrong_referent(scenario: Scenario, final_ne_m: tuple[float, float], metrics: dict[str, Any]) -> bool | None:
-    """The flight ended off the goal but within the success radius of one of the episode's
-    distractors (an object of a referent's caption it did not mean); None without distractors."""
+    """The flight went somewhere (ended beyond the success radius of the start) off the goal but
+    within the success radius of one of the episode's distractors (an object of a referent's
+    caption it did not mean); None without distractors."""
     if not scenario.distractor_ids:
         return None
-    if metrics.get("sr"):
+    start = scenario.start_ned_m
+    if metrics.get("sr") or math.dist(final_ne_m, (start[0], start[1])) <= SUCCESS_RADIUS_M:
         return False
     from flight_app.eval.episodes import referent_objects
     from flight_app.sim.scenario import approach_point
@@ -359,7 +361,7 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         "only_b": only_b,
         "neither": len(common) - both - only_a - only_b,
         "sr_difference": round((only_a - only_b) / len(common), 3),
-        "mcnemar_p": round(mcnemar_p(only_a, only_b), 4),
+        "mcnemar_p": float(f"{mcnemar_p(only_a, only_b):.3g}"),
     }
 
 
