@@ -185,9 +185,9 @@ class RouteExecutor:
             return None
         if self._refused(req):
             return None, f"{why}: the gate refused the last move ({req.history[-1].reason})", False
-        turn = self._face(_bearing(here, to), req, why) if dist > 3.0 else None
-        if turn is not None and abs(_wrap(_bearing(here, to) - req.heading_deg)) > 8.0:
-            return turn
+        off = _wrap(_bearing(here, to) - req.heading_deg)
+        if dist > 3.0 and abs(off) > 8.0:  # face it first; within 3 m, step sideways instead
+            return _turn(off, req.bounds.max_turn_deg), why, False
         step = float(round(min(req.bounds.max_step_m, dist), 1))
         along, lateral = relative(here, req.heading_deg, to)
         if dist <= 3.0 and abs(lateral) > abs(along):
@@ -263,9 +263,8 @@ class RouteExecutor:
         label = self.labels.get(ref.caption)
         if label is None:
             return None, f"no map label for {ref.caption!r}", False
-        while p.scan:  # look left and right before deciding
-            turn = p.scan.pop(0)
-            return _turn(turn, req.bounds.max_turn_deg), f"look around for the {ref.caption}", False
+        if p.scan:  # look left and right before deciding
+            return _turn(p.scan.pop(0), req.bounds.max_turn_deg), f"look around for the {ref.caption}", False
         objects = self.memory.objects(label, ref.caption)
         candidates = [c for c, _ in objects]
         if ref.anchor is not None and ref.anchor in self.labels:
