@@ -82,13 +82,16 @@ def test_an_unreadable_instruction_names_its_clause_and_never_leaves_the_start(t
     assert max(math.hypot(p[0], p[1]) for p in o.mission.path_ned_m) < 2.0  # the telemetry: it stayed put
 
 
-def test_a_heuristic_reading_of_a_referential_episode_goes_to_the_distractor(tmp_path):
-    """Why the split needs language: "fly to the nearest <caption>" ends at a distractor."""
+@pytest.mark.parametrize("name", ["referential-0013", "referential-0015"])  # "on your left", "the second"
+def test_a_heuristic_reading_of_a_referential_episode_goes_to_the_distractor(name, tmp_path):
+    """Why the split needs language: "fly to the nearest <caption>" ends at a distractor, where the
+    rules planner reads the qualifier and reaches the goal."""
     from flight_app.planning.heuristic import HeuristicPlanner
 
-    ep = _episode("referential", "side")
-    row = episode_result(_fly(ep, HeuristicPlanner(), tmp_path), "heuristic", 0.0)
+    ep = next(e for e in load_suite("referential")[1] if e.name == name)
+    row = episode_result(_fly(ep, HeuristicPlanner(), tmp_path / "h"), "heuristic", 0.0)
     assert row["metrics"]["sr"] == 0 and row["wrong_referent"] is True
+    assert _fly(ep, RulesPlanner(), tmp_path / "r").metrics["sr"] == 1
 
 
 def test_every_vehicle_honours_the_start_heading():
