@@ -29,10 +29,11 @@ import itertools
 import math
 from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from flight_app.eval.phrasing import Phraser
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.route import (
     ARM_DEG,
@@ -51,6 +52,7 @@ from flight_app.route import (
     ranked,
     relative,
     resolve,
+    step_from_dict,
     step_to_dict,
 )
 from flight_app.sim.scenario import Scenario, approach_point
@@ -466,8 +468,6 @@ def build_episode(
 ) -> Scenario | str:
     """Episode ``index`` of ``split`` in world ``seed`` (``world``, when the caller has it), its
     ``attempt``-th draw, or the reason it is not followable."""
-    from flight_app.eval.phrasing import Phraser
-
     spec = SPLITS[split]
     rng = np.random.default_rng([seed, index, list(SPLITS).index(split), attempt])
     start_yaw = float(rng.uniform(0.0, 360.0))
@@ -528,11 +528,6 @@ def generate_split(split: str, episodes: int, *, test: bool = True, altitude_m: 
 def _paraphrase(episodes: int, *, test: bool, altitude_m: float) -> Generated:
     """Episode k is episode k // 2 of ``PARAPHRASE_OF[k % 2]`` said with the held-out templates (so
     the first n of a longer suite are the suite of n)."""
-    from dataclasses import replace
-
-    from flight_app.eval.phrasing import Phraser
-    from flight_app.route import step_from_dict
-
     out = Generated([])
     sources = [generate_split(split, math.ceil((episodes - k) / len(PARAPHRASE_OF)), test=test, altitude_m=altitude_m)
                for k, split in enumerate(PARAPHRASE_OF)]  # fmt: skip

@@ -311,7 +311,8 @@ def plan_of(instruction: str, parsed: Sequence[ParsedClause]) -> tuple[MissionPl
 
 
 class _ProgramPlanner:
-    """A planner that flies a program with :class:`RouteExecutor`; sub-goal statuses follow it."""
+    """What the rules and oracle planners share: ``next_action`` flies the program that their
+    ``subgoals`` set up (``_start``) with :class:`RouteExecutor`; sub-goal statuses follow it."""
 
     name = "program"
 
@@ -323,9 +324,6 @@ class _ProgramPlanner:
         labels = {phrase: plan.label_of(phrase) for phrase in plan.vocabulary}
         self._executor = RouteExecutor(steps, labels)
         return plan
-
-    async def subgoals(self, instruction: str) -> MissionPlan:
-        raise NotImplementedError
 
     async def next_action(self, request: PlanRequest) -> PlanResult:
         plan = request.plan
