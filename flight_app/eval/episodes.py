@@ -34,7 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flight_app.eval.phrasing import Phraser
-from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
+from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.route import (
     ARM_DEG,
     Candidate,
@@ -55,6 +55,7 @@ from flight_app.route import (
     step_from_dict,
     step_to_dict,
 )
+from flight_app.sim.camera import d435_like_intrinsics
 from flight_app.sim.scenario import Scenario, approach_point
 from flight_app.sim.world import CLASS_IDS, SceneObject, World, generate_world, render
 
@@ -64,14 +65,12 @@ SEEN_DEPTH_M = 55.0  # pixels farther than this do not count (the simulated dept
 STANDOFF_M = 5.0
 MARGIN_M = 10.0
 SEPARATION_M = 10.0  # objects of one caption this far apart at least (5 m cells keep them apart)
-DISTRACTOR_M = 80.0
+DISTRACTOR_M = 80.0  # same-caption objects this near the clause start are its distractors
 #: Ordinals and sides need every object of the caption clearly ahead / behind or left / right: a
 #: UAV that follows the words stands a few metres and degrees off the reference pose.
-CLEAR_M = 10.0  # same-caption objects this near the clause start are its distractors
+CLEAR_M = 10.0
 _REFERENT_CLASSES = {CLASS_IDS[c] for c in ("building", "tower", "parking lot", "water")}
-_VIEW = Intrinsics(
-    160, 120, 160 / (2 * math.tan(math.radians(69.0) / 2)), 160 / (2 * math.tan(math.radians(69.0) / 2)), 80.0, 60.0
-)
+_VIEW = d435_like_intrinsics(160, 120)
 _MOUNT = CameraMount(pitch_deg=-30.0)
 
 

@@ -42,7 +42,7 @@ from flight_app.sim.world import generate_world
 
 SCHEMA = "flight-app-tasks/2"
 SCHEMA_V1 = "flight-app-tasks/1"
-SPLITS = ("simple", "complex")  # the v1 landmark-chain generator's splits
+V1_SPLITS = ("simple", "complex")  # the v1 landmark-chain generator's splits
 V2_SPLITS = ("simple", "directional", "referential", "complex", "paraphrase")
 MINI_EPISODES = 10
 _FIRST = ("Fly to the {}", "Head for the {}", "Go to the {}", "Take off and fly toward the {}", "Find the {}")
@@ -78,12 +78,12 @@ def _instruction(captions: list[str], rng: np.random.Generator) -> str:
 def generate_suite(split: str, episodes: int, *, first_world_seed: int = 0, altitude_m: float = 20.0) -> list[Scenario]:
     """``episodes`` episodes of ``split`` from consecutive world seeds (worlds without a valid route
     are skipped). The same arguments always give the same suite."""
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if split not in V1_SPLITS:
+        raise ValueError(f"split must be one of {V1_SPLITS}, got {split!r}")
     out: list[Scenario] = []
     seed = first_world_seed
     while len(out) < episodes:
-        rng = np.random.default_rng([seed, SPLITS.index(split)])
+        rng = np.random.default_rng([seed, V1_SPLITS.index(split)])
         world = generate_world(seed)
         try:
             chain = landmark_chain(world, _legs(split, rng), rng=rng)
@@ -210,19 +210,15 @@ def parse_suite(doc: Any) -> tuple[str, list[Scenario]]:
     return str(doc.get("split")), [_episode(e, i, schema == SCHEMA) for i, e in enumerate(episodes)]
 
 
-def shipped_names() -> tuple[str, ...]:
-    return (*V2_SPLITS, *(f"{s}-mini" for s in V2_SPLITS), *(f"{s}-v1" for s in SPLITS))
-
-
 def load_suite(name_or_path: str) -> tuple[str, list[Scenario]]:
-    """A shipped suite by name (:func:`shipped_names`: ``simple`` is
+    """A shipped suite by name (a split of ``V2_SPLITS``: ``simple`` is
     ``flight_app/eval/suites/simple-v2.json``, ``simple-mini`` its first 10 episodes, ``simple-v1``
     the landmark chains) or a file path."""
     mini = name_or_path.endswith("-mini") and name_or_path[: -len("-mini")] in V2_SPLITS
     base = name_or_path[: -len("-mini")] if mini else name_or_path
     if base in V2_SPLITS:
         text = resources.files("flight_app.eval").joinpath(f"suites/{base}-v2.json").read_text()
-    elif base in (f"{s}-v1" for s in SPLITS):
+    elif base in (f"{s}-v1" for s in V1_SPLITS):
         text = resources.files("flight_app.eval").joinpath(f"suites/{base}.json").read_text()
     else:
         text = Path(name_or_path).read_text()
