@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import sqlite3
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -320,10 +321,35 @@ class RealSensePlayback(_Base):
 
 
 def write_recording(
-    path: Path | str, frames: list[tuple[np.ndarray, np.ndarray]], intr: Intrinsics, fps: int = 30
+    path: Path | str, frames: list[tuple[np.ndarray, np.ndarray]], intr: Intrinsics, fps: int = 30, *, attempts: int = 3
 ) -> None:
     """Write (rgb uint8 HxWx3, depth uint16 HxW in mm) pairs to a RealSense recording (.db3) through
-    a software device: the same file format realsense-viewer writes, made without a camera."""
+    a software device: the same file format realsense-viewer writes, made without a camera.
+
+    The recorder attaches to the device asynchronously and, on a loaded machine, can miss the first
+    frames pushed; the file is therefore read back (a .db3 is SQLite) and written again until it holds
+    every frame of both streams. RuntimeError after ``attempts`` short files."""
+    path = Path(path)
+    for _ in range(attempts):
+        path.unlink(missing_ok=True)
+        _record_once(path, frames, intr, fps)
+        held = _image_counts(path)
+        if held and all(n == len(frames) for n in held.values()):
+            return
+    raise RuntimeError(f"{path}: the recorder kept {held} image messages of {len(frames)} per stream")
+
+
+def _image_counts(path: Path) -> dict[str, int]:
+    """Image messages per topic in a .db3 recording."""
+    with contextlib.closing(sqlite3.connect(path)) as db:
+        rows = db.execute(
+            "SELECT t.name, COUNT(*) FROM messages m JOIN topics t ON t.id = m.topic_id"
+            " WHERE t.name LIKE '%/image/data%' GROUP BY t.name"
+        ).fetchall()
+    return dict(rows)
+
+
+def _record_once(path: Path, frames: list[tuple[np.ndarray, np.ndarray]], intr: Intrinsics, fps: int) -> None:
     w, h = intr.width, intr.height
     dev = rs.software_device()
     depth_s, color_s = dev.add_sensor("Depth"), dev.add_sensor("Color")
