@@ -469,7 +469,8 @@ def _decode(
 def _local_keys(voxels: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     """Voxel indices (M, 3) of one tile -> packed tile-local keys (column, then height)."""
     col = (voxels[:, 0] & (TILE - 1)) * TILE + (voxels[:, 1] & (TILE - 1))
-    return (col << U_BITS) | (voxels[:, 2] + INDEX_LIMIT)
+    keys: npt.NDArray[np.int64] = (col << U_BITS) | (voxels[:, 2] + INDEX_LIMIT)
+    return keys
 
 
 def _group_by_tile(voxels: npt.NDArray[np.int64]) -> list[tuple[tuple[int, int], npt.NDArray[np.intp]]]:
