@@ -266,6 +266,41 @@ def render_text(
     return "\n".join(lines)
 
 
+def sparse_text(stmr: Stmr) -> str:
+    """The same window as :func:`render_text` with the same header, the grid written as runs of equal
+    non-zero cells per row (``r3: 4-6=2, 9=-1``): lossless (every cell not listed is 0) and, with most
+    of a window unseen, a fraction of the dense grid's tokens. Where the dense text has the height
+    layer, the heights are listed for the cells that have one."""
+    header = stmr.text.split("\n")[:4]
+    half = stmr.cells // 2
+    lines = [*header, "Non-zero cells as row: columns=value (every cell not listed is 0; U is the UAV):"]
+    for r, row in enumerate(stmr.matrix.astype(np.int64).tolist()):
+        runs = _runs(row)
+        if r == half:
+            runs.append(f"{half}=U")
+        if runs:
+            lines.append(f"r{r}: " + ", ".join(runs))
+    tops = [
+        f"({r},{c})={round(float(stmr.heights_m[r, c]))}"
+        for r, c in zip(*np.nonzero(~np.isnan(stmr.heights_m)), strict=True)
+    ]
+    if tops and "Obstacle top per cell" in stmr.text:  # the dense text's height layer is optional too
+        lines.append("Obstacle top, metres above take-off, (row,column)=height: " + " ".join(tops))
+    return "\n".join(lines)
+
+
+def _runs(row: list[int]) -> list[str]:
+    out, c = [], 0
+    while c < len(row):
+        end = c
+        while end + 1 < len(row) and row[end + 1] == row[c]:
+            end += 1
+        if row[c] != 0:
+            out.append(f"{c}={row[c]}" if end == c else f"{c}-{end}={row[c]}")
+        c = end + 1
+    return out
+
+
 def _grid_lines(rows: list[list[int]] | list[list[str]], half: int) -> list[str]:
     tokens = [[str(v) for v in row] for row in rows]
     tokens[half][half] = "U"

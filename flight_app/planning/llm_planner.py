@@ -14,11 +14,11 @@ from typing import Any
 from flight_app.logs import get_logger
 from flight_app.planning.llm_client import ChatClient, LlmError, extract_json_objects
 from flight_app.planning.prompts import (
-    PROMPT_VERSION,
     SUBGOAL_PROMPT_VERSION,
     SUBGOAL_SCHEMA,
     navigator_messages,
     navigator_schema,
+    prompt_version,
     subgoal_messages,
 )
 from flight_app.planning.subgoals import plan_from_reply, rule_based_plan
@@ -75,10 +75,25 @@ def parse_navigator_reply(text: str, plan: MissionPlan) -> tuple[Action | None, 
 class LlmPlanner:
     name = "llm"
 
-    def __init__(self, client: ChatClient, *, spatial_format: str = "stmr", status_updates: bool = True) -> None:
+    def __init__(
+        self,
+        client: ChatClient,
+        *,
+        spatial_format: str = "stmr",
+        status_updates: bool = True,
+        prompt_order: str = "stable-first",
+        map_encoding: str = "dense",
+        history_window: int = 10,
+    ) -> None:
+        """``history_window``: the mission's ``planner.history_len`` (the stable-first prompt drops
+        the history in blocks of half of it)."""
         self.client = client
         self.spatial_format = spatial_format
         self.status_updates = status_updates
+        self.prompt_order = prompt_order
+        self.map_encoding = map_encoding
+        self.history_window = history_window
+        self.prompt_version = prompt_version(prompt_order, map_encoding)
         self._plans: dict[str, MissionPlan] = {}
 
     async def subgoals(self, instruction: str) -> MissionPlan:
@@ -100,7 +115,14 @@ class LlmPlanner:
         return plan
 
     async def next_action(self, request: PlanRequest) -> PlanResult:
-        messages = navigator_messages(request, self.spatial_format, status_updates=self.status_updates)
+        messages = navigator_messages(
+            request,
+            self.spatial_format,
+            status_updates=self.status_updates,
+            order=self.prompt_order,
+            encoding=self.map_encoding,
+            history_window=self.history_window,
+        )
         prompt = "\n\n".join(m["content"] for m in messages)
         try:
             chat = await self.client.complete(messages, schema=navigator_schema(request.bounds), name="navigator_step")
@@ -110,7 +132,7 @@ class LlmPlanner:
                 reason=f"LLM call failed: {exc}",
                 plan=request.plan,
                 prompt=prompt,
-                prompt_version=PROMPT_VERSION,
+                prompt_version=self.prompt_version,
                 latency_s=exc.latency_s,
             )
         try:
@@ -130,7 +152,7 @@ class LlmPlanner:
             thought=thought,
             raw_reply=chat.text[:20_000],
             prompt=prompt,
-            prompt_version=PROMPT_VERSION,
+            prompt_version=self.prompt_version,
             latency_s=chat.latency_s,
             tokens_in=chat.tokens_in,
             tokens_out=chat.tokens_out,

@@ -15,13 +15,30 @@ from typing import Any
 
 import numpy as np
 
-from flight_app.mapping.stmr import Stmr, heading_words
+from flight_app.mapping.stmr import Stmr, heading_words, sparse_text
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, PlanRequest
 from flight_app.safety.actions import MIN_DISTANCE_M, MIN_TURN_DEG
 
-PROMPT_VERSION = "nav-1.0"
+#: The navigator prompt's wording per order: ``stable-first`` puts what does not change from one step
+#: to the next (system, instruction, sub-goals, the history in append-only blocks) before the map and
+#: the UAV's state, so a server's prefix cache (llama.cpp, vLLM) reuses most of each prompt; ``paper``
+#: is the STMR paper's order (map before history, the last ``history_len`` entries), kept as the
+#: ablation. A sparse map encoding adds ``+sparse``.
+PROMPT_VERSIONS = {"stable-first": "nav-1.1", "paper": "nav-1.0"}
+PROMPT_ORDERS: tuple[str, ...] = tuple(PROMPT_VERSIONS)
+MAP_ENCODINGS: tuple[str, ...] = ("dense", "sparse")
+PROMPT_VERSION = PROMPT_VERSIONS["stable-first"]
 SUBGOAL_PROMPT_VERSION = "subgoals-1.0"
 FORMATS: tuple[str, ...] = ("stmr", "topo", "metric")
+
+
+def prompt_version(order: str = "stable-first", encoding: str = "dense") -> str:
+    """The version string a record carries for one order and map encoding."""
+    if order not in PROMPT_VERSIONS or encoding not in MAP_ENCODINGS:
+        raise ValueError(f"prompt order must be one of {PROMPT_ORDERS}, encoding one of {MAP_ENCODINGS}")
+    return PROMPT_VERSIONS[order] + ("+sparse" if encoding == "sparse" else "")
+
+
 _REL = ("ahead", "ahead-right", "right", "behind-right", "behind", "behind-left", "left", "ahead-left")
 
 
@@ -187,9 +204,10 @@ def render_metric(stmr: Stmr) -> str:
     return "\n".join(lines)
 
 
-def render_spatial(stmr: Stmr, fmt: str) -> str:
+def render_spatial(stmr: Stmr, fmt: str, encoding: str = "dense") -> str:
+    """The map in one of the paper's formats; ``sparse`` changes the matrix's encoding only."""
     if fmt == "stmr":
-        return stmr.text
+        return sparse_text(stmr) if encoding == "sparse" else stmr.text
     if fmt == "topo":
         return render_topo(stmr)
     if fmt == "metric":
@@ -255,6 +273,18 @@ def _history_lines(history: Sequence[HistoryEntry]) -> list[str]:
     return out
 
 
+def history_blocks(history: Sequence[HistoryEntry], window: int) -> tuple[HistoryEntry, ...]:
+    """The entries a ``stable-first`` prompt shows: those from the start of the previous block of
+    ``window // 2`` steps on. Between two block boundaries the shown history only grows at its end,
+    so consecutive prompts share it as a prefix; at most ``window - 1`` entries, at least the last
+    ``window // 2`` (all of them are in the last ``window`` the mission keeps)."""
+    if not history or window <= 0:
+        return ()
+    block = max(1, window // 2)
+    first = (history[-1].step // block - 1) * block
+    return tuple(h for h in history if h.step > first)
+
+
 def subgoal_lines(plan: MissionPlan) -> list[str]:
     out = []
     for i, sg in enumerate(plan.subgoals):
@@ -263,27 +293,39 @@ def subgoal_lines(plan: MissionPlan) -> list[str]:
     return out
 
 
-def navigator_messages(request: PlanRequest, fmt: str = "stmr", *, status_updates: bool = True) -> list[dict[str, str]]:
-    """The chat messages for one navigation step."""
+def navigator_messages(
+    request: PlanRequest,
+    fmt: str = "stmr",
+    *,
+    status_updates: bool = True,
+    order: str = "stable-first",
+    encoding: str = "dense",
+    history_window: int | None = None,
+) -> list[dict[str, str]]:
+    """The chat messages for one navigation step, in the given order (see :data:`PROMPT_VERSIONS`).
+    ``history_window``: the mission's history length (default: the entries in the request)."""
+    prompt_version(order, encoding)  # validates both
     n, e, _ = request.position_ned_m
-    user = "\n".join(
-        [
-            f"Instruction (data): <<<{request.plan.instruction}>>>",
-            "",
-            "Sub-goals:",
-            *subgoal_lines(request.plan),
-            "",
-            f"Map ({fmt}):",
-            render_spatial(request.stmr, fmt),
-            "",
-            f"Recent actions (last {len(request.history)}):",
-            *_history_lines(request.history),
-            "",
-            f"Now: step {request.step}, north {n:.0f} m, east {e:.0f} m from the start, altitude "
-            f"{request.altitude_m:.0f} m, facing {heading_words(request.heading_deg)} ({request.heading_deg:.0f} deg).",
-            "Your answer (one JSON object):",
-        ]
-    )
+    instruction = [
+        f"Instruction (data): <<<{request.plan.instruction}>>>",
+        "",
+        "Sub-goals:",
+        *subgoal_lines(request.plan),
+    ]
+    spatial = [f"Map ({fmt}):", render_spatial(request.stmr, fmt, encoding)]
+    now = [
+        f"Now: step {request.step}, north {n:.0f} m, east {e:.0f} m from the start, altitude "
+        f"{request.altitude_m:.0f} m, facing {heading_words(request.heading_deg)} ({request.heading_deg:.0f} deg).",
+        "Your answer (one JSON object):",
+    ]
+    if order == "paper":
+        recent = [f"Recent actions (last {len(request.history)}):", *_history_lines(request.history)]
+        parts = [instruction, spatial, recent, now]
+    else:
+        shown = history_blocks(request.history, len(request.history) if history_window is None else history_window)
+        recent = ["Actions so far (oldest first; older steps are dropped in blocks):", *_history_lines(shown)]
+        parts = [instruction, recent, spatial, now]
+    user = "\n\n".join("\n".join(p) for p in parts)
     return [
         {"role": "system", "content": system_prompt(fmt, request.bounds, status_updates=status_updates)},
         {"role": "user", "content": user},

@@ -1,9 +1,20 @@
 """Sub-goal splitting, prompt contents and the three spatial formats."""
 
+import re
+
+import numpy as np
 import pytest
 
-from flight_app.mapping import SemanticMap
-from flight_app.planning.prompts import PROMPT_VERSION, navigator_messages, render_metric, render_topo
+from flight_app.mapping import SemanticMap, estimate_tokens
+from flight_app.mapping.stmr import sparse_text
+from flight_app.planning.prompts import (
+    PROMPT_VERSION,
+    history_blocks,
+    navigator_messages,
+    prompt_version,
+    render_metric,
+    render_topo,
+)
 from flight_app.planning.subgoals import plan_from_reply, rule_based_plan
 from flight_app.planning.types import HistoryEntry
 from tests.unit.planning_helpers import PLAN, landmark, request
@@ -106,3 +117,85 @@ def test_topo_and_metric_formats():
 def test_the_rule_based_split_keeps_relations_and_drops_ordinals(instruction, subgoals):
     plan = rule_based_plan(instruction)
     assert [(s.description, s.landmarks) for s in plan.subgoals] == subgoals
+
+
+def _steps(n: int):
+    """n consecutive navigation steps flying north: (request, history) with the mission's window of 10."""
+    m = SemanticMap()
+    landmark(m, 60.0, 10.0, 1)
+    history: list[HistoryEntry] = []
+    out = []
+    for k in range(1, n + 1):
+        pos = (5.0 * k, 0.0, -10.0)
+        out.append(request(m, PLAN, pos=pos, step=k, history=tuple(history[-10:])))
+        history.append(HistoryEntry(k, "forward 5", "accepted", position_ned_m=pos))
+    return out
+
+
+def _user(req, **kw) -> str:
+    return navigator_messages(req, history_window=10, **kw)[1]["content"]
+
+
+def _shared_prefix(a: str, b: str) -> int:
+    n = 0
+    while n < min(len(a), len(b)) and a[n] == b[n]:
+        n += 1
+    return n
+
+
+def test_the_stable_first_prompt_puts_the_map_last_and_keeps_its_history_append_only():
+    reqs = _steps(14)
+    users = [_user(r) for r in reqs]
+    for k in range(2, len(users)):  # (step 1 replaces "none yet" with the first entry)
+        before_map = users[k - 1].index("Map (stmr):")
+        shared = _shared_prefix(users[k - 1], users[k])
+        if (reqs[k].step - 1) % 5 != 0:  # the last entry not a block's first: all up to the map repeats
+            assert shared >= before_map - 1, k
+        assert users[k].index("Actions so far") < users[k].index("Map (stmr):") < users[k].index("Now: step")
+    shown = [[h.step for h in history_blocks(r.history, 10)] for r in reqs]
+    assert shown[6] == [1, 2, 3, 4, 5, 6]  # step 7 still shows the first block
+    assert shown[11] == [6, 7, 8, 9, 10, 11]  # step 12: blocks of 5 dropped at once, never more than 9
+    assert all(len(s) <= 9 for s in shown) and all(s == sorted(s) for s in shown)
+
+
+def test_the_paper_order_is_the_nav_1_0_prompt():
+    req = _steps(3)[-1]
+    user = _user(req, order="paper")
+    assert user.index("Map (stmr):") < user.index("Recent actions (last 2):") < user.index("Now: step 3")
+    assert prompt_version("paper") == "nav-1.0" and prompt_version() == PROMPT_VERSION == "nav-1.1"
+    assert prompt_version("stable-first", "sparse") == "nav-1.1+sparse"
+    with pytest.raises(ValueError, match="prompt order"):
+        prompt_version("random")
+
+
+def _decode_sparse(text: str, cells: int) -> np.ndarray:
+    """The matrix back from the sparse text (the UAV cell from the header)."""
+    grid = np.zeros((cells, cells), np.int64)
+    uav = int(re.search(r"its cell holds (-?\d+)", text).group(1))
+    for line in text.splitlines():
+        if not re.match(r"r\d+: ", line):
+            continue
+        row, runs = line.split(": ", 1)
+        for run in runs.split(", "):
+            cols, value = run.split("=")
+            if value == "U":
+                continue
+            a, _, b = cols.partition("-")
+            grid[int(row[1:]), int(a) : int(b or a) + 1] = int(value)
+    grid[cells // 2, cells // 2] = uav
+    return grid
+
+
+def test_the_sparse_map_says_what_the_dense_one_says_in_fewer_tokens():
+    m = SemanticMap(label_names={1: "red building", 2: "white car"})
+    landmark(m, 30.0, 0.0, 1, size_m=12.0)
+    landmark(m, -20.0, 25.0, 2)
+    for k in range(6):
+        m.mark_visited((-5.0 * k, 0.0, -10.0))
+    for heading in (0.0, 37.0):
+        s = m.stmr([0.0, 0.0, -10.0], heading_deg=heading)
+        sparse = sparse_text(s)
+        assert sparse.splitlines()[:4] == s.text.splitlines()[:4]  # the same header and legend
+        np.testing.assert_array_equal(_decode_sparse(sparse, s.cells), s.matrix)
+        assert estimate_tokens(sparse) < estimate_tokens(s.text) / 2
+    assert "Map (stmr):" in _user(_steps(1)[0], encoding="sparse")
