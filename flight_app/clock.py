@@ -10,7 +10,8 @@ time. Two kinds of waiting are not timers, and the loop honours both:
   virtual time stands still until it returns, so computing costs no flight time and a run is
   repeatable;
 - real I/O with real deadlines (:func:`real_io`, e.g. an LLM server): virtual time runs at the wall
-  clock's rate, so timeouts mean what they say.
+  clock's rate, so timeouts mean what they say; or, where that latency must cost no flight time,
+  the I/O on a :class:`RealTimeLoop`: virtual time stands still and its deadlines are real seconds.
 
 Everything else (sleeps, ``anyio.fail_after``, ``asyncio.wait_for``) reads the loop's clock, and
 :func:`current_clock` gives code the :class:`Clock` that matches the running loop.
@@ -21,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import selectors
+import threading
 import time
 from collections.abc import Callable, Coroutine, Iterator
 from typing import Any, Protocol, TypeVar
@@ -156,6 +158,50 @@ def real_io() -> Iterator[None]:
         yield
     finally:
         loop._real_io -= 1
+
+
+def in_virtual_time() -> bool:
+    """Whether the running event loop is a :class:`VirtualTimeLoop`."""
+    return _virtual_loop() is not None
+
+
+class RealTimeLoop:
+    """An asyncio loop of its own, in a daemon thread, on the host's clock. Awaiting a coroutine on it
+    (:meth:`run`) from a virtual-time loop stands virtual time still, the way :func:`computing` does,
+    while the coroutine's own timeouts run in real seconds: real I/O whose latency must cost no
+    flight time but whose deadlines must still hold (an LLM server in an evaluation). Objects bound
+    to a loop (an httpx client) must then be used on this one only."""
+
+    def __init__(self) -> None:
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._thread: threading.Thread | None = None
+
+    def _started(self) -> asyncio.AbstractEventLoop:
+        if self._loop is None:
+            self._loop = asyncio.new_event_loop()
+            self._thread = threading.Thread(target=self._loop.run_forever, name="real-time-io", daemon=True)
+            self._thread.start()
+        return self._loop
+
+    async def run(self, coro: Coroutine[Any, Any, T]) -> T:
+        future = asyncio.run_coroutine_threadsafe(coro, self._started())
+        with computing():
+            try:
+                return await asyncio.wrap_future(future)
+            except asyncio.CancelledError:
+                future.cancel()
+                raise
+
+    def close(self) -> None:
+        """Stop the thread (after the coroutines run on it have finished)."""
+        if self._loop is None:
+            return
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        assert self._thread is not None
+        self._thread.join(timeout=5.0)
+        if not self._thread.is_alive():
+            self._loop.close()
+        self._loop = self._thread = None
 
 
 def run_virtual(main: Coroutine[Any, Any, T], *, start_s: float = 10_000.0) -> T:

@@ -144,6 +144,18 @@ class MappingConfig(_Section):
     height_layer: bool = Field(False, description="add the max obstacle height per cell to the prompt")
 
 
+#: The requests the LLM client makes, by name: the timeouts can be set for each.
+LLM_ENDPOINTS = ("models", "subgoals", "navigator_step")
+
+
+class LlmTimeouts(_Section):
+    """One request's limits, over the section's defaults (a CPU-only local server needs minutes for
+    a navigator step of ~2,000 prompt tokens and seconds for ``GET /models``)."""
+
+    read_timeout_s: float | None = Field(None, gt=0.0, le=900.0)
+    deadline_s: float | None = Field(None, gt=0.0, le=900.0, description="total, retries included")
+
+
 class LlmConfig(_Section):
     base_url: str = "http://127.0.0.1:8000/v1"
     model: str | None = Field(
@@ -161,6 +173,34 @@ class LlmConfig(_Section):
     )
     temperature: float = Field(0.0, ge=0.0, le=2.0)
     max_tokens: int = Field(800, ge=16, le=16384)
+    timeouts: dict[Literal["models", "subgoals", "navigator_step"], LlmTimeouts] = Field(
+        default_factory=dict, description="per request: read_timeout_s / deadline_s over the ones above"
+    )
+    reply_cache: Path | None = Field(
+        None,
+        description="a JSONL file of replies by request (temperature 0 only): an evaluation resumes and "
+        "re-scores without calling the server again; `flight-app run` refuses it",
+    )
+    virtual_time: Literal["frozen", "counted"] = Field(
+        "frozen",
+        description="under virtual time (evaluation): frozen = the LLM's latency costs no flight time or "
+        "battery; counted = it does, at the wall clock's rate. A real flight keeps real time.",
+    )
+
+    @model_validator(mode="after")
+    def _cache_needs_determinism(self) -> LlmConfig:
+        if self.reply_cache is not None and self.temperature != 0.0:
+            raise ValueError(
+                f"reply_cache needs temperature 0 (a cached reply is a deterministic one), not {self.temperature:g}"
+            )
+        return self
+
+    def limits(self, endpoint: str) -> tuple[float, float]:
+        """(read timeout, total deadline) in seconds for one request name."""
+        t = self.timeouts.get(endpoint)  # type: ignore[call-overload]  # a Literal-keyed dict
+        read = t.read_timeout_s if t and t.read_timeout_s is not None else self.read_timeout_s
+        deadline = t.deadline_s if t and t.deadline_s is not None else self.deadline_s
+        return read, deadline
 
     @field_validator("base_url")
     @classmethod
@@ -178,9 +218,23 @@ class PlannerConfig(_Section):
     history_len: int = Field(10, ge=0, le=100)
     status_updates: bool = Field(True, description="false: the LLM cannot change sub-goal statuses (ablation)")
     seed: int = Field(0, ge=0, description="seed of the random / sampling baselines (mixed with the world's)")
-    step_timeout_s: float = Field(30.0, gt=0.0, le=600.0)
+    step_timeout_s: float = Field(30.0, gt=0.0, le=900.0)
     max_steps: int = Field(100, ge=1, le=1000)
+    prompt_order: Literal["stable-first", "paper"] = Field(
+        "stable-first", description="stable-first: the map last, so a server's prefix cache reuses the rest"
+    )
+    map_encoding: Literal["dense", "sparse"] = Field("dense", description="sparse: the matrix's non-zero runs only")
     llm: LlmConfig = LlmConfig()
+
+    @model_validator(mode="after")
+    def _llm_fits_the_step(self) -> PlannerConfig:
+        deadline = self.llm.limits("navigator_step")[1]
+        if self.kind == "llm" and self.step_timeout_s < deadline:
+            raise ValueError(
+                f"step_timeout_s {self.step_timeout_s:g} is shorter than the LLM's navigator_step deadline "
+                f"{deadline:g} s: the mission would give up on every call the client still waits for"
+            )
+        return self
 
 
 class VehicleConfig(_Section):

@@ -13,6 +13,7 @@ from flight_app.commands.base import (
     err,
     load,
     out,
+    positive_float,
     positive_int,
     px4_param,
     vehicle_kind,
@@ -49,6 +50,29 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     ev.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the server's only one")
     ev.add_argument("--format", choices=["stmr", "topo", "metric"], default="stmr", help="LLM spatial format")
     ev.add_argument("--no-status-updates", action="store_true", help="ablation: the LLM cannot update sub-goals")
+    ev.add_argument(
+        "--prompt-order",
+        choices=["stable-first", "paper"],
+        default="stable-first",
+        help="stable-first: the map last, for a server's prefix cache (default); paper: the ablation",
+    )
+    ev.add_argument("--map-encoding", choices=["dense", "sparse"], default="dense", help="the STMR matrix's text")
+    ev.add_argument(
+        "--llm-timeout",
+        type=positive_float,
+        metavar="S",
+        help="read timeout and deadline of each LLM call (a CPU-only local server: 300); default 30",
+    )
+    ev.add_argument(
+        "--llm-cache",
+        metavar="FILE",
+        help="reply cache (JSONL): calls answered before are not made again (resume, re-score)",
+    )
+    ev.add_argument(
+        "--count-llm-time",
+        action="store_true",
+        help="the LLM's latency costs flight time and battery (default: virtual time stands still for it)",
+    )
     ev.add_argument("--cells", type=positive_int, default=20, help="STMR matrix size (default 20)")
     ev.add_argument(
         "--vehicle",
@@ -110,6 +134,11 @@ def handle(args: argparse.Namespace) -> int:
         llm_model=args.llm_model,
         spatial_format=args.format,
         status_updates=not args.no_status_updates,
+        prompt_order=args.prompt_order,
+        map_encoding=args.map_encoding,
+        llm_timeout_s=args.llm_timeout,
+        llm_cache=args.llm_cache,
+        count_llm_time=args.count_llm_time,
         cells=args.cells,
         vehicle=args.vehicle,
         max_steps=args.max_steps,

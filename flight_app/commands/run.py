@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from flight_app.commands.base import EXIT_CHECK_FAILED, EXIT_OK, err, load, out, progress
+from flight_app.commands.base import EXIT_CHECK_FAILED, EXIT_OK, EXIT_USAGE, err, load, out, progress
 
 
 def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -38,6 +38,9 @@ def handle(args: argparse.Namespace) -> int:
     from flight_app.vehicle.base import VehicleError
 
     config = load(args.config, args)
+    if config.planner.llm.reply_cache is not None:
+        err("flight-app: planner.llm.reply_cache is for evaluations: a flight asks the LLM every time")
+        return EXIT_USAGE
     say = progress(args.json)
     instruction = take_instruction(args.instruction, args.instruction_file)
     world = None

@@ -48,6 +48,11 @@ class EvalOptions:
     llm_model: str | None = None
     spatial_format: str = "stmr"
     status_updates: bool = True
+    prompt_order: str = "stable-first"  # | paper (the ablation)
+    map_encoding: str = "dense"  # | sparse
+    llm_timeout_s: float | None = None  # the navigator / sub-goal deadline; None: the config's 30 s
+    llm_cache: str | None = None  # a reply cache file (planner.llm.reply_cache)
+    count_llm_time: bool = False  # the LLM's latency costs flight time and battery
     cells: int = 20
     vehicle: str = "kinematic"  # kinematic | mavlink (the built-in simulated PX4) | an autopilot URL
     max_steps: int = 80
@@ -63,6 +68,8 @@ class EvalOptions:
             name += f"-{self.perception_noise}"
         if self.planner == "llm":
             name += f"-{self.spatial_format}" + ("" if self.status_updates else "-nostatus")
+            name += "-paper" * (self.prompt_order == "paper") + "-sparse" * (self.map_encoding == "sparse")
+            name += "-llmtime" * self.count_llm_time
         if self.cells != 20:
             name += f"-{self.cells}x{self.cells}"
         if self.vehicle == "kinematic":
@@ -93,14 +100,26 @@ def eval_config(opts: EvalOptions) -> AppConfig:
     monitor, failsafes) with the planner and STMR options of the run, no recording, and the heavy
     work in threads: each episode already has a worker process of its own, and two child processes
     per episode would add their start-up (about 2 s) to episodes of a few seconds."""
+    llm: dict[str, Any] = {k: v for k, v in (("base_url", opts.llm_url), ("model", opts.llm_model)) if v}
+    llm["virtual_time"] = "counted" if opts.count_llm_time else "frozen"
+    if opts.llm_cache:
+        llm["reply_cache"] = opts.llm_cache
+    step_timeout_s = 30.0
+    if opts.llm_timeout_s:
+        limit = {"read_timeout_s": opts.llm_timeout_s, "deadline_s": opts.llm_timeout_s}
+        llm["timeouts"] = {"navigator_step": limit, "subgoals": limit}
+        step_timeout_s = max(step_timeout_s, opts.llm_timeout_s)
     data: dict[str, Any] = {
         "planner": {
             "kind": opts.planner,
             "spatial_format": opts.spatial_format,
             "status_updates": opts.status_updates,
+            "prompt_order": opts.prompt_order,
+            "map_encoding": opts.map_encoding,
+            "step_timeout_s": step_timeout_s,
             "seed": opts.seed,
             "max_steps": opts.max_steps,
-            "llm": {k: v for k, v in (("base_url", opts.llm_url), ("model", opts.llm_model)) if v},
+            "llm": llm,
         },
         "mapping": {"stmr_cells": opts.cells},
         # Content words: all of them (threshold 1); TF-IDF at the paper's 0.8.

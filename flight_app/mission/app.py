@@ -164,7 +164,14 @@ def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callabl
 
         client = ChatClient(config.planner.llm)
         cfg = config.planner
-        planner = LlmPlanner(client, spatial_format=cfg.spatial_format, status_updates=cfg.status_updates)
+        planner = LlmPlanner(
+            client,
+            spatial_format=cfg.spatial_format,
+            status_updates=cfg.status_updates,
+            prompt_order=cfg.prompt_order,
+            map_encoding=cfg.map_encoding,
+            history_window=cfg.history_len,
+        )
         return planner, client.aclose
     if kind == "oracle":
         raise ValueError("planner 'oracle' flies an episode's own route program: only `flight-app eval` has one")

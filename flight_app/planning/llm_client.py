@@ -7,8 +7,9 @@ first mode the server accepts: ``json_schema`` (OpenAI structured outputs), ``js
 (``{"type": "json_object", "schema": ...}``, llama-cpp-python's form), ``json_object``, ``text`` (the
 reply is parsed strictly either way). Without a configured model the server's only model is used
 (``GET /models``). Every call has connect / read timeouts and a total deadline that includes the
-retries; 408, 429, 5xx and connection errors are retried with exponential backoff and full jitter (a
-``Retry-After`` is honoured within the deadline); a 4xx, or a 500 whose body names the output
+retries, set per request name (``models``, ``subgoals``, ``navigator_step``); 408, 429, 5xx and
+connection errors are retried with exponential backoff and full jitter (a ``Retry-After`` is
+honoured within the deadline); a 4xx, or a 500 whose body names the output
 format, is deterministic and never retried. The body is read with a size cap, so an endless or huge
 reply cannot exhaust memory. Failures raise :class:`LlmError` with a kind, which the planner turns
 into "no valid action". The API key is never logged.
@@ -17,22 +18,27 @@ into "no valid action". The API key is never logged.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
+import fcntl
+import hashlib
 import json
 import os
 import random
 import time
-from dataclasses import dataclass
+from collections.abc import Coroutine
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import httpx
 from pydantic import SecretStr
 
-from flight_app.clock import real_io
+from flight_app.clock import RealTimeLoop, in_virtual_time, real_io
 from flight_app.config import LlmConfig
 from flight_app.logs import get_logger, register_secret
 
 log = get_logger("llm")
+T = TypeVar("T")
 
 OutputMode = Literal["json_schema", "json_object_schema", "json_object", "text"]
 #: The negotiation order of ``output_mode = "auto"``: the strictest first.
@@ -62,6 +68,53 @@ class ChatResult:
     tokens_out: int
     latency_s: float
     attempts: int
+    cached: bool = False  # from the reply cache: no call made (latency_s is the recorded call's)
+
+
+class ReplyCache:
+    """Replies by request in a JSONL file, one object a line, appended as each reply comes (an
+    interrupted evaluation keeps every reply it got; a line cut short by a crash is skipped with a
+    warning). Keyed by the logical request: model, messages, schema, request name, temperature and
+    max_tokens, so a different prompt version, map or history is a miss. For temperature 0 only,
+    where the same request is meant to get the same reply. Several processes may append to one file."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = Path(path)
+        self._entries: dict[str, ChatResult] = {}
+        if not self.path.is_file():
+            return
+        for n, line in enumerate(self.path.read_text(encoding="utf-8", errors="replace").splitlines(), 1):
+            try:
+                e = json.loads(line)
+                result = ChatResult(
+                    str(e["text"]), str(e["finish_reason"]), int(e["tokens_in"]), int(e["tokens_out"]),
+                    float(e["latency_s"]), int(e["attempts"]), cached=True,
+                )  # fmt: skip
+                self._entries[str(e["key"])] = result
+            except (ValueError, KeyError, TypeError, RecursionError):
+                log.warning("llm.cache_line_skipped", path=str(self.path), line=n)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @staticmethod
+    def key(request: dict[str, Any]) -> str:
+        blob = json.dumps(request, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
+        return hashlib.sha256(blob.encode("utf-8")).hexdigest()
+
+    def get(self, key: str) -> ChatResult | None:
+        return self._entries.get(key)
+
+    def put(self, key: str, name: str, result: ChatResult) -> None:
+        entry = {"key": key, "name": name, **{k: v for k, v in asdict(result).items() if k != "cached"}}
+        line = json.dumps(entry, ensure_ascii=False) + "\n"
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with self.path.open("a", encoding="utf-8") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)  # one whole line per writer, whatever its length
+            f.write(line)
+            f.flush()
+            fcntl.flock(f, fcntl.LOCK_UN)
+        self._entries[key] = dataclasses.replace(result, cached=True)
 
 
 #: The systemd credential name the unit loads the key as (``LoadCredential=llm_api_key:...``).
@@ -88,7 +141,12 @@ def resolve_api_key(cfg: LlmConfig) -> SecretStr | None:
 
 
 class ChatClient:
-    """One LLM endpoint. ``transport`` is injectable (httpx.MockTransport in unit tests)."""
+    """One LLM endpoint. ``transport`` is injectable (httpx.MockTransport in unit tests).
+
+    Under virtual time (an evaluation) with ``virtual_time = "frozen"``, the client does its HTTP on
+    a :class:`~flight_app.clock.RealTimeLoop`: the flight clock stands still for the call, its
+    timeouts are real seconds. With ``reply_cache`` a request answered before is answered from the
+    file (under counted virtual time the flight clock still advances by the recorded latency)."""
 
     def __init__(
         self,
@@ -114,14 +172,31 @@ class ChatClient:
             timeout=httpx.Timeout(cfg.read_timeout_s, connect=cfg.connect_timeout_s),
             transport=transport,
         )
+        self._cache = ReplyCache(cfg.reply_cache) if cfg.reply_cache is not None else None
+        self._real_time: RealTimeLoop | None = None
+        self._bound = False  # the httpx client has been used, on the loop _io chose
 
     @property
     def output_mode(self) -> OutputMode:
         """The mode the next call uses (the negotiated one once the server has answered)."""
         return self._modes[0]
 
+    async def _io(self, coro: Coroutine[Any, Any, T]) -> T:
+        """Await network I/O on the loop this client is bound to (chosen on first use)."""
+        if not self._bound:
+            self._bound = True
+            if self.cfg.virtual_time == "frozen" and in_virtual_time():
+                self._real_time = RealTimeLoop()
+        if self._real_time is None:
+            return await coro
+        return await self._real_time.run(coro)
+
     async def aclose(self) -> None:
-        await self._client.aclose()
+        if self._real_time is None:
+            await self._client.aclose()
+            return
+        await self._real_time.run(self._client.aclose())
+        self._real_time.close()
 
     async def __aenter__(self) -> ChatClient:
         return self
@@ -130,10 +205,14 @@ class ChatClient:
         await self.aclose()
 
     async def list_models(self) -> list[str]:
-        """The model ids the server offers (``GET /models``), within the connect + read timeouts."""
+        """The model ids the server offers (``GET /models``), within the ``models`` limits."""
+        return await self._io(self._list_models())
+
+    async def _list_models(self) -> list[str]:
+        read_s, deadline_s = self.cfg.limits("models")
         try:
             with real_io():
-                status, body = await asyncio.wait_for(self._get_capped("/models"), self.cfg.deadline_s)
+                status, body = await asyncio.wait_for(self._get_capped("/models", read_s), deadline_s)
         except (httpx.HTTPError, asyncio.TimeoutError) as exc:
             raise LlmError("connection", f"GET /models: {type(exc).__name__}: {exc}") from None
         if status in (401, 403):
@@ -146,15 +225,18 @@ class ChatClient:
         except Exception as exc:
             raise LlmError("bad_body", f"GET /models: not a model list ({type(exc).__name__})") from None
 
-    async def _get_capped(self, path: str) -> tuple[int, bytes]:
+    def _timeout(self, read_s: float) -> httpx.Timeout:
+        return httpx.Timeout(read_s, connect=self.cfg.connect_timeout_s)
+
+    async def _get_capped(self, path: str, read_s: float) -> tuple[int, bytes]:
         """GET with the same body size cap as the completions (the reply is untrusted)."""
-        async with self._client.stream("GET", path) as resp:
+        async with self._client.stream("GET", path, timeout=self._timeout(read_s)) as resp:
             return resp.status_code, await self._read_capped(resp)
 
     async def model(self) -> str:
         """The configured model, else the server's only one (asked once)."""
         if self._model is None:
-            models = await self.list_models()
+            models = await self._list_models()
             if len(models) != 1:
                 offered = ", ".join(models[:10]) or "none"
                 raise LlmError("config", f"set planner.llm.model (or --llm-model): the server offers {offered}")
@@ -197,15 +279,42 @@ class ChatClient:
         name: str = "reply",
         max_tokens: int | None = None,
     ) -> ChatResult:
-        """One chat completion within the configured deadline (retries and negotiation included)."""
+        """One chat completion within the deadline of request ``name`` (retries and negotiation
+        included), or the cached reply to the same request."""
+        key = None
+        if self._cache is not None:
+            logical = {
+                "model": await self._io(self.model()),
+                "messages": messages,
+                "schema": schema,
+                "name": name,
+                "temperature": self.cfg.temperature,
+                "max_tokens": max_tokens or self.cfg.max_tokens,
+            }
+            key = ReplyCache.key(logical)
+            hit = self._cache.get(key)
+            if hit is not None:
+                if self.cfg.virtual_time == "counted" and in_virtual_time():
+                    await asyncio.sleep(hit.latency_s)  # the flight clock pays what the call cost
+                log.info("llm.reply", name=name, cached=True, latency_s=hit.latency_s)
+                return hit
+        result = await self._io(self._complete_within_deadline(messages, schema, name, max_tokens))
+        if self._cache is not None and key is not None:
+            self._cache.put(key, name, result)
+        return result
+
+    async def _complete_within_deadline(
+        self, messages: list[dict[str, str]], schema: dict[str, Any] | None, name: str, max_tokens: int | None
+    ) -> ChatResult:
+        read_s, deadline_s = self.cfg.limits(name)
         t0 = time.monotonic()
         try:
-            with real_io():  # under virtual time (an evaluation) the deadline is still real seconds
+            with real_io():  # under counted virtual time the deadline is still real seconds
                 return await asyncio.wait_for(
-                    self._complete(messages, schema, name, max_tokens, t0), self.cfg.deadline_s
+                    self._complete(messages, schema, name, max_tokens, t0, deadline_s, read_s), deadline_s
                 )
         except asyncio.TimeoutError:
-            err = LlmError("timeout", f"no complete reply within {self.cfg.deadline_s:g} s")
+            err = LlmError("timeout", f"no complete reply within {deadline_s:g} s")
         except LlmError as exc:
             err = exc
         err.latency_s = time.monotonic() - t0
@@ -219,9 +328,11 @@ class ChatClient:
         name: str,
         max_tokens: int | None,
         t0: float,
+        deadline_s: float,
+        read_s: float,
     ) -> ChatResult:
         model = await self.model()
-        deadline = t0 + self.cfg.deadline_s
+        deadline = t0 + deadline_s
         attempts = 0
         retries = 0
         while True:
@@ -229,7 +340,7 @@ class ChatClient:
             mode = self._modes[0]
             body = self.request_body(messages, model=model, mode=mode, schema=schema, name=name, max_tokens=max_tokens)
             try:
-                content, tokens_in, tokens_out, finish = await self._attempt(body)
+                content, tokens_in, tokens_out, finish = await self._attempt(body, read_s)
             except _ModeRefused as exc:
                 if len(self._modes) == 1:
                     raise LlmError(
@@ -266,9 +377,11 @@ class ChatClient:
         delay = self._rng.uniform(0.0, cap)  # full jitter
         return max(delay, retry_after_s or 0.0)
 
-    async def _attempt(self, body: dict[str, Any]) -> tuple[str, int, int, str]:
+    async def _attempt(self, body: dict[str, Any], read_s: float) -> tuple[str, int, int, str]:
         try:
-            async with self._client.stream("POST", "/chat/completions", json=body) as resp:
+            async with self._client.stream(
+                "POST", "/chat/completions", json=body, timeout=self._timeout(read_s)
+            ) as resp:
                 data = await self._read_capped(resp)
                 status = resp.status_code
                 if status in (401, 403):

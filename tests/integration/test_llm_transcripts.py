@@ -160,3 +160,21 @@ async def test_json_object_replies_without_an_action_are_no_valid_action():
     missing = [r for r in results if r.action is None]
     assert len(missing) == 3 and all(r.reason == "no JSON object with an action in the reply" for r in missing)
     assert all(r.action.kind == "forward" and r.action.value == 10.0 for r in results if r.action is not None)
+
+
+async def test_a_reply_cache_answers_the_recorded_steps_again_without_the_server(tmp_path):
+    """A run against the recorded server fills the cache; the same steps replayed with the server
+    gone (every call refused) get the recorded replies, byte for byte, from the file alone."""
+    cache = tmp_path / "replies.jsonl"
+    replay = Replay()
+    with FakeLlmServer(responder=replay, models=replay.models) as llm:
+        _, first = await _fly_steps(_planner(llm, output_mode="json_object_schema", reply_cache=cache), 4)
+    assert len(replay.served) == 5  # the sub-goals and four navigator steps, each asked once
+    down = FakeReply("server gone", mode="status", status=503)
+    with FakeLlmServer([down]) as gone:
+        planner = _planner(gone, output_mode="json_object_schema", reply_cache=cache, model=replay.models[0])
+        _, again = await _fly_steps(planner, 4)
+    assert gone.requests == []
+    assert [r.raw_reply for r in again] == [r.raw_reply for r in first]
+    assert [r.action for r in again] == [r.action for r in first] and all(r.action for r in again)
+    assert [r.latency_s for r in again] == [r.latency_s for r in first]  # the recorded calls' own latency
