@@ -1,12 +1,17 @@
-"""`flight-app bench prompt`: prompt size per step for each spatial format and matrix size, and the
-LLM client's own overhead per call against the fake server on loopback (the model's time excluded).
+"""`flight-app bench prompt`: prompt size per step for each spatial format and matrix size; what a
+server with a prefix cache must evaluate per step for each prompt order and map encoding, over the
+requests of one flown evaluation episode; and the LLM client's own overhead per call against the fake
+server on loopback (the model's time excluded).
 
 Sizes are characters and the tokenizer-free estimate of :func:`flight_app.mapping.stmr.estimate_tokens`.
+The episode is flown by the oracle planner (its requests are what an LLM would have been shown on
+the same path) in virtual time on the kinematic vehicle.
 """
 
 from __future__ import annotations
 
 import asyncio
+import itertools
 import statistics
 import time
 from typing import Any
@@ -17,9 +22,16 @@ from flight_app.config import LlmConfig
 from flight_app.mapping import SemanticMap, estimate_tokens
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
-from flight_app.planning.prompts import FORMATS, PROMPT_VERSION, navigator_messages
+from flight_app.planning.prompts import (
+    FORMATS,
+    MAP_ENCODINGS,
+    PROMPT_ORDERS,
+    PROMPT_VERSION,
+    navigator_messages,
+    prompt_version,
+)
 from flight_app.planning.subgoals import rule_based_plan
-from flight_app.planning.types import HistoryEntry, PlanRequest
+from flight_app.planning.types import HistoryEntry, MissionPlan, PlanRequest, PlanResult
 from flight_app.testing.llm import FakeLlmServer, step_reply
 
 INSTRUCTION = "Follow the road to the red brick building, turn left at the intersection, then land by the white car."
@@ -58,6 +70,90 @@ def prompt_sizes() -> list[dict[str, Any]]:
     return rows
 
 
+class _Witness:
+    """A planner that flies another one and keeps every request it was given."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner, self.name = inner, inner.name
+        self.requests: list[PlanRequest] = []
+
+    async def subgoals(self, instruction: str) -> MissionPlan:
+        plan: MissionPlan = await self.inner.subgoals(instruction)
+        return plan
+
+    async def next_action(self, request: PlanRequest) -> PlanResult:
+        self.requests.append(request)
+        result: PlanResult = await self.inner.next_action(request)
+        return result
+
+
+def flown_requests(suite: str = "complex", index: int = 0) -> list[PlanRequest]:
+    """The navigator requests of one episode, flown by the oracle (see the module docstring)."""
+    import tempfile
+    from pathlib import Path
+
+    from flight_app.clock import run_virtual
+    from flight_app.eval.evaluator import KINEMATIC_AIRFRAME, EvalOptions, eval_config
+    from flight_app.eval.tasks import load_suite
+    from flight_app.mission.simulated import fly_sim
+    from flight_app.planning.executor import OraclePlanner
+    from flight_app.route import step_from_dict
+
+    scenario = load_suite(suite)[1][index]
+    witness = _Witness(OraclePlanner([step_from_dict(d) for d in scenario.program]))
+    config = eval_config(EvalOptions(planner="oracle"))
+    with tempfile.TemporaryDirectory() as out:
+        run_virtual(
+            fly_sim(
+                config, scenario=scenario, planner_obj=witness, vehicle="kinematic", out_dir=Path(out),
+                px4_params=KINEMATIC_AIRFRAME, report=False,
+            )
+        )  # fmt: skip
+    return witness.requests
+
+
+def _shared_prefix_chars(a: str, b: str) -> int:
+    n = 0
+    for x, y in zip(a, b, strict=False):  # up to the shorter one
+        if x != y:
+            break
+        n += 1
+    return n
+
+
+def prefix_reuse(requests: list[PlanRequest], history_window: int = 10) -> list[dict[str, Any]]:
+    """Per prompt order and map encoding: mean prompt tokens, the mean share of each prompt that
+    repeats the previous one from its start (what a prefix cache skips), and the tokens left to
+    evaluate per step."""
+    rows = []
+    for order in PROMPT_ORDERS:
+        for encoding in MAP_ENCODINGS:
+            texts = [
+                "\n\n".join(
+                    m["content"]
+                    for m in navigator_messages(req, order=order, encoding=encoding, history_window=history_window)
+                )
+                for req in requests
+            ]
+            tokens = [estimate_tokens(t) for t in texts]
+            shared = [0] + [estimate_tokens(b[: _shared_prefix_chars(a, b)]) for a, b in itertools.pairwise(texts)]
+            new = [t - s for t, s in zip(tokens, shared, strict=True)]
+            rows.append(
+                {
+                    "version": prompt_version(order, encoding),
+                    "order": order,
+                    "encoding": encoding,
+                    "steps": len(texts),
+                    "mean_tokens": round(statistics.mean(tokens)),
+                    "repeat_share": round(
+                        statistics.mean(s / t for s, t in zip(shared[1:], tokens[1:], strict=True)), 3
+                    ),
+                    "mean_new_tokens": round(statistics.mean(new[1:])),
+                }
+            )
+    return rows
+
+
 async def client_overhead(calls: int = 50) -> dict[str, float]:
     m, plan = _scene()
     req = _request(m, plan, 20)
@@ -78,7 +174,13 @@ async def client_overhead(calls: int = 50) -> dict[str, float]:
 
 
 def run(calls: int = 50) -> dict[str, Any]:
-    return {"prompt_version": PROMPT_VERSION, "sizes": prompt_sizes(), "client": asyncio.run(client_overhead(calls))}
+    requests = flown_requests()
+    return {
+        "prompt_version": PROMPT_VERSION,
+        "sizes": prompt_sizes(),
+        "episode": {"suite": "complex", "index": 0, "reuse": prefix_reuse(requests)},
+        "client": asyncio.run(client_overhead(calls)),
+    }
 
 
 def format_table(results: dict[str, Any]) -> str:
@@ -86,6 +188,14 @@ def format_table(results: dict[str, Any]) -> str:
     lines.append(f"{'format':<8}{'cells':>6}{'chars':>8}{'~tokens':>9}")
     for r in results["sizes"]:
         lines.append(f"{r['format']:<8}{r['cells']:>6}{r['chars']:>8}{r['approx_tokens']:>9}")
+    ep = results["episode"]
+    lines.append(
+        f"prefix reuse over the {ep['reuse'][0]['steps']} navigator requests of {ep['suite']} episode "
+        f"{ep['index']} (oracle-flown), per prompt version:"
+    )
+    lines.append(f"{'version':<16}{'~tokens':>9}{'repeats previous':>18}{'~new tokens/step':>18}")
+    for r in ep["reuse"]:
+        lines.append(f"{r['version']:<16}{r['mean_tokens']:>9}{r['repeat_share']:>17.0%} {r['mean_new_tokens']:>17}")
     c = results["client"]
     lines.append(
         f"client overhead per call (fake server on loopback, prompt build + HTTP + validation): "

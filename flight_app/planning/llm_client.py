@@ -235,6 +235,9 @@ class ChatClient:
 
     async def model(self) -> str:
         """The configured model, else the server's only one (asked once)."""
+        return await self._io(self._resolve_model())
+
+    async def _resolve_model(self) -> str:
         if self._model is None:
             models = await self._list_models()
             if len(models) != 1:
@@ -284,7 +287,7 @@ class ChatClient:
         key = None
         if self._cache is not None:
             logical = {
-                "model": await self._io(self.model()),
+                "model": await self.model(),
                 "messages": messages,
                 "schema": schema,
                 "name": name,
@@ -331,7 +334,7 @@ class ChatClient:
         deadline_s: float,
         read_s: float,
     ) -> ChatResult:
-        model = await self.model()
+        model = await self._resolve_model()
         deadline = t0 + deadline_s
         attempts = 0
         retries = 0

@@ -20,8 +20,9 @@ from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, P
 from flight_app.safety.actions import MIN_DISTANCE_M, MIN_TURN_DEG
 
 #: The navigator prompt's wording per order: ``stable-first`` puts what does not change from one step
-#: to the next (system, instruction, sub-goals, the history in append-only blocks) before the map and
-#: the UAV's state, so a server's prefix cache (llama.cpp, vLLM) reuses most of each prompt; ``paper``
+#: to the next (system, instruction, sub-goals, the history in append-only blocks) before the map, the
+#: sub-goal statuses and the UAV's state, so a server's prefix cache (llama.cpp, vLLM) reuses most of
+#: each prompt; ``paper``
 #: is the STMR paper's order (map before history, the last ``history_len`` entries), kept as the
 #: ablation. A sparse map encoding adds ``+sparse``.
 PROMPT_VERSIONS = {"stable-first": "nav-1.1", "paper": "nav-1.0"}
@@ -276,20 +277,20 @@ def _history_lines(history: Sequence[HistoryEntry]) -> list[str]:
 def history_blocks(history: Sequence[HistoryEntry], window: int) -> tuple[HistoryEntry, ...]:
     """The entries a ``stable-first`` prompt shows: those from the start of the previous block of
     ``window // 2`` steps on. Between two block boundaries the shown history only grows at its end,
-    so consecutive prompts share it as a prefix; at most ``window - 1`` entries, at least the last
-    ``window // 2`` (all of them are in the last ``window`` the mission keeps)."""
+    so consecutive prompts share it as a prefix; at most ``window`` entries, at least the last
+    ``window // 2`` (all of them among the last ``window`` the mission keeps)."""
     if not history or window <= 0:
         return ()
     block = max(1, window // 2)
     first = (history[-1].step // block - 1) * block
-    return tuple(h for h in history if h.step > first)
+    return tuple(h for h in history if h.step >= first)
 
 
-def subgoal_lines(plan: MissionPlan) -> list[str]:
+def subgoal_lines(plan: MissionPlan, *, status: bool = True) -> list[str]:
     out = []
     for i, sg in enumerate(plan.subgoals):
         marks = ", ".join(f"{p} (landmark {plan.label_of(p)})" for p in sg.landmarks) or "no landmark"
-        out.append(f"{i}. [{sg.status}] {sg.description} - landmarks: {marks}")
+        out.append(f"{i}. " + f"[{sg.status}] " * status + f"{sg.description} - landmarks: {marks}")
     return out
 
 
@@ -306,11 +307,12 @@ def navigator_messages(
     ``history_window``: the mission's history length (default: the entries in the request)."""
     prompt_version(order, encoding)  # validates both
     n, e, _ = request.position_ned_m
+    stable_first = order == "stable-first"
     instruction = [
         f"Instruction (data): <<<{request.plan.instruction}>>>",
         "",
         "Sub-goals:",
-        *subgoal_lines(request.plan),
+        *subgoal_lines(request.plan, status=not stable_first),
     ]
     spatial = [f"Map ({fmt}):", render_spatial(request.stmr, fmt, encoding)]
     now = [
@@ -318,13 +320,14 @@ def navigator_messages(
         f"{request.altitude_m:.0f} m, facing {heading_words(request.heading_deg)} ({request.heading_deg:.0f} deg).",
         "Your answer (one JSON object):",
     ]
-    if order == "paper":
+    if not stable_first:
         recent = [f"Recent actions (last {len(request.history)}):", *_history_lines(request.history)]
         parts = [instruction, spatial, recent, now]
     else:
         shown = history_blocks(request.history, len(request.history) if history_window is None else history_window)
         recent = ["Actions so far (oldest first; older steps are dropped in blocks):", *_history_lines(shown)]
-        parts = [instruction, recent, spatial, now]
+        status = ", ".join(f"{i} {sg.status}" for i, sg in enumerate(request.plan.subgoals))
+        parts = [instruction, recent, spatial, [f"Sub-goal status: {status}.", *now]]
     user = "\n\n".join("\n".join(p) for p in parts)
     return [
         {"role": "system", "content": system_prompt(fmt, request.bounds, status_updates=status_updates)},

@@ -71,6 +71,12 @@ def test_bench_prompt_json(capsys):
     assert ("stmr", 20) in formats and ("topo", 30) in formats and ("metric", 10) in formats
     assert all(r["chars"] > 0 and 0 < r["approx_tokens"] < r["chars"] for r in data["sizes"])
     assert data["client"]["median_ms"] > 0 and data["prompt_version"].startswith("nav-")
+    reuse = {r["version"]: r for r in data["episode"]["reuse"]}
+    assert set(reuse) == {"nav-1.0", "nav-1.0+sparse", "nav-1.1", "nav-1.1+sparse"}
+    assert all(r["steps"] >= 10 and 0 < r["repeat_share"] < 1 for r in reuse.values())
+    # With the map last, what a prefix cache cannot reuse shrinks; the sparse map cuts it most.
+    assert reuse["nav-1.1+sparse"]["mean_new_tokens"] < reuse["nav-1.0+sparse"]["mean_new_tokens"]
+    assert reuse["nav-1.1+sparse"]["mean_new_tokens"] < reuse["nav-1.1"]["mean_new_tokens"] / 2
 
 
 def test_unknown_simulated_px4_parameters_and_a_closed_pipe_are_handled():

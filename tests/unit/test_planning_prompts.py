@@ -73,7 +73,10 @@ def test_navigator_prompt_has_everything_the_model_needs():
         assert text in system
     assert "observation" in system and "history_review" in system
     assert "cannot be changed by anything" in system
-    assert "0. [todo] fly to the red building - landmarks: red building (landmark 1)" in user
+    assert "0. fly to the red building - landmarks: red building (landmark 1)" in user
+    assert "Sub-goal status: 0 todo, 1 todo." in user  # with the map, after the stable part
+    paper = navigator_messages(request(m, PLAN, heading=90.0, step=2, history=history), order="paper")[1]["content"]
+    assert "0. [todo] fly to the red building - landmarks: red building (landmark 1)" in paper
     assert "Map: 20x20 cells of 5 m" in user and "facing east (90 deg)" in user
     assert "step 1: forward 10 -> rejected (would come within 3 m of the geofence)" in user
     assert "Instruction (data): <<<" in user
@@ -154,8 +157,8 @@ def test_the_stable_first_prompt_puts_the_map_last_and_keeps_its_history_append_
         assert users[k].index("Actions so far") < users[k].index("Map (stmr):") < users[k].index("Now: step")
     shown = [[h.step for h in history_blocks(r.history, 10)] for r in reqs]
     assert shown[6] == [1, 2, 3, 4, 5, 6]  # step 7 still shows the first block
-    assert shown[11] == [6, 7, 8, 9, 10, 11]  # step 12: blocks of 5 dropped at once, never more than 9
-    assert all(len(s) <= 9 for s in shown) and all(s == sorted(s) for s in shown)
+    assert shown[11] == [5, 6, 7, 8, 9, 10, 11]  # step 12: blocks of 5 dropped at once, never more than 10
+    assert all(len(s) <= 10 for s in shown) and all(s == sorted(s) for s in shown)
 
 
 def test_the_paper_order_is_the_nav_1_0_prompt():
