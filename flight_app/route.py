@@ -161,11 +161,21 @@ def step_from_dict(d: Any) -> Step:
 # ---------------------------------------------------------------- geometry of a reference
 @dataclass(frozen=True)
 class Candidate:
-    """Something a referent can pick out: an id, a caption and a footprint centre (north, east)."""
+    """Something a referent can pick out: an id, a caption, a footprint centre (north, east) and the
+    footprint as boxes ``(north_min, north_max, east_min, east_max)`` in metres (a world object's
+    box, or the 5 m cells a map has of it; none: the centre alone)."""
 
     key: int
     caption: str
     centre_ne_m: tuple[float, float]
+    boxes: tuple[tuple[float, float, float, float], ...] = ()
+
+    def distance_m(self, point_ne_m: tuple[float, float]) -> float:
+        """From ``point_ne_m`` to the nearest part of the footprint (0 inside it)."""
+        if not self.boxes:
+            return math.dist(point_ne_m, self.centre_ne_m)
+        n, e = point_ne_m
+        return min(math.hypot(max(n0 - n, 0.0, n - n1), max(e0 - e, 0.0, e - e1)) for n0, n1, e0, e1 in self.boxes)
 
 
 def relative(frm: tuple[float, float], heading_deg: float, to: tuple[float, float]) -> tuple[float, float]:
@@ -177,6 +187,10 @@ def relative(frm: tuple[float, float], heading_deg: float, to: tuple[float, floa
 
 #: What "on your left / right" needs: at least this far to the side of the heading.
 SIDE_MIN_M = 2.0
+#: A relation's target ("the warehouse next to the pond") stands within this of its anchor's
+#: footprint: the generator chooses anchors that near, and the executor keeps looking round the
+#: anchor while what it has mapped is farther.
+RELATION_MAX_M = 45.0
 
 
 def names(words: str, caption: str) -> bool:
@@ -189,9 +203,10 @@ def ranked(
     ref: Referent, candidates: Sequence[Candidate], frm: tuple[float, float], heading_deg: float
 ) -> list[tuple[float, Candidate]]:
     """Candidates ``ref``'s caption names (:func:`names`) that its other words allow, best first,
-    with the score that ranks them (smaller is better: distance, along-track distance or distance
-    to the anchor). An ordinal counts only candidates ahead; its k-th entry is the answer (see
-    :func:`resolve`)."""
+    with the score that ranks them (smaller is better: distance, along-track distance, or the
+    distance from the candidate's centre to the nearest part of the anchor: "the warehouse nearest
+    to the pond" is judged from the pond's shore, which is also the part of it seen first). An
+    ordinal counts only candidates ahead; its k-th entry is the answer (see :func:`resolve`)."""
     same = [c for c in candidates if names(ref.caption, c.caption)]
     if ref.side is not None:
         sign = 1.0 if ref.side == "right" else -1.0
@@ -200,10 +215,10 @@ def ranked(
         ahead = [(relative(frm, heading_deg, c.centre_ne_m)[0], c) for c in same]
         return sorted(((a, c) for a, c in ahead if a > 0.0), key=lambda t: t[0])
     if ref.anchor is not None:
-        anchors = [c.centre_ne_m for c in candidates if names(ref.anchor, c.caption)]
+        anchors = [a for a in candidates if names(ref.anchor, a.caption)]
         if not anchors:
             return []
-        return sorted(((min(math.dist(c.centre_ne_m, a) for a in anchors), c) for c in same), key=lambda t: t[0])
+        return sorted(((min(a.distance_m(c.centre_ne_m) for a in anchors), c) for c in same), key=lambda t: t[0])
     return sorted(((math.dist(c.centre_ne_m, frm), c) for c in same), key=lambda t: t[0])
 
 

@@ -11,7 +11,8 @@ altitude); each step is kept only if a person could follow it there:
   relation references have 1-3 same-caption distractors within ``DISTRACTOR_M``, at least one of
   them nearer than the target and in sight (so the plain "nearest" reading is wrong), every object
   of the caption is clearly (``CLEAR_M``) ahead or behind for an ordinal and left or right for a
-  side, and the target, its anchor and, for an ordinal, every object it counts, cover at least
+  side; a relation ("nearest to the pond") is judged from the target's centre to the nearest part
+  of the anchor's footprint; and the target, its anchor and, for an ordinal, every object it counts, cover at least
   ``MIN_PIXELS`` in at least two frames the camera took before the clause (along the leg that came
   here, and 45 degrees left and right where it starts; the simulated camera at 160 x 120, pixels
   within ``SEEN_DEPTH_M``);
@@ -37,6 +38,7 @@ from flight_app.eval.phrasing import Phraser
 from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.route import (
     ARM_DEG,
+    RELATION_MAX_M,
     Candidate,
     Climb,
     FollowRoad,
@@ -121,7 +123,8 @@ class _Builder:
         self.rng = rng
         self.objects = referent_objects(world)
         self.by_id = {o.instance_id: o for o in self.objects}
-        self.candidates = [Candidate(o.instance_id, o.caption, o.centre) for o in self.objects]
+        self.candidates = [Candidate(o.instance_id, o.caption, o.centre, ((*o.north, *o.east),)) for o in self.objects]
+        self.candidate = {c.key: c for c in self.candidates}
         self.pose = _Pose((0.0, 0.0), start_yaw_deg % 360.0, altitude_m)
         self.path: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0), (0.0, 0.0, -altitude_m)]
         # Where the camera looked on the way here (north, east, down, yaw): the take-off first.
@@ -258,8 +261,8 @@ class _Builder:
             if ref.ordinal is not None:
                 needed = [c.key for _, c in ranked(ref, self.candidates, here, heading)[: ref.ordinal]]
             if ref.anchor is not None:
-                anchors = [a for a in self.objects if names(ref.anchor, a.caption)]
-                needed.append(min(anchors, key=lambda a: math.dist(a.centre, o.centre)).instance_id)
+                anchors = [self.candidate[a.instance_id] for a in self.objects if names(ref.anchor, a.caption)]
+                needed.append(min(anchors, key=lambda a: a.distance_m(o.centre)).key)
             if qualifier != "none":  # the nearer distractor is in sight: reading "the nearest" goes wrong
                 needed.append(min(self._rivals(o), key=lambda c: math.dist(c.centre, here)).instance_id)
             if not self._seen(needed):
@@ -318,7 +321,7 @@ class _Builder:
                         for c in self.objects
                         if not names(c.caption, o.caption)
                         and not names(o.caption, c.caption)
-                        and math.dist(c.centre, o.centre) < 45.0
+                        and self.candidate[c.instance_id].distance_m(o.centre) < RELATION_MAX_M
                     }
                 )
                 self.rng.shuffle(anchors)

@@ -28,11 +28,32 @@ import numpy as np
 
 from flight_app.planning.rules import ClauseError, ParsedClause, parse_instruction
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult, Subgoal
-from flight_app.route import ARM_DEG, Candidate, Climb, FollowRoad, GoTo, Move, Step, Stop, Turn, relative, resolve
+from flight_app.route import (
+    ARM_DEG,
+    RELATION_MAX_M,
+    Candidate,
+    Climb,
+    FollowRoad,
+    GoTo,
+    Move,
+    Step,
+    Stop,
+    Turn,
+    ranked,
+    relative,
+)
 from flight_app.safety.actions import Action
 
 GRID_M = 5.0
 ROAD = "road"
+#: How close the executor goes to an anchor ("nearest to the pond") before it chooses, where it
+#: cannot fly over it, and the height margin that lets it fly over.
+ANCHOR_VIEW_M = 25.0
+OVERFLY_CLEARANCE_M = 8.0
+#: The ground the simulated D435 (69 degrees wide, pitched 30 degrees down) sees at 20 m, and how
+#: much of the ground round an anchor must have been in that view before a relation is decided.
+VIEW_MIN_M, VIEW_MAX_M, VIEW_HALF_ANGLE_DEG = 10.0, 55.0, 34.0
+SURVEYED_SHARE = 0.75
 _VERSION = "route-executor-1"
 
 
@@ -55,13 +76,50 @@ class MapMemory:
 
     def __init__(self) -> None:
         self.cells: dict[tuple[int, int], int] = {}
+        self.tops_m: dict[tuple[int, int], float] = {}  # highest obstacle top seen, m above the origin
+        self.viewed: set[tuple[int, int]] = set()  # cells the camera has looked at (VIEW_* sector)
 
     def update(self, request: PlanRequest) -> None:
         s = request.stmr
         rows, cols = np.nonzero(s.matrix > 0)
         for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
             n, e = s.cell_center_ned(r, c)
-            self.cells[(round(n / GRID_M), round(e / GRID_M))] = int(s.matrix[r, c])
+            key = (round(n / GRID_M), round(e / GRID_M))
+            self.cells[key] = int(s.matrix[r, c])
+            top = float(s.heights_m[r, c])
+            if not math.isnan(top):
+                self.tops_m[key] = max(top, self.tops_m.get(key, -math.inf))
+        self._look(request.position_ned_m[:2], request.heading_deg)
+
+    def _look(self, here: tuple[float, float], heading_deg: float) -> None:
+        """The cells of the ground the camera sees from here: ``VIEW_MIN_M``-``VIEW_MAX_M`` ahead,
+        within ``VIEW_HALF_ANGLE_DEG`` of the heading (the map has no "seen, nothing there")."""
+        reach = int(VIEW_MAX_M // GRID_M) + 1
+        i0, j0 = round(here[0] / GRID_M), round(here[1] / GRID_M)
+        for i in range(i0 - reach, i0 + reach + 1):
+            for j in range(j0 - reach, j0 + reach + 1):
+                c = (i * GRID_M, j * GRID_M)
+                d = math.dist(c, here)
+                if VIEW_MIN_M <= d <= VIEW_MAX_M and abs(_wrap(_bearing(here, c) - heading_deg)) <= VIEW_HALF_ANGLE_DEG:
+                    self.viewed.add((i, j))
+
+    def viewed_share(self, cells: Sequence[tuple[float, float]], within_m: float) -> float:
+        """The share of the ground within ``within_m`` of these cell centres that has been looked at."""
+        reach = int(within_m // GRID_M)
+        keys = {(round(n / GRID_M), round(e / GRID_M)) for n, e in cells}
+        ring = {
+            (i + a, j + b)
+            for i, j in keys
+            for a in range(-reach, reach + 1)
+            for b in range(-reach, reach + 1)
+            if math.hypot(a, b) * GRID_M <= within_m
+        }
+        return len(ring & self.viewed) / len(ring) if ring else 1.0
+
+    def top_m(self, points: Sequence[tuple[float, float]]) -> float:
+        """The highest obstacle top seen over these cell centres (-inf where none was)."""
+        keys = [(round(n / GRID_M), round(e / GRID_M)) for n, e in points]
+        return max((self.tops_m.get(k, -math.inf) for k in keys), default=-math.inf)
 
     def of(self, label: int) -> list[tuple[float, float]]:
         return [(i * GRID_M, j * GRID_M) for (i, j), v in self.cells.items() if v == label]
@@ -87,7 +145,9 @@ class MapMemory:
                         stack.append(k)
             pts = [(i * GRID_M, j * GRID_M) for i, j in group]
             centre = (float(np.mean([p[0] for p in pts])), float(np.mean([p[1] for p in pts])))
-            out.append((Candidate(len(out), caption, centre), pts))
+            h = GRID_M / 2
+            boxes = tuple((n - h, n + h, e - h, e + h) for n, e in pts)
+            out.append((Candidate(len(out), caption, centre, boxes), pts))
         return out
 
 
@@ -105,6 +165,7 @@ class _Progress:
     searched_m: float = 0.0
     target_ne: tuple[float, float] | None = None
     scan: list[float] = field(default_factory=list)
+    look: list[tuple[float, float]] | None = None  # the points round an anchor still to visit
 
 
 class RouteExecutor:
@@ -243,11 +304,12 @@ class RouteExecutor:
 
     def _intersections(self, origin: tuple[float, float], heading_deg: float, road: int) -> list[float]:
         """Along-road distances (m) of the intersections ahead of ``origin``: clusters of road cells
-        10-30 m to either side of the road."""
+        14-30 m to either side of the road (the road itself, 8 m wide, maps up to about 10 m out),
+        more than 20 m on (the crossing the UAV stands at maps as far as that)."""
         side = sorted(
             a
             for a, lat in (relative(origin, heading_deg, c) for c in self.memory.of(road))
-            if a > 12.0 and 10.0 <= abs(lat) <= 30.0
+            if a > 20.0 and 14.0 <= abs(lat) <= 30.0
         )
         clusters: list[list[float]] = []
         for a in side:
@@ -257,6 +319,64 @@ class RouteExecutor:
                 clusters.append([a])
         return [float(np.mean(c)) for c in clusters if len(c) >= 2]
 
+    def _toward_anchor(self, anchor: str, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
+        """Before choosing "the X nearest to the pond", look at the pond's surroundings: the right X
+        may stand beyond what is in view from here, even on the pond's far side. Flies over the
+        middle of the nearest mapped anchor where nothing on it reaches within
+        ``OVERFLY_CLEARANCE_M`` of the flight altitude (a pond, a parking lot), else to within
+        ``ANCHOR_VIEW_M`` of its nearest part. None once there, or when the anchor is not mapped."""
+        label = self.labels.get(anchor)
+        objects = self.memory.objects(label, anchor) if label is not None else []
+        if not objects:
+            return None
+        here = req.position_ned_m[:2]
+        cand, cells = min(objects, key=lambda o: o[0].distance_m(here))
+        if self.memory.top_m(cells) < req.altitude_m - OVERFLY_CLEARANCE_M:
+            return self._fly_to(cand.centre_ne_m, req, 3.0, f"over the {anchor}")
+        near = min(cells, key=lambda c: math.dist(c, here))
+        d = math.dist(near, here)
+        if d <= ANCHOR_VIEW_M + 3.0:
+            return None
+        k = (d - ANCHOR_VIEW_M) / d
+        return self._fly_to(
+            (here[0] + (near[0] - here[0]) * k, here[1] + (near[1] - here[1]) * k), req, 3.0, f"toward the {anchor}"
+        )
+
+    def _anchor_surveyed(self, anchor: str, order: list[tuple[float, Candidate]], k: int) -> bool:
+        """Whether a relation can be decided: the best candidate stands near enough to the anchor
+        and most of the ground around the anchor has been looked at (``SURVEYED_SHARE``)."""
+        if len(order) <= k or order[k][0] > RELATION_MAX_M:
+            return False
+        label = self.labels.get(anchor)
+        cells = [c for _, group in self.memory.objects(label, anchor) for c in group] if label is not None else []
+        return self.memory.viewed_share(cells, RELATION_MAX_M) >= SURVEYED_SHARE
+
+    def _around_anchor(self, anchor: str, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
+        """Fly round the nearest mapped anchor through three points ``ANCHOR_VIEW_M`` outside it
+        (a quarter turn apart, starting beside where the UAV is), so that the map gets what stands
+        on its other sides. None once all are visited (or with no anchor mapped)."""
+        p = self.p
+        label = self.labels.get(anchor)
+        objects = self.memory.objects(label, anchor) if label is not None else []
+        here = req.position_ned_m[:2]
+        if p.look is None:
+            if not objects:
+                return None
+            cand, cells = min(objects, key=lambda o: o[0].distance_m(here))
+            cn, ce = cand.centre_ne_m
+            radius = max(math.dist(c, cand.centre_ne_m) for c in cells) + ANCHOR_VIEW_M
+            start = math.atan2(here[1] - ce, here[0] - cn)
+            p.look = [
+                (cn + radius * math.cos(start + q * math.pi / 2), ce + radius * math.sin(start + q * math.pi / 2))
+                for q in (1, 2, 3)
+            ]
+        while p.look:
+            out = self._fly_to(p.look[0], req, 4.0, f"round the {anchor}")
+            if out is not None and out[0] is not None:
+                return out
+            p.look.pop(0)  # there, or the gate refuses the way (the fence): the next one
+        return None
+
     def _goto(self, step: GoTo, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
         p = self.p
         ref = step.target
@@ -265,21 +385,41 @@ class RouteExecutor:
             return None, f"no map label for {ref.caption!r}", False
         if p.scan:  # look left and right before deciding
             return _turn(p.scan.pop(0), req.bounds.max_turn_deg), f"look around for the {ref.caption}", False
+        if ref.anchor is not None and p.phase == 0:
+            approach = self._toward_anchor(ref.anchor, req)
+            if approach is not None:
+                return approach
+            p.phase = 1
+            if math.dist(p.start_ne, req.position_ned_m[:2]) > 5.0:  # moved: look around again there
+                p.scan = [45.0, -90.0, 45.0]
+                return self._goto(step, req)
         objects = self.memory.objects(label, ref.caption)
         candidates = [c for c, _ in objects]
         if ref.anchor is not None and ref.anchor in self.labels:
             anchors = self.memory.objects(self.labels[ref.anchor], ref.anchor)
-            candidates += [Candidate(1000 + c.key, c.caption, c.centre_ne_m) for c, _ in anchors]
+            candidates += [Candidate(1000 + c.key, c.caption, c.centre_ne_m, c.boxes) for c, _ in anchors]
         here = req.position_ned_m[:2]
-        hit = resolve(ref, candidates, p.start_ne, p.start_heading_deg)
-        if p.target_ne is not None and (hit is None or math.dist(p.target_ne, here) < 25.0):
-            to = p.target_ne  # committed: close enough that the answer will not change
+        order = ranked(ref, candidates, p.start_ne, p.start_heading_deg)
+        k = (ref.ordinal or 1) - 1
+        hit = order[k][1] if len(order) > k else None
+        if ref.anchor is not None and p.target_ne is None and not self._anchor_surveyed(ref.anchor, order, k):
+            around = self._around_anchor(ref.anchor, req)
+            if around is not None:
+                return around
+        # Committed once close enough that the answer will not change; an ordinal never, since
+        # the object that comes first may show up late (beyond the map window) and reorder them.
+        commit_m = 0.0 if ref.ordinal is not None else 25.0
+        if p.target_ne is not None and (hit is None or math.dist(p.target_ne, here) < commit_m):
+            to = p.target_ne
         elif hit is not None:
+            # The stand-off point on the side facing where the clause began (the way a person
+            # heading there would arrive, wherever looking round took the UAV since).
+            frm = p.start_ne
             cells = objects[hit.key][1]
-            near = min(cells, key=lambda c: math.dist(c, here))
-            d = math.dist(near, here)
-            k = max(0.0, d - self.standoff_m - GRID_M / 2) / max(d, 1e-6)
-            to = (here[0] + (near[0] - here[0]) * k, here[1] + (near[1] - here[1]) * k)
+            near = min(cells, key=lambda c: math.dist(c, frm))
+            d = math.dist(near, frm)
+            f = max(0.0, d - self.standoff_m - GRID_M / 2) / max(d, 1e-6)
+            to = (frm[0] + (near[0] - frm[0]) * f, frm[1] + (near[1] - frm[1]) * f)
             p.target_ne = to
         else:
             if p.searched_m >= self.search_m:

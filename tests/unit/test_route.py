@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 
 from flight_app.eval.phrasing import _T, Phraser, about
 from flight_app.metrics import mcnemar_p, wilson_interval
+from flight_app.planning.executor import MapMemory
 from flight_app.planning.rules import ClauseError, parse_clause, parse_instruction, parse_referent
 from flight_app.route import (
     Candidate,
@@ -56,6 +58,25 @@ _EAST = 90.0
 def test_a_reference_picks_out_what_its_words_say(ref, key):
     hit = resolve(ref, _C, (0.0, 0.0), _EAST)
     assert (hit.key if hit else None) == key
+
+
+def test_nearest_to_an_anchor_is_judged_from_its_nearest_part():
+    pond = Candidate(9, "small pond", (0.0, 0.0), ((-10.0, 10.0, -40.0, 40.0),))  # 20 m x 80 m
+    assert pond.distance_m((0.0, 30.0)) == 0.0 and pond.distance_m((25.0, 50.0)) == pytest.approx(math.hypot(15, 10))
+    by_shore = Candidate(1, "red building", (25.0, 35.0))  # 15 m from the shore, 43 m from the middle
+    by_middle = Candidate(2, "red building", (-30.0, 0.0))  # 20 m from the shore, 30 m from the middle
+    assert resolve(Referent("red building", anchor="pond"), [by_shore, by_middle, pond], (0.0, 0.0), 0.0) == by_shore
+    no_footprint = Candidate(9, "small pond", (0.0, 0.0))
+    assert no_footprint.distance_m((3.0, 4.0)) == 5.0
+
+
+def test_the_executor_knows_which_ground_it_has_looked_at():
+    m = MapMemory()
+    m._look((0.0, 0.0), 0.0)  # facing north
+    ahead = [(n, e) for n in range(15, 50, 5) for e in range(-5, 6, 5)]
+    assert m.viewed_share(ahead, 0.0) == 1.0
+    assert m.viewed_share([(-30.0, 0.0)], 0.0) == 0.0  # behind
+    assert 0.0 < m.viewed_share([(30.0, 0.0)], 45.0) < 0.5  # the ground round a point ahead: its near side
 
 
 def test_the_margin_is_the_gap_to_the_nearest_rival():

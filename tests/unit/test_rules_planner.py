@@ -82,7 +82,7 @@ def test_an_unreadable_instruction_names_its_clause_and_never_leaves_the_start(t
     assert max(math.hypot(p[0], p[1]) for p in o.mission.path_ned_m) < 2.0  # the telemetry: it stayed put
 
 
-@pytest.mark.parametrize("name", ["referential-0013", "referential-0015"])  # "on your left", "the second"
+@pytest.mark.parametrize("name", ["referential-0029", "referential-0013"])  # "on your left", "the second"
 def test_a_heuristic_reading_of_a_referential_episode_goes_to_the_distractor(name, tmp_path):
     """Why the split needs language: "fly to the nearest <caption>" ends at a distractor, where the
     rules planner reads the qualifier and reaches the goal."""
