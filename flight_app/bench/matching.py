@@ -1,8 +1,14 @@
-"""`flight-app bench matching`: precision / recall of each landmark matcher on a labelled phrase set.
+"""`flight-app bench matching`: precision / recall of each landmark matcher on two labelled sets.
 
 ``CASES``: (landmark from an instruction, caption or detected phrase, should they match). Written to
 cover what aerial instructions say and what captioners answer: exact names, extra adjectives,
 plurals, synonyms, and near misses with the right words for the wrong object.
+
+:func:`generator_cases`: every landmark phrase the shipped v2 suites' instructions say (the
+referents' and anchors' spoken forms, "road"), against every caption of the simulated worlds,
+labelled with what the generator means by it (:func:`flight_app.route.names`: "white building"
+names a "tall white building" too). The content-word matcher implements that rule, so its row
+there must be perfect; the set measures how far the others (the paper's TF-IDF) fall from it.
 """
 
 from __future__ import annotations
@@ -52,12 +58,35 @@ CASES: tuple[tuple[str, str, bool], ...] = (
 )
 
 
-def evaluate(matcher_name: str, threshold: float | None = None) -> dict[str, Any]:
+def generator_cases() -> tuple[tuple[str, str, bool], ...]:
+    """(spoken phrase, world caption, does the generator mean it) for the shipped v2 suites."""
+    from flight_app.eval.phrasing import spoken
+    from flight_app.eval.tasks import V2_SPLITS, load_suite
+    from flight_app.route import FollowRoad, GoTo, names, step_from_dict
+    from flight_app.sim.world import generate_world
+
+    words: set[str] = set()
+    seeds: set[int] = set()
+    for split in V2_SPLITS:
+        for episode in load_suite(split)[1]:
+            seeds.add(episode.seed)
+            for step in map(step_from_dict, episode.program):
+                if isinstance(step, GoTo):
+                    words |= {w for w in (step.target.caption, step.target.anchor) if w}
+                elif isinstance(step, FollowRoad):
+                    words.add("road")
+    captions = set().union(*(generate_world(seed).captions.values() for seed in sorted(seeds)[:5]))
+    return tuple(sorted((spoken(w), c, names(w, c)) for w in words for c in captions))
+
+
+def evaluate(
+    matcher_name: str, threshold: float | None = None, cases: tuple[tuple[str, str, bool], ...] = CASES
+) -> dict[str, Any]:
     m = make_matcher(matcher_name, threshold)
     tp = fp = fn = tn = 0
     errors = []
     t0 = time.perf_counter()
-    for landmark, phrase, want in CASES:
+    for landmark, phrase, want in cases:
         got = m.score(landmark, phrase) >= m.threshold
         tp += got and want
         fp += got and not want
@@ -65,7 +94,7 @@ def evaluate(matcher_name: str, threshold: float | None = None) -> dict[str, Any
         tn += not got and not want
         if got != want:
             errors.append(f"{'false match' if got else 'missed'}: {landmark!r} vs {phrase!r}")
-    us = (time.perf_counter() - t0) / len(CASES) * 1e6
+    us = (time.perf_counter() - t0) / len(cases) * 1e6
     return {
         "matcher": m.name,
         "threshold": m.threshold,
@@ -83,15 +112,33 @@ def evaluate(matcher_name: str, threshold: float | None = None) -> dict[str, Any
 def run() -> dict[str, Any]:
     rows = [evaluate(name) for name in MATCHERS]
     rows.append(evaluate("tfidf", 0.7))
-    return {"cases": len(CASES), "matchers": rows}
+    generated = generator_cases()
+    gen_rows = [evaluate(name, cases=generated) for name in MATCHERS]
+    gen_rows.append(evaluate("tfidf", 0.7, generated))
+    return {
+        "cases": len(CASES),
+        "matchers": rows,
+        "generator": {"cases": len(generated), "matchers": gen_rows},
+    }
+
+
+def _rows(matchers: list[dict[str, Any]]) -> list[str]:
+    lines = [f"  {'matcher':<15} {'thresh':>6} {'precision':>9} {'recall':>7}   tp  fp  fn  tn  us/pair"]
+    for m in matchers:
+        lines.append(
+            f"  {m['matcher']:<15} {m['threshold']:>6g} {m['precision']:>9.3f} {m['recall']:>7.3f}"
+            f"  {m['tp']:>3} {m['fp']:>3} {m['fn']:>3} {m['tn']:>3}  {m['us_per_pair']:>7.1f}"
+        )
+    return lines
 
 
 def format_table(r: dict[str, Any]) -> str:
-    lines = [f"landmark matching: {r['cases']} labelled (landmark, phrase) pairs"]
-    lines.append(f"  {'matcher':<15} {'thresh':>6} {'precision':>9} {'recall':>7}  tp fp fn tn  us/pair")
-    for m in r["matchers"]:
-        lines.append(
-            f"  {m['matcher']:<15} {m['threshold']:>6g} {m['precision']:>9.3f} {m['recall']:>7.3f}"
-            f"  {m['tp']:>2} {m['fp']:>2} {m['fn']:>2} {m['tn']:>2}  {m['us_per_pair']:>7.1f}"
-        )
-    return "\n".join(lines)
+    g = r["generator"]
+    return "\n".join(
+        [
+            f"landmark matching: {r['cases']} labelled (landmark, phrase) pairs",
+            *_rows(r["matchers"]),
+            f"the v2 suites' landmark phrases against the world's captions ({g['cases']} pairs, generator labels)",
+            *_rows(g["matchers"]),
+        ]
+    )

@@ -48,6 +48,19 @@ def test_matching_benchmark_counts_add_up():
     tfidf = r["matchers"][0]
     assert tfidf["matcher"] == "tfidf" and tfidf["precision"] == 1.0 and tfidf["recall"] < 0.5
     assert "precision" in bench_matching.format_table(r)
+    g = r["generator"]
+    content = next(m for m in g["matchers"] if m["matcher"] == "content-words")
+    assert all(m["tp"] + m["fp"] + m["fn"] + m["tn"] == g["cases"] for m in g["matchers"])
+    # The generator's own rule: the content-word matcher must agree with every label.
+    assert content["precision"] == content["recall"] == 1.0 and content["tp"] >= 8
+
+
+def test_the_generator_phrase_set_is_labelled_with_what_the_suites_mean():
+    cases = bench_matching.generator_cases()
+    assert ("pond", "small pond", True) in cases  # spoken as people say it
+    assert ("white building", "tall white building", True) in cases  # fewer words name more
+    assert ("tall white building", "white building", False) in cases
+    assert ("road", "asphalt road", True) in cases
 
 
 INTR = Intrinsics(160, 120, 100.0, 100.0, 80.0, 60.0)
