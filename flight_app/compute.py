@@ -40,6 +40,7 @@ from multiprocessing.process import BaseProcess
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any, TypeVar
 
+from flight_app.errors import FlightAppError
 from flight_app.logs import child_settings, configure_child, get_logger
 
 T = TypeVar("T")
@@ -51,7 +52,7 @@ _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # mallopt's parameters (malloc.h)
 _STATE: dict[str, Any] = {}  # in a child: what its calls keep between them (see put / get)
 
 
-class ComputeCrashed(RuntimeError):
+class ComputeCrashed(FlightAppError, RuntimeError):
     """The child died during a call (killed, out of memory, a crash in native code) or overran the
     call's deadline (it is killed then)."""
 

@@ -33,6 +33,7 @@ from pydantic import (
 )
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, SettingsError
 
+from flight_app.errors import FlightAppError
 from flight_app.geo import latlon_to_ne, point_in_polygon, polygon_problem
 
 ENV_PREFIX = "FLIGHT_APP_"
@@ -49,7 +50,7 @@ HARD_MIN_SETPOINT_RATE_HZ = 10.0  # below ~2 Hz PX4 leaves offboard; 10 Hz keeps
 HARD_MAX_FENCE_COORD_M = 2 * HARD_MAX_DISTANCE_FROM_HOME_M  # a fence vertex farther than this is a typo
 
 
-class ConfigError(Exception):
+class ConfigError(FlightAppError):
     """A configuration that cannot be used; the message names the key, the bad value and what is allowed."""
 
 

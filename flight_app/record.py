@@ -69,6 +69,7 @@ from mcap_protobuf.schema import build_file_descriptor_set
 
 from flight_app.clock import Clock, RealClock
 from flight_app.config import drop_none
+from flight_app.errors import FlightAppError
 from flight_app.logs import get_logger, redact, set_log_sink
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.stmr import cell_center_ned
@@ -484,7 +485,7 @@ def _quaternion(r: npt.NDArray[np.float64]) -> tuple[float, float, float, float]
 
 
 # ---------------------------------------------------------------------- reading
-class RecordingError(Exception):
+class RecordingError(FlightAppError):
     """A recording that could not be read to its end; ``offset`` is where reading stopped."""
 
     def __init__(self, message: str, offset: int) -> None:

@@ -38,7 +38,7 @@ def test_the_command_line_starts_without_the_heavy_libraries():
 #: layer's own package or to lower layers only. Cores at the bottom, adapters above them, the
 #: composition (flight, mission) above those, the commands at the top.
 LAYERS = {
-    "": 0, "clock": 0, "geo": 0, "logs": 0, "cells": 0, "recording_schemas": 0, "metrics": 0, "route": 0,
+    "": 0, "errors": 0, "clock": 0, "geo": 0, "logs": 0, "cells": 0, "recording_schemas": 0, "metrics": 0, "route": 0,
     "config": 1, "threads": 1, "compute": 1,
     "mapping": 2, "vehicle": 2,
     "sources": 3, "safety": 3,
@@ -138,3 +138,24 @@ def test_no_import_cycles_between_modules():
     # A package's __init__ re-exporting its own modules is not a cycle of meaning.
     real = [c for c in cycles if not any(x == c[0].rsplit(".", 1)[0] for x in c)]
     assert not real, real
+
+
+def test_every_error_the_app_defines_has_one_root():
+    """FlightAppError is the root of every exception class flight_app defines (private helpers of
+    one module, like a retry signal, excepted)."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    from flight_app.errors import FlightAppError
+
+    strays = []
+    for info in pkgutil.walk_packages(flight_app.__path__, "flight_app."):
+        if info.name.endswith("__main__"):
+            continue
+        module = importlib.import_module(info.name)
+        for name, cls in inspect.getmembers(module, inspect.isclass):
+            defined_here = cls.__module__ == info.name and not name.startswith("_")
+            if defined_here and issubclass(cls, BaseException) and not issubclass(cls, FlightAppError):
+                strays.append(f"{info.name}.{name}")
+    assert not strays, strays

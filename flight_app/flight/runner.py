@@ -22,6 +22,7 @@ from typing import Any, Protocol
 import anyio
 
 from flight_app.clock import Clock, RealClock
+from flight_app.errors import FlightAppError
 from flight_app.logs import get_logger
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateDecision, SafetyGate, SetpointRamp
@@ -88,7 +89,7 @@ class Recorder(Protocol):
     def record_log(self, t_s: float, level: str, message: str, name: str = ...) -> None: ...
 
 
-class MissionEnded(Exception):
+class MissionEnded(FlightAppError):
     """Raised inside the runner to stop the action loop (failsafe, stop request, abort)."""
 
 

@@ -31,6 +31,8 @@ from typing import Any, Literal
 
 import numpy as np
 
+from flight_app.errors import FlightAppError
+
 HEADER_LENGTH = "Inference-Header-Content-Length"
 _DTYPES = {
     "FP32": np.float32,
@@ -47,7 +49,7 @@ OUTPUTS = {"boxes": "FP32", "scores": "FP32", "phrase_ids": "INT32", "masks": "U
 ImageEncoding = Literal["jpeg_uint8", "jpeg_bytes", "rgb_uint8"]
 
 
-class ProtocolError(ValueError):
+class ProtocolError(FlightAppError, ValueError):
     """The peer's body does not follow the protocol (a clear message, never a crash)."""
 
 

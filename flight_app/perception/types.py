@@ -15,10 +15,11 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
+from flight_app.errors import FlightAppError
 from flight_app.sources.frames import Frame
 
 
-class PerceptionError(Exception):
+class PerceptionError(FlightAppError):
     """A perceptor cannot work at all (model missing or invalid, no vocabulary). Per-frame trouble
     (zero detections, a ground station that answers garbage) is an empty result, not this."""
 

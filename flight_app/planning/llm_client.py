@@ -35,6 +35,7 @@ from pydantic import SecretStr
 
 from flight_app.clock import RealTimeLoop, in_virtual_time, real_io
 from flight_app.config import LlmConfig
+from flight_app.errors import FlightAppError
 from flight_app.logs import get_logger, register_secret
 
 log = get_logger("llm")
@@ -49,7 +50,7 @@ _RETRY_STATUS = {408, 425, 429, 500, 502, 503, 504}
 _FORMAT_WORDS = ("response_format", "json_schema", "schema", "structured output", "guided_json")
 
 
-class LlmError(Exception):
+class LlmError(FlightAppError):
     """A call that produced no usable reply. ``kind``: timeout, connection, http_status, auth (401 /
     403), unsupported_mode (no output mode accepted), too_large, bad_body, config."""
 

@@ -16,6 +16,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from flight_app.config import HARD_MAX_STEP_M, HARD_MAX_TURN_DEG, HARD_MAX_VERTICAL_STEP_M
+from flight_app.errors import FlightAppError
 
 MOVES = ("forward", "back", "left", "right")
 VERTICAL = ("up", "down")
@@ -70,7 +71,7 @@ class Action(BaseModel):
         return self.kind if self.value is None else f"{self.kind} {self.value:g}"
 
 
-class ActionParseError(ValueError):
+class ActionParseError(FlightAppError, ValueError):
     """An action that is not in the vocabulary or not within bounds; the message says why."""
 
 

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from flight_app.config import GeofenceConfig
+from flight_app.errors import FlightAppError
 from flight_app.geo import (
     Point,
     latlon_to_ne,
@@ -22,7 +23,7 @@ from flight_app.geo import (
 )
 
 
-class FenceError(ValueError):
+class FenceError(FlightAppError, ValueError):
     """A fence that cannot be used (e.g. a self-intersecting polygon, home outside)."""
 
 

@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from flight_app.errors import FlightAppError
 from flight_app.mapping.geometry import Intrinsics, Pose
 
 
@@ -33,11 +34,11 @@ def depth_from_mm(depth_mm: npt.NDArray[np.integer]) -> npt.NDArray[np.float32]:
     return out
 
 
-class EndOfStream(Exception):
+class EndOfStream(FlightAppError):
     """A recording has no more frames."""
 
 
-class SourceTimeout(Exception):
+class SourceTimeout(FlightAppError):
     """No frame arrived within the source's deadline (camera stalled or unplugged)."""
 
 

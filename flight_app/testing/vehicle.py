@@ -17,6 +17,7 @@ from collections.abc import Callable
 
 from flight_app.clock import Clock
 from flight_app.config import AppConfig
+from flight_app.errors import FlightAppError
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.geofence import AppFence
@@ -24,7 +25,7 @@ from flight_app.vehicle.base import CommandResult, FenceCircle, Px4Fence, Vehicl
 from flight_app.vehicle.state import VehicleState
 
 
-class ConformanceError(Exception):
+class ConformanceError(FlightAppError):
     """The vehicle does not behave as the flight runner needs (an error of the vehicle under test,
     not of the test: an AssertionError would vanish under ``python -O``)."""
 

@@ -14,6 +14,7 @@ import unicodedata
 from dataclasses import dataclass
 from typing import Protocol
 
+from flight_app.errors import FlightAppError
 from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
 
@@ -36,7 +37,7 @@ def gcs_text(text: str, max_chars: int = STATUS_TEXT_MAX_CHARS) -> str:
     return cut.rstrip(" ,;:.") + "..."
 
 
-class VehicleError(Exception):
+class VehicleError(FlightAppError):
     """The vehicle cannot be used at all (no link, not a PX4, ...)."""
 
 
