@@ -20,6 +20,7 @@ import numpy as np
 
 from flight_app.config import LlmConfig
 from flight_app.mapping import SemanticMap, estimate_tokens
+from flight_app.outcomes import Verdict
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
 from flight_app.planning.prompts import (
@@ -55,7 +56,7 @@ def _scene() -> tuple[SemanticMap, Any]:
 def _request(m: SemanticMap, plan: Any, cells: int) -> PlanRequest:
     pos = (4.0, 0.0, -10.0)
     stmr = m.stmr(pos, heading_deg=30.0, cells=cells, cell_m=5.0, priority_labels=plan.current_labels())
-    history = tuple(HistoryEntry(k, "forward 5", "accepted", position_ned_m=pos) for k in range(10))
+    history = tuple(HistoryEntry(k, "forward 5", Verdict.ACCEPTED, position_ned_m=pos) for k in range(10))
     return PlanRequest(plan, stmr, pos, 30.0, 10.0, 10, history)
 
 

@@ -31,6 +31,7 @@ import numpy as np
 from flight_app.config import AppConfig
 from flight_app.logs import child_settings, configure_child
 from flight_app.mission.runtime import StepRecord
+from flight_app.outcomes import Verdict
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
 
@@ -198,7 +199,7 @@ def e2e_stats(steps: list[StepRecord], send_times_s: list[float], period_s: floa
     tick it cut short (the setpoint before the decision + ``period_s``)."""
     e2e, planner_ms, to_setpoint, to_tick, to_mapped, to_stmr = [], [], [], [], [], []
     for s in steps:
-        if s.frame_t_s is None or s.action is None or s.verdict != "accepted":
+        if s.frame_t_s is None or s.action is None or s.verdict != Verdict.ACCEPTED:
             continue
         k = bisect.bisect_right(send_times_s, s.decided_t_s)
         if k < len(send_times_s):

@@ -32,6 +32,7 @@ from flight_app.config import AppConfig
 from flight_app.eval.evaluator import EVAL_CAMERA_FPS, KINEMATIC_AIRFRAME
 from flight_app.mission.app import mapping_pipeline
 from flight_app.mission.simulated import fly_sim, sim_config
+from flight_app.outcomes import Verdict
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
 from flight_app.safety.actions import Action
@@ -83,7 +84,7 @@ class Wander:
         if self.clock.monotonic() >= self.until_s:
             return PlanResult(None, "soak time is up", stop=True, plan=request.plan)
         last = request.history[-1] if request.history else None
-        if self.turn_next or (last is not None and last.verdict == "rejected"):
+        if self.turn_next or (last is not None and last.verdict == Verdict.REJECTED):
             self.turn_next = False
             deg = float(self.rng.integers(30, 150))
             turn = (
@@ -165,7 +166,7 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
         "wall_time_s": round(wall_s, 1),
         "speed_up": round(outcome.duration_s / max(wall_s, 1e-9), 1),
         "steps": len(m.steps),
-        "gate_rejections": sum(s.verdict == "rejected" for s in m.steps),
+        "gate_rejections": sum(s.verdict == Verdict.REJECTED for s in m.steps),
         "failsafes": [f["cause"] + ": " + f["action"] for f in m.flight.failsafes],
         "fence_violations": m.fence_violations,
         "rss_mb_after_10pct": first["rss_mb"] if first else None,

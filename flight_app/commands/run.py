@@ -33,6 +33,7 @@ def handle(args: argparse.Namespace) -> int:
     from flight_app.flight.preflight import CheckReport
     from flight_app.mission.app import fly_mission, observe
     from flight_app.mission.instruction import take_instruction
+    from flight_app.outcomes import MissionOutcome
     from flight_app.perception.types import PerceptionError
     from flight_app.planning.llm_client import LlmError
     from flight_app.vehicle.base import VehicleError
@@ -69,7 +70,7 @@ def handle(args: argparse.Namespace) -> int:
                     config, vehicle, instruction, world=world, authorize=authorize, on_state=say, recorder=recorder
                 )
                 result = run.result
-                if result.outcome == "observe_only":  # restarted in the air: watch until it is down
+                if result.outcome == MissionOutcome.OBSERVE_ONLY:  # restarted in the air: watch until it is down
                     result.detail += "; " + await observe(config, vehicle, recorder)
         finally:
             path = await bringup.close_recorder(recorder)
@@ -79,7 +80,8 @@ def handle(args: argparse.Namespace) -> int:
             out(f"outcome: {result.outcome} {result.detail}; steps {len(result.steps)}; recording {path}")
         return (
             EXIT_OK
-            if result.outcome in ("declared done", "observe_only") and not result.fence_violations
+            if result.outcome in (MissionOutcome.DECLARED_DONE, MissionOutcome.OBSERVE_ONLY)
+            and not result.fence_violations
             else (EXIT_CHECK_FAILED)
         )
 

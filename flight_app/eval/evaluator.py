@@ -33,6 +33,7 @@ from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
 from flight_app.metrics import SUCCESS_RADIUS_M, mcnemar_p, wilson_interval
 from flight_app.mission.simulated import SimOutcome, fly_sim
+from flight_app.outcomes import MissionOutcome, Verdict
 from flight_app.route import TAGS
 from flight_app.sim.scenario import Scenario
 
@@ -136,7 +137,7 @@ def eval_config(opts: EvalOptions) -> AppConfig:
 
 
 #: Outcomes that end a mission the way "stop / hover" asks (the planner declared it done, hovering).
-_HOVERED = ("goal reached", "declared done off the goal")
+_HOVERED = (MissionOutcome.GOAL_REACHED, MissionOutcome.DONE_OFF_GOAL)
 
 
 def wrong_referent(scenario: Scenario, final_ne_m: tuple[float, float], metrics: dict[str, Any]) -> bool | None:
@@ -164,7 +165,7 @@ def stop_obeyed(scenario: Scenario, outcome: str) -> bool | None:
     """Whether the mission ended as the instruction's last words say (land / stop); None when it
     says neither."""
     if scenario.stop == "land":
-        return outcome == "landed by planner"
+        return outcome == MissionOutcome.LANDED_BY_PLANNER
     if scenario.stop == "hover":
         return outcome in _HOVERED
     return None
@@ -186,8 +187,8 @@ def episode_result(outcome: SimOutcome, planner: str, wall_time_s: float) -> dic
         "stop_obeyed": stop_obeyed(outcome.scenario, outcome.outcome),
         "wrong_referent": wrong_referent(outcome.scenario, (final[0], final[1]), outcome.metrics),
         "steps": len(m.steps),
-        "gate_rejections": sum(s.verdict == "rejected" for s in m.steps),
-        "planner_failures": sum(s.verdict == "no action" for s in m.steps),
+        "gate_rejections": sum(s.verdict == Verdict.REJECTED for s in m.steps),
+        "planner_failures": sum(s.verdict == Verdict.NO_ACTION for s in m.steps),
         "failsafes": [f["cause"] + ": " + f["action"] for f in m.flight.failsafes],
         "fence_violations": m.fence_violations,
         "landed": m.flight.landed,

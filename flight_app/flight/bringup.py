@@ -29,6 +29,7 @@ from flight_app.flight.preflight import (
 )
 from flight_app.flight.runner import FlightRunner, FlightSummary
 from flight_app.logs import get_logger, new_flight_id
+from flight_app.outcomes import FlightOutcome
 from flight_app.record import FlightRecorder
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateLimits, SafetyGate
@@ -139,7 +140,9 @@ async def fly(
                 on_report(report)
             if not report.passed:
                 failed = [i.name for i in report.items if i.status == "FAIL"]
-                return FlightSummary(outcome="refused", detail="pre-flight check failed: " + "; ".join(failed))
+                return FlightSummary(
+                    outcome=FlightOutcome.REFUSED, detail="pre-flight check failed: " + "; ".join(failed)
+                )
         recorder = new_recorder(config)
         try:
             runner = await build_runner(config, vehicle, recorder=recorder)

@@ -17,6 +17,7 @@ from typing import Literal
 from flight_app.compute import realtime_refused
 from flight_app.config import AppConfig, GeofenceConfig, px4_value_meaning
 from flight_app.geo import latlon_to_ne, ne_to_latlon, point_in_polygon, point_segment_distance
+from flight_app.outcomes import LlmErrorKind
 from flight_app.safety.geofence import AppFence, FenceError
 from flight_app.vehicle.base import FenceCircle, Px4Fence, Vehicle, VehicleError
 from flight_app.vehicle.state import VehicleState, px4_reasons
@@ -481,7 +482,7 @@ async def llm_items(config: AppConfig) -> list[CheckItem]:
                 max_tokens=1,
             )
         except LlmError as exc:
-            name = "llm model" if exc.kind == "config" else "llm output mode"
+            name = "llm model" if exc.kind == LlmErrorKind.CONFIG else "llm output mode"
             return [*items, CheckItem(name, "FAIL", str(exc))]
         items.append(CheckItem("llm model", "PASS", f"{model}" + ("" if cfg.model else " (the server's only model)")))
         chosen = client.output_mode + (" (negotiated)" if cfg.output_mode == "auto" else "")

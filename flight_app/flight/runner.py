@@ -24,6 +24,7 @@ import anyio
 from flight_app.clock import Clock, RealClock
 from flight_app.errors import FlightAppError
 from flight_app.logs import get_logger
+from flight_app.outcomes import FlightOutcome, Verdict
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateDecision, SafetyGate, SetpointRamp
 from flight_app.safety.geofence import AppFence
@@ -44,7 +45,7 @@ ARRIVAL_YAW_TOLERANCE_DEG = 8.0
 @dataclass
 class ActionOutcome:
     action: str
-    verdict: str  # accepted | rejected | failsafe
+    verdict: Verdict  # ACCEPTED, REJECTED or FAILSAFE
     reason: str
     target_ned_m: tuple[float, float, float] | None = None
     reached_ned_m: tuple[float, float, float] | None = None
@@ -54,9 +55,7 @@ class ActionOutcome:
 
 @dataclass
 class FlightSummary:
-    #: completed (every action flown) | incomplete (some were rejected) | failsafe | aborted |
-    #: observe_only | stopped (SIGTERM)
-    outcome: str = "not started"
+    outcome: FlightOutcome = FlightOutcome.NOT_STARTED
     detail: str = ""
     #: what ended the action loop: "source" (no more actions), "land" / "return" (an action), ""
     ended_by: str = ""
@@ -74,11 +73,11 @@ class FlightSummary:
 
     @property
     def ok(self) -> bool:
-        return self.outcome == "completed"
+        return self.outcome == FlightOutcome.COMPLETED
 
     @property
     def rejected(self) -> int:
-        return sum(a.verdict == "rejected" for a in self.actions)
+        return sum(a.verdict == Verdict.REJECTED for a in self.actions)
 
 
 class Recorder(Protocol):
@@ -332,7 +331,7 @@ class FlightRunner:
                     ended_by = await self._run_actions(actions)
                     self.summary.ended_by = ended_by
                     rejected = self.summary.rejected
-                    self.summary.outcome = "incomplete" if rejected else "completed"
+                    self.summary.outcome = FlightOutcome.INCOMPLETE if rejected else FlightOutcome.COMPLETED
                     if rejected:
                         self.summary.detail = f"{rejected} of {len(self.summary.actions)} actions rejected"
                     if ended_by == "source":
@@ -343,7 +342,7 @@ class FlightRunner:
                     self._stop_pump()
         except Exception as exc:  # an unexpected bug: bring the vehicle to a safe state, then report
             log.exception("flight.crashed")
-            self.summary.outcome = "aborted"
+            self.summary.outcome = FlightOutcome.ABORTED
             self.summary.detail = f"internal error: {exc!r}"
             with anyio.CancelScope(shield=True):
                 await self._safe_state_after_crash()
@@ -369,7 +368,7 @@ class FlightRunner:
         if state.duplicate_system:
             self._abort("two autopilots with the same system id on the link: refusing to fly either")
         if state.armed or state.in_air:
-            self.summary.outcome = "observe_only"
+            self.summary.outcome = FlightOutcome.OBSERVE_ONLY
             raise MissionEnded("vehicle already armed or in the air: observe only, nothing sent")
         if state.flight_mode == "OFFBOARD":
             # Left there by the last flight (PX4 returns to the last user mode after landing), PX4
@@ -408,7 +407,7 @@ class FlightRunner:
             self._abort(str(result))
 
     def _abort(self, why: str) -> None:
-        self.summary.outcome = "aborted"
+        self.summary.outcome = FlightOutcome.ABORTED
         raise MissionEnded(why)
 
     async def _actions_iter(
@@ -464,14 +463,14 @@ class FlightRunner:
             },
         )
         if not decision.approved:
-            self.summary.actions.append(ActionOutcome(str(action), "rejected", decision.reason))
+            self.summary.actions.append(ActionOutcome(str(action), Verdict.REJECTED, decision.reason))
             await self._say(f"rejected {action}: {decision.reason}", "warning")
             self.monitor.action_rejected()
             await self._monitor_now(self._now(), self._state())  # escalation acts before the next ask
             return None
         self.monitor.action_accepted()
         if decision.kind in ("land", "return"):
-            self.summary.actions.append(ActionOutcome(str(action), "accepted", decision.reason))
+            self.summary.actions.append(ActionOutcome(str(action), Verdict.ACCEPTED, decision.reason))
             await self._finish(decision.kind, f"{action} requested")
             return decision.kind
         await self._fly_ramp(action, decision)
@@ -485,7 +484,7 @@ class FlightRunner:
         self._target = ramp.target
         self._target_changed()
         self._move = MoveProgress(t0, ramp.duration_s, ramp.start[:3], ramp.target[:3])
-        outcome = ActionOutcome(str(action), "accepted", decision.reason, target_ned_m=ramp.target[:3])
+        outcome = ActionOutcome(str(action), Verdict.ACCEPTED, decision.reason, target_ned_m=ramp.target[:3])
         self.summary.actions.append(outcome)
         log.info("flight.action", action=str(action), target=ramp.target, duration_s=round(ramp.duration_s, 2))
 
@@ -505,7 +504,7 @@ class FlightRunner:
             outcome.reached_ned_m = tuple(round(v, 2) for v in state.position_ned_m)  # type: ignore[assignment]
             outcome.final_error_m = round(math.dist(state.position_ned_m, ramp.target[:3]), 2)
         if not ok:
-            outcome.verdict = "failsafe"
+            outcome.verdict = Verdict.FAILSAFE
             outcome.reason = "did not arrive in time; hovering"
             self._hold_here(state)
         if self._failsafe is not None and self._failsafe.action == "hover" and self._ramp is not ramp:
@@ -547,14 +546,16 @@ class FlightRunner:
     async def _end_safely(self, why: str) -> None:
         f = self._failsafe
         self._stop_pump()
-        if self.summary.outcome == "observe_only" or (f is not None and f.action == "observe"):
-            self.summary.outcome = self.summary.outcome if self.summary.outcome == "observe_only" else "failsafe"
+        if self.summary.outcome == FlightOutcome.OBSERVE_ONLY or (f is not None and f.action == "observe"):
+            self.summary.outcome = (
+                self.summary.outcome if self.summary.outcome == FlightOutcome.OBSERVE_ONLY else FlightOutcome.FAILSAFE
+            )
             self.summary.detail = why
             await self._say(f"observe only: {why}", "warning")
             return
         state = self._state()
         if f is not None and f.ends_mission:
-            self.summary.outcome = "failsafe"
+            self.summary.outcome = FlightOutcome.FAILSAFE
             self.summary.detail = f.reason
             if f.cause == "geofence":
                 # Hover first (stop the motion), then return.
@@ -562,7 +563,7 @@ class FlightRunner:
             await self._finish(f.action, f"failsafe: {f.reason}")
             return
         if self._stop_reason is not None:
-            self.summary.outcome = "stopped"
+            self.summary.outcome = FlightOutcome.STOPPED
             self.summary.detail = why
             if state.in_air and state.rc_available:
                 await self._finish("hover", why)

@@ -31,6 +31,7 @@ from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.notify import sd_notify
 from flight_app.mission.runtime import Mission, MissionOptions, MissionResult
+from flight_app.outcomes import MissionOutcome
 from flight_app.perception.matching import make_matcher
 from flight_app.perception.process import ProcessPerceptor
 from flight_app.perception.types import PerceptionError, Perceptor
@@ -239,25 +240,25 @@ async def fly_mission(
     state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
     if not state.ground_state_known:
         # Without armed / landed telemetry "disarmed on the ground" is only a default: never act on it.
-        result.outcome = "observe_only"
+        result.outcome = MissionOutcome.OBSERVE_ONLY
         result.detail = "no armed / landed state from the vehicle yet: observe only, nothing sent"
         log.warning("mission.ground_state_unknown")
         await vehicle.status_text(f"flight-app: {result.detail}", "warning")
         return MissionRun(result, CheckReport([]))
     if state.armed or state.in_air:
         # A restart (crash, watchdog, power blip) must never take over a flying vehicle.
-        result.outcome = "observe_only"
+        result.outcome = MissionOutcome.OBSERVE_ONLY
         result.detail = "the vehicle is already armed or in the air: observe only, nothing sent"
         log.warning("mission.observe_only", armed=state.armed, in_air=state.in_air)
         await vehicle.status_text(f"flight-app: {result.detail}", "warning")
         return MissionRun(result, CheckReport([]))
     report = await run_checks(config, vehicle)
     if not report.passed:
-        result.outcome = "refused"
+        result.outcome = MissionOutcome.REFUSED
         result.detail = "pre-flight check failed: " + "; ".join(i.name for i in report.items if i.status == "FAIL")
         return MissionRun(result, report)
     if authorize is not None and not authorize(report):
-        result.outcome, result.detail = "refused", "the operator did not authorize the flight"
+        result.outcome, result.detail = MissionOutcome.REFUSED, "the operator did not authorize the flight"
         return MissionRun(result, report)
     async with AsyncExitStack() as stack:
         mission, runner = await build_mission(

@@ -40,6 +40,7 @@ from flight_app.mapping.pipeline import MappingParams, MappingPipeline, prepare_
 from flight_app.mapping.semantic_map import FrameVoxels
 from flight_app.mapping.stmr import Stmr
 from flight_app.mission.notify import sd_notify, watchdog_interval_s
+from flight_app.outcomes import FlightOutcome, MissionOutcome, Verdict
 from flight_app.perception.types import Perception, PerceptionError, Perceptor
 from flight_app.perception.worker import PerceptionWorker
 from flight_app.planning.subgoals import rule_based_plan
@@ -103,7 +104,7 @@ class StepRecord:
     step: int
     planner: str
     action: str | None
-    verdict: str  # accepted | rejected | failsafe | no action | stop
+    verdict: Verdict
     reason: str
     thought: str = ""
     position_ned_m: tuple[float, float, float] | None = None
@@ -119,26 +120,10 @@ class StepRecord:
     stmr_t_s: float = 0.0  # when the STMR the planner got was ready
 
 
-#: What a mission's outcome can be. The mission does not know the goal: "declared done" is the
-#: planner's claim. Where the goal is known (sim, eval) :class:`~flight_app.mission.simulated.SimOutcome`
-#: judges the claim: "goal reached" (within the success radius) or "declared done off the goal".
-OUTCOMES = (
-    "declared done",  # the planner said the instruction is done (stop)
-    "step limit",  # max_steps actions without a stop
-    "landed by planner",  # the planner chose land (the flight ends, nothing was "reached")
-    "returned by planner",  # the planner chose return
-    "failsafe",  # a failsafe ended the flight
-    "aborted",  # an error before or during the flight (planning, camera, a crashed stage, take-off)
-    "stopped",  # SIGTERM / Ctrl-C
-    "observe_only",  # the vehicle was already flying: nothing sent
-    "refused",  # the pre-flight check or the operator said no
-)
-
-
 @dataclass
 class MissionResult:
     instruction: str
-    outcome: str = "not started"  # one of OUTCOMES
+    outcome: MissionOutcome = MissionOutcome.NOT_STARTED
     detail: str = ""
     flight: FlightSummary = field(default_factory=FlightSummary)
     plan: list[dict[str, Any]] = field(default_factory=list)
@@ -215,7 +200,7 @@ class Mission:
         self._history: list[HistoryEntry] = []
         self.plan: MissionPlan | None = None
         self._outside = False
-        self._source_end = "step limit"  # or "declared done": how the planner loop ended
+        self._source_end = MissionOutcome.STEP_LIMIT  # or DECLARED_DONE: how the planner loop ended
 
     # ------------------------------------------------------------------ helpers
     def _now(self) -> float:
@@ -247,7 +232,10 @@ class Mission:
         try:
             await run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
         except (ValueError, PerceptionError) as exc:  # e.g. more landmarks than the model's text input takes
-            self.result.outcome, self.result.detail = "aborted", f"perception cannot take the vocabulary: {exc}"
+            self.result.outcome, self.result.detail = (
+                MissionOutcome.ABORTED,
+                f"perception cannot take the vocabulary: {exc}",
+            )
             return self.result
         self.mapping.map.set_label_names(plan.label_names)
         self._record(
@@ -271,7 +259,7 @@ class Mission:
                 with anyio.fail_after(self.opts.first_frame_timeout_s):
                     await self.source.read()
             except Exception as exc:  # the driver's own errors (no device, USB) included
-                self.result.outcome = "aborted"
+                self.result.outcome = MissionOutcome.ABORTED
                 self.result.detail = f"the camera delivers no frames ({type(exc).__name__}: {exc}); nothing flown"
                 log.error("mission.camera_not_ready", error=str(exc))
                 return self.result
@@ -301,12 +289,17 @@ class Mission:
     def _finish(self) -> None:
         r = self.result
         f = r.flight
-        if r.stage_errors and f.outcome in ("stopped", "completed", "incomplete"):
-            r.outcome = "aborted"
-        elif f.outcome in ("completed", "incomplete"):  # the flight ended as the planner loop chose
-            r.outcome = {"land": "landed by planner", "return": "returned by planner"}.get(f.ended_by, self._source_end)
+        if r.stage_errors and f.outcome in (FlightOutcome.STOPPED, FlightOutcome.COMPLETED, FlightOutcome.INCOMPLETE):
+            r.outcome = MissionOutcome.ABORTED
+        elif f.outcome in (
+            FlightOutcome.COMPLETED,
+            FlightOutcome.INCOMPLETE,
+        ):  # the flight ended as the planner loop chose
+            r.outcome = {"land": MissionOutcome.LANDED_BY_PLANNER, "return": MissionOutcome.RETURNED_BY_PLANNER}.get(
+                f.ended_by, self._source_end
+            )
         else:
-            r.outcome = f.outcome
+            r.outcome = MissionOutcome(str(f.outcome))  # the same word for how the flight ended
         r.detail = "; ".join(r.stage_errors) or f.detail
         if f.final_position_ned_m is not None:
             r.path_ned_m.append(tuple(round(v, 2) for v in f.final_position_ned_m))  # type: ignore[arg-type]
@@ -491,7 +484,7 @@ class Mission:
                 step,
                 self.planner.name,
                 str(result.action) if result.action else None,
-                "stop" if result.stop else ("no action" if result.action is None else "pending"),
+                Verdict.STOP if result.stop else (Verdict.NO_ACTION if result.action is None else Verdict.PENDING),
                 result.reason,
                 result.thought,
                 tuple(round(v, 2) for v in s.position_ned_m),  # type: ignore[arg-type]
@@ -531,19 +524,19 @@ class Mission:
             )
             log.info("mission.step", step=step, action=rec.action, reason=result.reason, statuses=rec.subgoals)
             if result.stop:
-                self._source_end = "declared done"
+                self._source_end = MissionOutcome.DECLARED_DONE
                 await self._state_change("declared done", "the planner declared the instruction done", step=step)
                 return
             if result.action is None:
                 self.runner.planner_failed(self._now())
-                self._history.append(HistoryEntry(step, "none", "no action", result.reason, s.position_ned_m))
+                self._history.append(HistoryEntry(step, "none", Verdict.NO_ACTION, result.reason, s.position_ned_m))
                 yield Action(kind="hover")  # lets the runner check failsafes; the escalation may end here
                 await anyio.sleep(self.opts.retry_after_failure_s)
                 continue
             self.runner.planner_ok()
             outcome = yield result.action
-            rec.verdict = outcome.verdict if outcome else "accepted"
-            if outcome is not None and outcome.verdict != "accepted":
+            rec.verdict = outcome.verdict if outcome else Verdict.ACCEPTED
+            if outcome is not None and outcome.verdict != Verdict.ACCEPTED:
                 rec.reason = f"{rec.reason}; {outcome.reason}"
             after = self.vehicle.state()
             self._history.append(

@@ -31,6 +31,7 @@ from flight_app.mapping.pipeline import MappingPipeline
 from flight_app.mission.app import MissionRun, fly_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
+from flight_app.outcomes import MissionOutcome
 from flight_app.planning.types import Planner
 from flight_app.record import RecorderReport
 from flight_app.sim.kinematic import KinematicVehicle
@@ -58,23 +59,23 @@ class SimOutcome:
     duration_s: float = 0.0  # from connecting to the end of the mission, on the mission clock
 
     @property
-    def outcome(self) -> str:
-        """The mission's outcome with the planner's claim judged against the known goal: "declared
-        done" becomes "goal reached" only when the flight ended within the success radius (SR 1)."""
-        if self.mission.outcome != "declared done":
+    def outcome(self) -> MissionOutcome:
+        """The mission's outcome with the planner's claim judged against the known goal: DECLARED_DONE
+        becomes GOAL_REACHED only when the flight ended within the success radius (SR 1)."""
+        if self.mission.outcome != MissionOutcome.DECLARED_DONE:
             return self.mission.outcome
-        return "goal reached" if self.metrics.get("sr") == 1 else "declared done off the goal"
+        return MissionOutcome.GOAL_REACHED if self.metrics.get("sr") == 1 else MissionOutcome.DONE_OFF_GOAL
 
     @property
     def detail(self) -> str:
-        if self.outcome == "declared done off the goal" and "ne_m" in self.metrics:
+        if self.outcome == MissionOutcome.DONE_OFF_GOAL and "ne_m" in self.metrics:
             return f"planner declared done {self.metrics['ne_m']:.1f} m from the goal"
         return self.mission.detail
 
     @property
     def ok(self) -> bool:
         """The goal reached (the planner stopped within the success radius) inside the fence."""
-        return self.outcome == "goal reached" and self.mission.fence_violations == 0
+        return self.outcome == MissionOutcome.GOAL_REACHED and self.mission.fence_violations == 0
 
     def as_dict(self) -> dict[str, Any]:
         m = self.mission

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flight_app.outcomes import Verdict
 from flight_app.planning.rules import ClauseError, ParsedClause, parse_instruction
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult, Subgoal
 from flight_app.route import (
@@ -259,7 +260,7 @@ class RouteExecutor:
     def _refused(req: PlanRequest) -> bool:
         """The gate refused the last two moves: asking a third time will not help."""
         h = req.history[-2:]
-        return len(h) == 2 and all(e.verdict == "rejected" and not e.action.startswith("turn") for e in h)
+        return len(h) == 2 and all(e.verdict == Verdict.REJECTED and not e.action.startswith("turn") for e in h)
 
     def _road(self, step: FollowRoad, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
         p = self.p

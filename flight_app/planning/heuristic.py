@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from flight_app.mapping.stmr import Stmr
+from flight_app.outcomes import Verdict
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
 from flight_app.safety.actions import Action
@@ -87,7 +88,7 @@ class HeuristicPlanner:
 
     def _explore(self, request: PlanRequest, plan: MissionPlan) -> PlanResult:
         last = request.history[-1] if request.history else None
-        if last is not None and last.verdict == "rejected" and not last.action.startswith("turn"):
+        if last is not None and last.verdict == Verdict.REJECTED and not last.action.startswith("turn"):
             self._leg += 1
             self._leg_done_m = 0.0
             return PlanResult(

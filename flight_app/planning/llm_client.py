@@ -37,6 +37,7 @@ from flight_app.clock import RealTimeLoop, in_virtual_time, real_io
 from flight_app.config import LlmConfig
 from flight_app.errors import FlightAppError
 from flight_app.logs import get_logger, register_secret
+from flight_app.outcomes import LlmErrorKind
 
 log = get_logger("llm")
 T = TypeVar("T")
@@ -51,10 +52,9 @@ _FORMAT_WORDS = ("response_format", "json_schema", "schema", "structured output"
 
 
 class LlmError(FlightAppError):
-    """A call that produced no usable reply. ``kind``: timeout, connection, http_status, auth (401 /
-    403), unsupported_mode (no output mode accepted), too_large, bad_body, config."""
+    """A call that produced no usable reply, and why (``kind``)."""
 
-    def __init__(self, kind: str, message: str, *, attempts: int = 1, latency_s: float = 0.0) -> None:
+    def __init__(self, kind: LlmErrorKind, message: str, *, attempts: int = 1, latency_s: float = 0.0) -> None:
         super().__init__(f"{kind}: {message}")
         self.kind = kind
         self.attempts = attempts
@@ -135,7 +135,7 @@ def resolve_api_key(cfg: LlmConfig) -> SecretStr | None:
         try:
             key = SecretStr(Path(path).read_text(encoding="utf-8").strip())
         except OSError as exc:
-            raise LlmError("config", f"cannot read api_key_file {path}: {exc.strerror}") from None
+            raise LlmError(LlmErrorKind.CONFIG, f"cannot read api_key_file {path}: {exc.strerror}") from None
     if key is not None:
         register_secret(key)
     return key
@@ -215,16 +215,16 @@ class ChatClient:
             with real_io():
                 status, body = await asyncio.wait_for(self._get_capped("/models", read_s), deadline_s)
         except (httpx.HTTPError, asyncio.TimeoutError) as exc:
-            raise LlmError("connection", f"GET /models: {type(exc).__name__}: {exc}") from None
+            raise LlmError(LlmErrorKind.CONNECTION, f"GET /models: {type(exc).__name__}: {exc}") from None
         if status in (401, 403):
-            raise LlmError("auth", f"GET /models: HTTP {status}: the API key was refused")
+            raise LlmError(LlmErrorKind.AUTH, f"GET /models: HTTP {status}: the API key was refused")
         if status >= 400:
-            raise LlmError("http_status", f"GET /models: HTTP {status}: {_error_message(body)}")
+            raise LlmError(LlmErrorKind.HTTP_STATUS, f"GET /models: HTTP {status}: {_error_message(body)}")
         try:
             data = json.loads(body)["data"]
             return [str(m["id"]) for m in data if isinstance(m, dict) and "id" in m]
         except Exception as exc:
-            raise LlmError("bad_body", f"GET /models: not a model list ({type(exc).__name__})") from None
+            raise LlmError(LlmErrorKind.BAD_BODY, f"GET /models: not a model list ({type(exc).__name__})") from None
 
     def _timeout(self, read_s: float) -> httpx.Timeout:
         return httpx.Timeout(read_s, connect=self.cfg.connect_timeout_s)
@@ -243,7 +243,9 @@ class ChatClient:
             models = await self._list_models()
             if len(models) != 1:
                 offered = ", ".join(models[:10]) or "none"
-                raise LlmError("config", f"set planner.llm.model (or --llm-model): the server offers {offered}")
+                raise LlmError(
+                    LlmErrorKind.CONFIG, f"set planner.llm.model (or --llm-model): the server offers {offered}"
+                )
             self._model = models[0]
             log.info("llm.model", model=self._model, source="the server's only model")
         return self._model
@@ -318,7 +320,7 @@ class ChatClient:
                     self._complete(messages, schema, name, max_tokens, t0, deadline_s, read_s), deadline_s
                 )
         except asyncio.TimeoutError:
-            err = LlmError("timeout", f"no complete reply within {deadline_s:g} s")
+            err = LlmError(LlmErrorKind.TIMEOUT, f"no complete reply within {deadline_s:g} s")
         except LlmError as exc:
             err = exc
         err.latency_s = time.monotonic() - t0
@@ -348,7 +350,9 @@ class ChatClient:
             except _ModeRefused as exc:
                 if len(self._modes) == 1:
                     raise LlmError(
-                        "unsupported_mode", f"the server refused output_mode {mode}: {exc}", attempts=attempts
+                        LlmErrorKind.UNSUPPORTED_MODE,
+                        f"the server refused output_mode {mode}: {exc}",
+                        attempts=attempts,
                     ) from None
                 self._modes.pop(0)
                 log.warning("llm.output_mode_refused", refused=mode, next=self._modes[0], detail=str(exc)[:200])
@@ -389,17 +393,17 @@ class ChatClient:
                 data = await self._read_capped(resp)
                 status = resp.status_code
                 if status in (401, 403):
-                    raise LlmError("auth", f"HTTP {status}: the API key was refused")
+                    raise LlmError(LlmErrorKind.AUTH, f"HTTP {status}: the API key was refused")
                 if status in (400, 422, 500, 501) and "response_format" in body and _names_the_format(data):
                     raise _ModeRefused(f"HTTP {status}: {_error_message(data)}")
                 if status in _RETRY_STATUS:
-                    raise _Retryable("http_status", f"HTTP {status}", _retry_after(resp))
+                    raise _Retryable(LlmErrorKind.HTTP_STATUS, f"HTTP {status}", _retry_after(resp))
                 if status >= 400:
-                    raise LlmError("http_status", f"HTTP {status}: {_error_message(data)}")
+                    raise LlmError(LlmErrorKind.HTTP_STATUS, f"HTTP {status}: {_error_message(data)}")
         except httpx.TimeoutException as exc:
-            raise _Retryable("timeout", f"{type(exc).__name__}") from None
+            raise _Retryable(LlmErrorKind.TIMEOUT, f"{type(exc).__name__}") from None
         except httpx.TransportError as exc:
-            raise _Retryable("connection", f"{type(exc).__name__}: {exc}") from None
+            raise _Retryable(LlmErrorKind.CONNECTION, f"{type(exc).__name__}: {exc}") from None
         return _parse_completion(data)
 
     async def _read_capped(self, resp: httpx.Response) -> bytes:
@@ -408,7 +412,7 @@ class ChatClient:
         async for chunk in resp.aiter_bytes():
             size += len(chunk)
             if size > self.max_body_bytes:
-                raise LlmError("too_large", f"reply body over {self.max_body_bytes:,} bytes")
+                raise LlmError(LlmErrorKind.TOO_LARGE, f"reply body over {self.max_body_bytes:,} bytes")
             chunks.append(chunk)
         return b"".join(chunks)
 
@@ -433,7 +437,7 @@ def _error_message(data: bytes) -> str:
 
 
 class _Retryable(Exception):
-    def __init__(self, kind: str, message: str, retry_after_s: float | None = None) -> None:
+    def __init__(self, kind: LlmErrorKind, message: str, retry_after_s: float | None = None) -> None:
         super().__init__(message)
         self.kind = kind
         self.retry_after_s = retry_after_s
@@ -459,7 +463,7 @@ def _parse_completion(data: bytes) -> tuple[str, int, int, str]:
             raise TypeError("content is not a string")
         finish = choice.get("finish_reason", "")
     except Exception as exc:
-        raise LlmError("bad_body", f"not a chat completion ({type(exc).__name__}): {data[:120]!r}") from None
+        raise LlmError(LlmErrorKind.BAD_BODY, f"not a chat completion ({type(exc).__name__}): {data[:120]!r}") from None
     usage = doc.get("usage")
     usage = usage if isinstance(usage, dict) else {}
     tokens_in, tokens_out = usage.get("prompt_tokens", 0), usage.get("completion_tokens", 0)

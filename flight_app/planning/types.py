@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from typing import Literal, Protocol
 
 from flight_app.mapping.stmr import Stmr
+from flight_app.outcomes import Verdict
 from flight_app.safety.actions import Action
 
 SubgoalStatus = Literal["todo", "in process", "completed"]
@@ -88,7 +89,7 @@ class HistoryEntry:
 
     step: int
     action: str
-    verdict: str  # accepted | rejected | failsafe | no action
+    verdict: Verdict
     reason: str = ""
     position_ned_m: tuple[float, float, float] | None = None
     heading_deg: float | None = None

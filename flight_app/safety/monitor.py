@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from flight_app.config import FailsafeConfig, StopAction
+from flight_app.outcomes import FailsafeCause
 from flight_app.safety.geofence import AppFence
 from flight_app.vehicle.state import VehicleState
 
@@ -37,7 +38,7 @@ _SEVERITY = {"hover": 1, "return": 2, "land": 3, "observe": 4}
 @dataclass(frozen=True)
 class Failsafe:
     action: FailsafeAction
-    cause: str  # a stable key: link_lost, pilot_override, telemetry_stale, battery, gps, camera, planner, ...
+    cause: FailsafeCause
     reason: str  # for people
 
     @property
@@ -138,26 +139,40 @@ class Monitor:
         cfg = self.cfg
         out: list[Failsafe | None] = []
         if not s.connected:
-            out.append(Failsafe("observe", "link_lost", "vehicle link lost: PX4's own failsafe is in charge"))
+            out.append(
+                Failsafe("observe", FailsafeCause.LINK_LOST, "vehicle link lost: PX4's own failsafe is in charge")
+            )
         if expecting_offboard and s.flight_mode != "OFFBOARD" and s.age_s(now, "mode") < 2.0:
             out.append(
                 Failsafe(
                     "observe",
-                    "pilot_override",
+                    FailsafeCause.PILOT_OVERRIDE,
                     f"vehicle left OFFBOARD (now {s.flight_mode}): pilot or PX4 failsafe in control; "
                     "sending nothing until re-authorized",
                 )
             )
         telemetry = self._stale(
-            "telemetry", now, s.age_s(now, "position"), self.telemetry_max_age_s, cfg.telemetry_stale_land_after_s
+            FailsafeCause.TELEMETRY,
+            now,
+            s.age_s(now, "position"),
+            self.telemetry_max_age_s,
+            cfg.telemetry_stale_land_after_s,
         )
         out.append(telemetry)
         if s.battery_pct is not None and s.age_s(now, "battery") < 10.0:
             if s.battery_pct <= cfg.battery_land_pct:
-                out.append(Failsafe("land", "battery", f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %"))
+                out.append(
+                    Failsafe(
+                        "land", FailsafeCause.BATTERY, f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %"
+                    )
+                )
             elif s.battery_pct <= cfg.battery_return_pct:
                 out.append(
-                    Failsafe("return", "battery", f"battery {s.battery_pct:.0f} % <= {cfg.battery_return_pct:g} %")
+                    Failsafe(
+                        "return",
+                        FailsafeCause.BATTERY,
+                        f"battery {s.battery_pct:.0f} % <= {cfg.battery_return_pct:g} %",
+                    )
                 )
         gps_age = s.age_s(now, "gps")
         # A fresh GPS report of a bad fix is a GPS fault; GPS data that stopped together with the rest
@@ -166,10 +181,16 @@ class Monitor:
         bad_fix = s.gps_fix_type < 3 or s.gps_satellites < cfg.gps_min_satellites
         if (not gps_stale and bad_fix) or (gps_stale and telemetry is None):
             shown = "no GPS data" if math.isinf(gps_age) else f"fix {s.gps_fix_type}, {s.gps_satellites} satellites"
-            out.append(Failsafe(cfg.gps_degraded_action, "gps", f"GPS degraded ({shown})"))
+            out.append(Failsafe(cfg.gps_degraded_action, FailsafeCause.GPS, f"GPS degraded ({shown})"))
         if self.camera_required and self._last_frame_s is not None:
             out.append(
-                self._stale("camera", now, now - self._last_frame_s, cfg.camera_stale_s, cfg.camera_stale_land_after_s)
+                self._stale(
+                    FailsafeCause.CAMERA,
+                    now,
+                    now - self._last_frame_s,
+                    cfg.camera_stale_s,
+                    cfg.camera_stale_land_after_s,
+                )
             )
         if self._planner_failing_since is not None:
             failing_for = self._planner_failing_for_s
@@ -177,17 +198,17 @@ class Monitor:
                 out.append(
                     Failsafe(
                         cfg.planner_escalate_action,
-                        "planner",
+                        FailsafeCause.PLANNER,
                         f"planner failed {self._planner_failures} times over {failing_for:.0f} s",
                     )
                 )
             else:
-                out.append(Failsafe(cfg.planner_failure_action, "planner", "planner gave no valid action"))
+                out.append(Failsafe(cfg.planner_failure_action, FailsafeCause.PLANNER, "planner gave no valid action"))
         if self._rejections >= cfg.planner_escalate_after_rejections:
             out.append(
                 Failsafe(
                     cfg.planner_escalate_action,
-                    "rejections",
+                    FailsafeCause.REJECTIONS,
                     f"the safety gate rejected {self._rejections} actions in a row",
                 )
             )
@@ -195,17 +216,23 @@ class Monitor:
             n, e, d = s.position_ned_m
             breach = self.fence.breach(s.position_ned_m)
             if breach is not None:
-                out.append(Failsafe(cfg.geofence_breach_action, "geofence", breach))
+                out.append(Failsafe(cfg.geofence_breach_action, FailsafeCause.GEOFENCE, breach))
             if move is not None:
                 late = now - move.started_s - move.expected_duration_s
                 if late > cfg.progress_timeout_s:
-                    out.append(Failsafe("hover", "progress", f"move not finished {late:.0f} s after it should have"))
+                    out.append(
+                        Failsafe(
+                            "hover", FailsafeCause.PROGRESS, f"move not finished {late:.0f} s after it should have"
+                        )
+                    )
                 err = move.off_track_m((n, e, d))
                 if err > cfg.tracking_error_m:
-                    out.append(Failsafe("hover", "tracking", f"{err:.1f} m off the commanded track"))
+                    out.append(Failsafe("hover", FailsafeCause.TRACKING, f"{err:.1f} m off the commanded track"))
         return out
 
-    def _stale(self, name: str, now: float, age: float, hover_after: float, land_after: float) -> Failsafe | None:
+    def _stale(
+        self, name: FailsafeCause, now: float, age: float, hover_after: float, land_after: float
+    ) -> Failsafe | None:
         if age <= hover_after:
             self._stale_since.pop(name, None)
             return None
