@@ -215,7 +215,10 @@ class RouteExecutor:
             h = math.radians(self.p.start_heading_deg)
             n0, e0 = self.p.start_ne
             to = (n0 + step.distance_m * math.cos(h), e0 + step.distance_m * math.sin(h))
-            return self._fly_to(to, req, 1.5, f"move {step.distance_m:g} m")
+            moved = self._fly_to(to, req, 1.5, f"move {step.distance_m:g} m")
+            # Arrived: face the way the move went (the last correction may have turned the UAV),
+            # since the next relative turn counts from there.
+            return moved if moved is not None else self._face(self.p.start_heading_deg, req, "face ahead")
         if isinstance(step, Climb):
             diff = self.p.start_altitude_m + step.delta_m - req.altitude_m
             if abs(diff) < 0.7:
@@ -294,7 +297,8 @@ class RouteExecutor:
             s = crossings[step.intersections - 1]
             h = math.radians(p.heading_deg)
             to = (p.start_ne[0] + s * math.cos(h), p.start_ne[1] + s * math.sin(h))
-            return self._fly_to(to, req, 2.5, f"to intersection {step.intersections}")
+            there = self._fly_to(to, req, 2.5, f"to intersection {step.intersections}")
+            return there if there is not None else self._face(p.heading_deg, req, "face along the road")
         turned = self._face(p.heading_deg, req, "along the road")
         if turned is not None:
             return turned
