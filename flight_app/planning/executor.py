@@ -4,14 +4,17 @@ The executor keeps what the STMR windows showed it (a 5 m grid of labels in loca
 stay known after they leave the 100 m window) and runs the program one step at a time, answering
 one action per planner call, always inside the action bounds the gate enforces:
 
-* turn / move / climb: executed relative to the pose the step started from;
+* turn / move / climb: executed relative to the pose the step started from; a move ends facing
+  the way it went;
 * road: turn by the arm's angle, take the road's direction from the road cells ahead (their mean
-  bearing within 40 degrees), count intersections as the places where road cells reach 10-30 m to
-  the side of the road, and stop over the k-th one;
-* go to a referent: look left and right first (45 degrees each way), then resolve the referent
-  with :func:`flight_app.route.resolve` over the mapped objects (connected groups of cells of one
-  label, ordered as the words say); while it is not resolved, fly ahead along the step's heading,
-  up to ``search_m``; stop ``standoff_m`` outside its nearest mapped cell;
+  bearing within 40 degrees), count intersections as the places where road cells reach 14-30 m to
+  the side of the road more than 20 m on, stop over the k-th one facing along the road;
+* go to a referent: look left and right first (45 degrees each way), then rank the mapped objects
+  (connected groups of cells of one label) as the words say with :func:`flight_app.route.ranked`;
+  for a relation, first fly over the anchor (or to ``ANCHOR_VIEW_M`` of a tall one) and round it
+  while the best candidate is not near it or its surroundings are not yet seen; re-rank an ordinal
+  every step; while nothing is resolved, fly ahead along the step's heading, up to ``search_m``;
+  stop ``standoff_m`` outside the target's mapped cell nearest to where the step began;
 * stop: land, or hover and declare the instruction done.
 
 A step that cannot go on (nothing found after the search, a move the gate keeps refusing) is a
