@@ -306,7 +306,7 @@ class ChatClient:
                 return hit
         result = await self._io(self._complete_within_deadline(messages, schema, name, max_tokens))
         if self._cache is not None and key is not None:
-            self._cache.put(key, name, result)
+            await asyncio.to_thread(self._cache.put, key, name, result)  # a locked append: off the loop
         return result
 
     async def _complete_within_deadline(
