@@ -333,8 +333,7 @@ class RouteExecutor:
         middle of the nearest mapped anchor where nothing on it reaches within
         ``OVERFLY_CLEARANCE_M`` of the flight altitude (a pond, a parking lot), else to within
         ``ANCHOR_VIEW_M`` of its nearest part. None once there, or when the anchor is not mapped."""
-        label = self.labels.get(anchor)
-        objects = self.memory.objects(label, anchor) if label is not None else []
+        objects = self._mapped(anchor)
         if not objects:
             return None
         here = req.position_ned_m[:2]
@@ -350,13 +349,17 @@ class RouteExecutor:
             (here[0] + (near[0] - here[0]) * k, here[1] + (near[1] - here[1]) * k), req, 3.0, f"toward the {anchor}"
         )
 
+    def _mapped(self, phrase: str) -> list[tuple[Candidate, list[tuple[float, float]]]]:
+        """The mapped objects a phrase's label has (none when the phrase has no label)."""
+        label = self.labels.get(phrase)
+        return self.memory.objects(label, phrase) if label is not None else []
+
     def _anchor_surveyed(self, anchor: str, order: list[tuple[float, Candidate]], k: int) -> bool:
         """Whether a relation can be decided: the best candidate stands near enough to the anchor
         and most of the ground around the anchor has been looked at (``SURVEYED_SHARE``)."""
         if len(order) <= k or order[k][0] > RELATION_MAX_M:
             return False
-        label = self.labels.get(anchor)
-        cells = [c for _, group in self.memory.objects(label, anchor) for c in group] if label is not None else []
+        cells = [c for _, group in self._mapped(anchor) for c in group]
         return self.memory.viewed_share(cells, RELATION_MAX_M) >= SURVEYED_SHARE
 
     def _around_anchor(self, anchor: str, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
@@ -364,8 +367,7 @@ class RouteExecutor:
         (a quarter turn apart, starting beside where the UAV is), so that the map gets what stands
         on its other sides. None once all are visited (or with no anchor mapped)."""
         p = self.p
-        label = self.labels.get(anchor)
-        objects = self.memory.objects(label, anchor) if label is not None else []
+        objects = self._mapped(anchor)
         here = req.position_ned_m[:2]
         if p.look is None:
             if not objects:
