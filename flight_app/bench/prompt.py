@@ -113,13 +113,10 @@ def flown_requests(suite: str = "complex", index: int = 0) -> list[PlanRequest]:
     return witness.requests
 
 
-def _shared_prefix_chars(a: str, b: str) -> int:
-    n = 0
-    for x, y in zip(a, b, strict=False):  # up to the shorter one
-        if x != y:
-            break
-        n += 1
-    return n
+def shared_prefix(a: str, b: str) -> str:
+    """The longest start two prompts have in common (what a server's prefix cache can reuse)."""
+    n = next((i for i, (x, y) in enumerate(zip(a, b, strict=False)) if x != y), min(len(a), len(b)))
+    return a[:n]
 
 
 def prefix_reuse(requests: list[PlanRequest], history_window: int = 10) -> list[dict[str, Any]]:
@@ -137,7 +134,7 @@ def prefix_reuse(requests: list[PlanRequest], history_window: int = 10) -> list[
                 for req in requests
             ]
             tokens = [estimate_tokens(t) for t in texts]
-            shared = [0] + [estimate_tokens(b[: _shared_prefix_chars(a, b)]) for a, b in itertools.pairwise(texts)]
+            shared = [0] + [estimate_tokens(shared_prefix(a, b)) for a, b in itertools.pairwise(texts)]
             new = [t - s for t, s in zip(tokens, shared, strict=True)]
             rows.append(
                 {

@@ -5,6 +5,7 @@ import re
 import numpy as np
 import pytest
 
+from flight_app.bench.prompt import shared_prefix
 from flight_app.mapping import SemanticMap, estimate_tokens
 from flight_app.mapping.stmr import sparse_text
 from flight_app.planning.prompts import (
@@ -139,19 +140,12 @@ def _user(req, **kw) -> str:
     return navigator_messages(req, history_window=10, **kw)[1]["content"]
 
 
-def _shared_prefix(a: str, b: str) -> int:
-    n = 0
-    while n < min(len(a), len(b)) and a[n] == b[n]:
-        n += 1
-    return n
-
-
 def test_the_stable_first_prompt_puts_the_map_last_and_keeps_its_history_append_only():
     reqs = _steps(14)
     users = [_user(r) for r in reqs]
     for k in range(2, len(users)):  # (step 1 replaces "none yet" with the first entry)
         before_map = users[k - 1].index("Map (stmr):")
-        shared = _shared_prefix(users[k - 1], users[k])
+        shared = len(shared_prefix(users[k - 1], users[k]))
         if (reqs[k].step - 1) % 5 != 0:  # the last entry not a block's first: all up to the map repeats
             assert shared >= before_map - 1, k
         assert users[k].index("Actions so far") < users[k].index("Map (stmr):") < users[k].index("Now: step")
