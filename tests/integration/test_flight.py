@@ -10,6 +10,7 @@ import math
 
 import pytest
 
+from flight_app.sim.px4_model import Px4Command
 from tests.integration.helpers import flight_config, fly, flying, until
 
 pytestmark = pytest.mark.integration
@@ -195,7 +196,7 @@ async def test_offboard_refusal_aborts_and_lands(sim):
 
 async def test_denied_arming_aborts_on_the_ground(sim):
     px4, port = sim
-    px4.denied_commands.add(400)  # MAV_CMD_COMPONENT_ARM_DISARM
+    px4.denied_commands.add(Px4Command.ARM)
     summary = await fly(flight_config(port), "forward 10; land")
     assert summary.outcome == "aborted" and "arm" in summary.detail
     assert not px4.snapshot()["armed"] and px4.snapshot()["landed"]

@@ -9,7 +9,6 @@ import pytest
 from pydantic import ValidationError
 
 from flight_app.flight import bringup
-from flight_app.sim.px4 import INT32
 from tests.integration.helpers import flight_config
 
 pytestmark = pytest.mark.integration
@@ -46,7 +45,7 @@ async def test_px4_defaults_fail_until_the_profile_is_applied(sim, tmp_path):
     assert any("upload_geofence: ok" in line for line in done)
     assert report.passed, report.lines()
     assert _status(report)["app fence inside PX4 fence"] == "PASS"
-    assert px4.params["GF_ACTION"] == (3, INT32)
+    assert px4.model.params["GF_ACTION"] == 3 and isinstance(px4.model.params["GF_ACTION"], int)
     assert len(px4.fence) == 1  # the circle around home
 
 
@@ -54,7 +53,7 @@ async def test_declining_the_profile_writes_nothing(sim, tmp_path):
     px4, port = sim
     report, done = await bringup.safety_check(_config(port, tmp_path), apply=True, confirm=lambda _c: False)
     assert done == ["nothing written (not confirmed)"]
-    assert px4.params["GF_ACTION"] == (2, INT32) and not px4.fence
+    assert px4.model.params["GF_ACTION"] == 2 and not px4.fence
     assert not report.passed
 
 
@@ -62,7 +61,7 @@ async def test_each_misconfiguration_fails_with_its_reason(sim, tmp_path):
     px4, port = sim
     cfg = _config(port, tmp_path)
     await bringup.safety_check(cfg, apply=True, confirm=lambda _c: True)
-    px4.params["GF_ACTION"] = (0, INT32)  # someone changed it on the ground station
+    px4.model.params["GF_ACTION"] = 0  # someone changed it on the ground station
     px4.set_battery(20.0)
     report, _ = await bringup.safety_check(cfg)
     items = {i.name: i for i in report.items}

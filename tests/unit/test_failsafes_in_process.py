@@ -17,6 +17,7 @@ from flight_app.flight import bringup
 from flight_app.flight.runner import FlightRunner, FlightSummary
 from flight_app.safety.actions import parse_actions
 from flight_app.sim.kinematic import KinematicVehicle
+from flight_app.sim.px4_model import Px4Command
 from tests.integration.helpers import FAST_PX4, flight_config
 
 During = Callable[[FlightRunner, KinematicVehicle], Awaitable[Any]]
@@ -139,7 +140,7 @@ def test_offboard_refusal_aborts_and_lands():
 
 
 def test_denied_arming_aborts_on_the_ground():
-    summary, v = _fly("forward 10; land", setup=lambda v: v.denied_commands.add("arm"))
+    summary, v = _fly("forward 10; land", setup=lambda v: v.denied_commands.add(Px4Command.ARM))
     assert summary.outcome == "aborted" and "arm" in summary.detail and not v.armed and v.landed
 
 

@@ -56,7 +56,8 @@ def test_px4_refusals_and_auto_disarm():
         vehicle.gps_ok = False
         refused = await vehicle.arm()
         vehicle.gps_ok = True
-        assert (await vehicle.arm()).ok and not (await vehicle.arm()).ok  # armed already
+        assert (await vehicle.arm()).ok and (await vehicle.arm()).ok  # armed already: PX4 accepts
+        assert vehicle.times_armed == 1
         assert (await vehicle.disarm()).ok  # on the ground: disarming is allowed
         # COM_DISARM_PRFLT: armed on the ground without a take-off disarms after 10 s.
         other = KinematicVehicle(vehicle.clock)
@@ -70,7 +71,9 @@ def test_px4_refusals_and_auto_disarm():
 
 def test_offboard_loss_battery_and_fence_follow_px4_parameters():
     async def main() -> list[str]:
-        vehicle = KinematicVehicle(current_clock(), params={"GF_MAX_HOR_DIST": 30.0, "GF_ACTION": 3})
+        vehicle = KinematicVehicle(
+            current_clock(), params={"GF_MAX_HOR_DIST": 30.0, "GF_ACTION": 3, "COM_OBL_RC_ACT": 5}
+        )
         await _airborne(vehicle)
         gate = _gate()
         assert (await vehicle.start_offboard(gate.hold(vehicle.state()))).ok
