@@ -127,29 +127,42 @@ async def fly(
     skip_checks: bool = False,
     on_report: Callable[[CheckReport], None] | None = None,
 ) -> FlightSummary:
-    """Connect, run the pre-flight check (a FAIL refuses the flight, as for `run`), build gate /
-    monitor / runner, fly the actions (SIGTERM / SIGINT end it safely), recording the flight to
-    ``<recorder.directory>/<flight id>.mcap`` when the recorder is on. ``skip_checks`` flies without
-    the check (bench work on a tethered vehicle; logged as an error)."""
+    """Connect to ``config.vehicle.url`` and :func:`fly_on` it (SIGTERM / SIGINT end it safely)."""
     async with connected(config) as vehicle:
-        if skip_checks:
-            log.error("fly.checks_skipped", hint="the pre-flight check was NOT run: PX4's failsafes are unverified")
-        else:
-            report = await run_checks(config, vehicle)
-            if on_report is not None:
-                on_report(report)
-            if not report.passed:
-                failed = [i.name for i in report.items if i.status == "FAIL"]
-                return FlightSummary(
-                    outcome=FlightOutcome.REFUSED, detail="pre-flight check failed: " + "; ".join(failed)
-                )
-        recorder = new_recorder(config)
-        try:
-            runner = await build_runner(config, vehicle, recorder=recorder)
+        summary = await fly_on(config, vehicle, actions, skip_checks=skip_checks, on_report=on_report, signals=True)
+    return summary
+
+
+async def fly_on(
+    config: AppConfig,
+    vehicle: Vehicle,
+    actions: list[Action],
+    *,
+    skip_checks: bool = False,
+    on_report: Callable[[CheckReport], None] | None = None,
+    signals: bool = False,
+) -> FlightSummary:
+    """Run the pre-flight check on ``vehicle`` (a FAIL refuses the flight, as for `run`), build gate /
+    monitor / runner, fly the actions, recording the flight to ``<recorder.directory>/<flight
+    id>.mcap`` when the recorder is on. ``skip_checks`` flies without the check (bench work on a
+    tethered vehicle; logged as an error); ``signals``: SIGTERM / SIGINT request a safe stop."""
+    if skip_checks:
+        log.error("fly.checks_skipped", hint="the pre-flight check was NOT run: PX4's failsafes are unverified")
+    else:
+        report = await run_checks(config, vehicle)
+        if on_report is not None:
+            on_report(report)
+        if not report.passed:
+            failed = [i.name for i in report.items if i.status == "FAIL"]
+            return FlightSummary(outcome=FlightOutcome.REFUSED, detail="pre-flight check failed: " + "; ".join(failed))
+    recorder = new_recorder(config)
+    try:
+        runner = await build_runner(config, vehicle, recorder=recorder)
+        if signals:
             on_signals(runner.request_stop)
-            summary = await runner.fly(actions)
-        finally:
-            recording = await close_recorder(recorder)
+        summary = await runner.fly(actions)
+    finally:
+        recording = await close_recorder(recorder)
     summary.recording = recording
     return summary
 

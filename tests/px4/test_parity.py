@@ -1,7 +1,7 @@
-"""Parity: one scripted flight, twice in a row, against the real PX4 SITL and against the simulated
-PX4 (with PX4's defaults), compared by what an observer sees: the sequence of modes, the arming
-results, and the kinds of PX4 message. docs/px4.md's table of what the simulated PX4 reproduces is
-backed by this test."""
+"""Parity: one scripted flight, twice in a row, against the real PX4 SITL, the simulated PX4 over
+MAVLink and the in-process kinematic vehicle (both with PX4's defaults, both over the one PX4
+model), compared by what an observer sees: the sequence of modes, the arming results, and the kinds
+of PX4 message. docs/px4.md's table of what the simulated PX4 reproduces is backed by this test."""
 
 from __future__ import annotations
 
@@ -11,7 +11,13 @@ import json
 import pytest
 import tomli_w
 
+from flight_app.clock import current_clock, run_virtual
+from flight_app.config import AppConfig
+from flight_app.flight import bringup
+from flight_app.flight.preflight import apply_profile
 from flight_app.mission.simulated import free_udp_port
+from flight_app.safety.actions import parse_actions
+from flight_app.sim.kinematic import KinematicVehicle
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from tests.integration.helpers import run_app
 
@@ -34,6 +40,29 @@ def _two_flights(config) -> tuple[list[str], list[str]]:
             if '"vehicle.px4_says"' in line:
                 said.append(json.loads(line)["text"])
     return outcomes, said
+
+
+def _kinematic_two_flights(tmp_path) -> tuple[list[str], list[str]]:
+    """The same two flights through the same bring-up path, in process and in virtual time: the
+    outcomes and the model's own log (what PX4 would have said)."""
+
+    async def main() -> tuple[list[str], list[str]]:
+        vehicle = KinematicVehicle(current_clock())
+        config = AppConfig.model_validate({"recorder": {"directory": str(tmp_path / "kin"), "min_free_disk_mb": 1}})
+        await apply_profile(config, vehicle)
+        outcomes = []
+        for _ in range(2):
+            summary = await bringup.fly_on(config, vehicle, parse_actions(FLIGHT))
+            outcomes.append(str(summary.outcome))
+        await vehicle.clock.sleep(3.0)
+        return outcomes, list(vehicle.status_log)
+
+    return run_virtual(main())
+
+
+def _modes_and_arming(log: list[str]) -> tuple[list[str], list[bool]]:
+    modes = [line.split()[1] for line in log if line.startswith("Mode ")]
+    return modes, [line.startswith("Armed") for line in log if line.startswith(("Armed", "Disarmed"))]
 
 
 def _collapse(seq):
@@ -72,15 +101,18 @@ def test_the_simulated_px4_flies_like_the_real_one(px4, tmp_path):
         )
         sim_outcomes, sim_said = _two_flights(config)
         log = list(sim.status_log)
-    sim_modes = [line.split()[1] for line in log if line.startswith("Mode ")]
-    sim_arming = [line.startswith("Armed") for line in log if line.startswith(("Armed", "Disarmed"))]
+    sim_modes, sim_arming = _modes_and_arming(log)
+    kin_outcomes, kin_log = _kinematic_two_flights(tmp_path)
+    kin_modes, kin_arming = _modes_and_arming(kin_log)
 
-    assert real_outcomes == sim_outcomes == ["completed", "completed"]
+    assert real_outcomes == sim_outcomes == kin_outcomes == ["completed", "completed"]
     # The real PX4 is the judge: the same modes in the same order, OFFBOARD after each landing included.
     assert _collapse(sim_modes) == _collapse(real.modes[1:]), (sim_modes, real.modes)
-    assert sim_arming == [True, False, True, False]
+    assert _collapse(kin_modes) == _collapse(real.modes[1:]), (kin_modes, real.modes)
+    assert sim_arming == kin_arming == [True, False, True, False]
     assert real.arm_changes[1:] == [True, False, True, False], real.arm_changes
     print("real PX4 said:", real_said)
     print("simulated PX4 said:", sim_said)
     assert _kinds(real_said), real_said  # PX4 did speak (as events), and the app heard it
     assert _kinds(real_said) <= _kinds(sim_said), (real_said, sim_said)
+    assert _kinds(real_said) <= _kinds(kin_log), (real_said, kin_log)
