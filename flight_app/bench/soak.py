@@ -31,7 +31,7 @@ from flight_app.clock import Clock, current_clock, run_virtual
 from flight_app.config import AppConfig
 from flight_app.eval.evaluator import EVAL_CAMERA_FPS, KINEMATIC_AIRFRAME
 from flight_app.mission.app import mapping_pipeline
-from flight_app.mission.simulated import fly_sim, sim_config
+from flight_app.mission.simulated import SimOutcome, fly_sim, sim_config
 from flight_app.outcomes import Verdict
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
@@ -98,58 +98,64 @@ class Wander:
 def run(sim_hours: float = 1.0) -> dict[str, Any]:
     limit_s = sim_hours * 3600.0
     samples: list[dict[str, float]] = []
+    t_wall = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        outcome = run_virtual(_soak(limit_s, Path(tmp), samples))
+    wall_s = time.perf_counter() - t_wall
+    return _summary(sim_hours, outcome, samples, wall_s)
+
+
+async def _soak(limit_s: float, out_dir: Path, samples: list[dict[str, float]]) -> SimOutcome:
+    """Fly the wandering mission for ``limit_s`` simulated seconds, sampling every 10th step."""
     config = AppConfig(
         camera={"sim_fps": EVAL_CAMERA_FPS},
         planner={"max_steps": 1000},  # the most the config allows: more than an hour of legs
         recorder={"min_free_disk_mb": 0},
     )
+    scenario = builtin_scenario(0)
+    # The pipeline the mission maps into, built as fly_sim builds its own, kept to sample the map.
+    mapping = mapping_pipeline(sim_config(config, scenario, vehicle_url=config.vehicle.url, out_dir=out_dir))
+    clock = current_clock()
+    t0 = clock.monotonic()
     steps = [0]
 
-    async def go(out_dir: Path) -> Any:
-        scenario = builtin_scenario(0)
-        # The pipeline the mission maps into, built as fly_sim builds its own, kept to sample the map.
-        mapping = mapping_pipeline(sim_config(config, scenario, vehicle_url=config.vehicle.url, out_dir=out_dir))
-        clock = current_clock()
-        t0 = clock.monotonic()
-
-        def sample() -> None:
-            semantic_map = mapping.map
-            samples.append(
-                {
-                    "sim_t_s": round(clock.monotonic() - t0, 1),
-                    "rss_mb": round(rss_mb(), 1),
-                    "children_rss_mb": round(children_rss_mb(), 1),
-                    "py_blocks": sys.getallocatedblocks(),  # Python's live memory blocks: a leak shows here
-                    "map_mb": round(semantic_map.nbytes() / 1e6, 1),
-                    "map_voxels": semantic_map.voxel_count,
-                    "threads": threading.active_count(),
-                    "tasks": len(asyncio.all_tasks()),
-                }
-            )
-
-        def on_step() -> None:
-            steps[0] += 1
-            if steps[0] % 10 == 1:
-                sample()
-
-        outcome = await fly_sim(
-            config,
-            scenario=scenario,
-            planner_obj=Wander(clock, t0 + limit_s, on_step),
-            mapping=mapping,
-            vehicle="kinematic",
-            out_dir=out_dir,
-            px4_params=KINEMATIC_AIRFRAME,
-            on_simulator=lambda vehicle: setattr(vehicle, "drain_pct_s", 0.0),  # an hour on one battery
-            report=False,
+    def sample() -> None:
+        semantic_map = mapping.map
+        samples.append(
+            {
+                "sim_t_s": round(clock.monotonic() - t0, 1),
+                "rss_mb": round(rss_mb(), 1),
+                "children_rss_mb": round(children_rss_mb(), 1),
+                "py_blocks": sys.getallocatedblocks(),  # Python's live memory blocks: a leak shows here
+                "map_mb": round(semantic_map.nbytes() / 1e6, 1),
+                "map_voxels": semantic_map.voxel_count,
+                "threads": threading.active_count(),
+                "tasks": len(asyncio.all_tasks()),
+            }
         )
-        sample()
-        return outcome
 
-    t_wall = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        outcome = run_virtual(go(Path(tmp)))
-    wall_s = time.perf_counter() - t_wall
+    def on_step() -> None:
+        steps[0] += 1
+        if steps[0] % 10 == 1:
+            sample()
+
+    outcome = await fly_sim(
+        config,
+        scenario=scenario,
+        planner_obj=Wander(clock, t0 + limit_s, on_step),
+        mapping=mapping,
+        vehicle="kinematic",
+        out_dir=out_dir,
+        px4_params=KINEMATIC_AIRFRAME,
+        on_simulator=lambda vehicle: setattr(vehicle.model, "drain_pct_s", 0.0),  # an hour on one battery
+        report=False,
+    )
+    sample()
+    return outcome
+
+
+def _summary(sim_hours: float, outcome: SimOutcome, samples: list[dict[str, float]], wall_s: float) -> dict[str, Any]:
+    limit_s = sim_hours * 3600.0
     m, rec = outcome.mission, outcome.recorder
     first = next((s for s in samples if s["sim_t_s"] >= 0.1 * limit_s), samples[0] if samples else None)
     last = samples[-1] if samples else None
@@ -160,6 +166,10 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
         if first and last and first["rss_mb"]
         else float("nan")
     )
+
+    def span(key: str) -> list[float] | None:
+        return [first[key], last[key]] if first and last else None
+
     return {
         "sim_hours": sim_hours,
         "outcome": outcome.outcome,
@@ -171,15 +181,15 @@ def run(sim_hours: float = 1.0) -> dict[str, Any]:
         "fence_violations": m.fence_violations,
         "rss_mb_after_10pct": first["rss_mb"] if first else None,
         "rss_mb_end": last["rss_mb"] if last else None,
-        # the child processes, apart (the growth figure stays the app process's own, as before), at the
-        # last sample in flight: the one after the mission is taken once they have ended
+        # the child processes, apart (the growth figure stays the app process's own), at the last
+        # sample in flight: the one after the mission is taken once they have ended
         "children_rss_mb_after_10pct_end": [first["children_rss_mb"], in_flight["children_rss_mb"]]
         if first and in_flight
         else None,
-        "map_mb_after_10pct_end": [first["map_mb"], last["map_mb"]] if first and last else None,
+        "map_mb_after_10pct_end": span("map_mb"),
         "map_voxels_end": last["map_voxels"] if last else None,
         "memory_growth_pct": growth,
-        "py_blocks_after_10pct_end": [first["py_blocks"], last["py_blocks"]] if first and last else None,
+        "py_blocks_after_10pct_end": span("py_blocks"),
         "target_growth_pct": TARGET_GROWTH_PCT,
         "threads_start_end": [samples[0]["threads"], last["threads"]] if last else None,
         "tasks_start_end": [samples[0]["tasks"], last["tasks"]] if last else None,

@@ -260,8 +260,6 @@ def evaluate(
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run (or resume) the episodes; write and return the report."""
-    from flight_app.eval.tasks import suite_document
-
     run_dir = out_dir / "episodes" / f"{split}-{opts.run_name}"
     run_dir.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[str, Any]] = {}
@@ -270,7 +268,6 @@ def evaluate(
         if f.is_file():
             results[e.name] = json.loads(f.read_text())
     todo = [e for e in episodes if e.name not in results]
-    docs = {e["name"]: e for e in suite_document(split, todo)["episodes"]}
     t0 = time.perf_counter()
 
     def done(name: str, r: dict[str, Any]) -> None:
@@ -287,17 +284,7 @@ def evaluate(
 
     if progress is not None and len(todo) < len(episodes):
         progress(f"resuming: {len(episodes) - len(todo)} of {len(episodes)} episodes already in {run_dir}")
-    if opts.external:
-        workers = 1  # one autopilot: episodes one after another
-    if workers <= 1 or len(todo) <= 1:
-        for e in todo:
-            done(e.name, _run_one(docs[e.name], asdict(opts), str(out_dir)))
-    else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {pool.submit(_run_one, docs[e.name], asdict(opts), str(out_dir)): e.name for e in todo}
-            for fut in as_completed(futures):
-                done(futures[fut], fut.result())
+    _run_all(split, todo, opts, out_dir, 1 if opts.external else workers, done)  # one autopilot: one at a time
     ordered = [results[e.name] for e in episodes]
     summary = summarize(ordered)
     elapsed_s = time.perf_counter() - t0
@@ -305,20 +292,41 @@ def evaluate(
     # How much faster than real time this run flew its episodes (resumed ones not counted).
     summary["simulated_s"] = round(simulated_s, 1)
     summary["speedup_x"] = round(simulated_s / elapsed_s, 1) if simulated_s and elapsed_s > 0 else None
-    report = {
-        "split": split,
-        "run": opts.run_name,
-        "options": asdict(opts),
-        "summary": summary,
-        "episodes": ordered,
-    }
-    (out_dir / f"results-{split}-{opts.run_name}.json").write_text(json.dumps(report, indent=1))
-    (out_dir / f"results-{split}-{opts.run_name}.md").write_text(
-        markdown_table([report]) + "\n\n" + tag_table([report]) + "\n"
-    )
-    cv2.imwrite(str(out_dir / f"trajectories-{split}-{opts.run_name}.png"), trajectory_grid(episodes, ordered))
-    cv2.imwrite(str(out_dir / f"metrics-{split}-{opts.run_name}.png"), metrics_chart([report]))
+    report = {"split": split, "run": opts.run_name, "options": asdict(opts), "summary": summary, "episodes": ordered}
+    _write_report(report, episodes, out_dir)
     return report
+
+
+def _run_all(
+    split: str,
+    todo: list[Scenario],
+    opts: EvalOptions,
+    out_dir: Path,
+    workers: int,
+    done: Callable[[str, dict[str, Any]], None],
+) -> None:
+    """Fly ``todo`` here or in ``workers`` spawned processes; ``done(name, result)`` as each ends."""
+    from flight_app.eval.tasks import suite_document
+
+    docs = {e["name"]: e for e in suite_document(split, todo)["episodes"]}
+    if workers <= 1 or len(todo) <= 1:
+        for e in todo:
+            done(e.name, _run_one(docs[e.name], asdict(opts), str(out_dir)))
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_run_one, docs[e.name], asdict(opts), str(out_dir)): e.name for e in todo}
+        for fut in as_completed(futures):
+            done(futures[fut], fut.result())
+
+
+def _write_report(report: dict[str, Any], episodes: list[Scenario], out_dir: Path) -> None:
+    """results-<split>-<run>.json / .md, and the trajectory and metrics figures."""
+    name = f"{report['split']}-{report['run']}"
+    (out_dir / f"results-{name}.json").write_text(json.dumps(report, indent=1))
+    (out_dir / f"results-{name}.md").write_text(markdown_table([report]) + "\n\n" + tag_table([report]) + "\n")
+    cv2.imwrite(str(out_dir / f"trajectories-{name}.png"), trajectory_grid(episodes, report["episodes"]))
+    cv2.imwrite(str(out_dir / f"metrics-{name}.png"), metrics_chart([report]))
 
 
 def _rate(flags: list[bool]) -> dict[str, Any]:

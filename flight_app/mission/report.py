@@ -56,8 +56,6 @@ def report_figure(
     (step, north, east) of the STMR windows to outline."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from matplotlib.patches import Circle, Patch, Rectangle
-    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     fig = Figure(figsize=(FIGURE_PX[0] / 100, FIGURE_PX[1] / 100), dpi=100)
     FigureCanvasAgg(fig)
@@ -69,25 +67,64 @@ def report_figure(
         reach = min(fence.max_extent_m(), 400.0)
         hn, he = fence.home_ned_m[0], fence.home_ned_m[1]
         pts += [(hn - reach, he - reach), (hn + reach, he + reach)]
-    n0, n1, e0, e1 = _bounds(pts)
+    bounds = _bounds(pts)
+    handles = _draw_map(ax, semantic_map, bounds, label_names) if semantic_map is not None else []
+    _draw_paths(ax, fence, windows, window_m, reference, flown, steps)
+    if goal is not None:
+        from matplotlib.patches import Circle
+
+        ax.add_patch(Circle((goal[1], goal[0]), success_radius_m, fill=False, ec=_GOAL, lw=2,
+                            label=f"goal, {success_radius_m:g} m success radius"))  # fmt: skip
+        ax.plot(goal[1], goal[0], "*", color=_GOAL, ms=14)
+    _finish_map_axes(ax, bounds, handles)
+    _draw_profile(prof, flown, flown_t_s)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
+
+
+def _draw_map(
+    ax: Any, semantic_map: SemanticMap, bounds: tuple[float, float, float, float], label_names: dict[int, str] | None
+) -> list[Any]:
+    """The semantic map's top-down raster (grey by height, a colour per landmark); its legend handles."""
+    from matplotlib.patches import Patch
+
+    if not semantic_map.voxel_count:
+        return []
+    n0, n1, e0, e1 = bounds
+    v = semantic_map.voxel_m
+    i0, i1 = math.floor(n0 / v), math.ceil(n1 / v)
+    j0, j1 = math.floor(e0 / v), math.ceil(e1 / v)
+    td = semantic_map.topdown((i0, i1), (j0, j1))
+    seen = ~np.isnan(td.height_m)
+    shade = np.clip(0.25 + np.nan_to_num(td.height_m) / 40.0, 0.25, 0.85)
+    raster = np.ones((*td.label.shape, 3))
+    raster[seen] = np.stack([shade[seen]] * 3, axis=-1)
     handles: list[Any] = []
-    if semantic_map is not None and semantic_map.voxel_count:
-        v = semantic_map.voxel_m
-        i0, i1 = math.floor(n0 / v), math.ceil(n1 / v)
-        j0, j1 = math.floor(e0 / v), math.ceil(e1 / v)
-        td = semantic_map.topdown((i0, i1), (j0, j1))
-        seen = ~np.isnan(td.height_m)
-        shade = np.clip(0.25 + np.nan_to_num(td.height_m) / 40.0, 0.25, 0.85)
-        raster = np.ones((*td.label.shape, 3))
-        raster[seen] = np.stack([shade[seen]] * 3, axis=-1)
-        for k, lab in enumerate(np.unique(td.label[td.label > 0]).tolist()):
-            colour = LANDMARK_COLOURS[k % len(LANDMARK_COLOURS)]
-            raster[td.label == lab] = [int(colour[i : i + 2], 16) / 255 for i in (1, 3, 5)]
-            name = (label_names or {}).get(lab, f"landmark {lab}")
-            handles.append(Patch(color=colour, label=f"landmark: {name}"))
-        # rows are north (i), columns east (j): origin lower = north up
-        ax.imshow(raster, origin="lower", extent=(j0 * v, j1 * v, i0 * v, i1 * v), interpolation="nearest")
-        handles.append(Patch(color="0.55", label="seen (darker = lower)"))
+    for k, lab in enumerate(np.unique(td.label[td.label > 0]).tolist()):
+        colour = LANDMARK_COLOURS[k % len(LANDMARK_COLOURS)]
+        raster[td.label == lab] = [int(colour[i : i + 2], 16) / 255 for i in (1, 3, 5)]
+        name = (label_names or {}).get(lab, f"landmark {lab}")
+        handles.append(Patch(color=colour, label=f"landmark: {name}"))
+    # rows are north (i), columns east (j): origin lower = north up
+    ax.imshow(raster, origin="lower", extent=(j0 * v, j1 * v, i0 * v, i1 * v), interpolation="nearest")
+    handles.append(Patch(color="0.55", label="seen (darker = lower)"))
+    return handles
+
+
+def _draw_paths(
+    ax: Any,
+    fence: AppFence | None,
+    windows: list[tuple[int, float, float]],
+    window_m: float,
+    reference: tuple[tuple[float, float, float], ...],
+    flown: list[tuple[float, float, float]],
+    steps: list[tuple[int, tuple[float, float, float]]],
+) -> None:
+    """The fence, the STMR windows, the reference and flown paths with the decision points."""
+    from matplotlib.patches import Rectangle
+
     if fence is not None:
         ring = fence.boundary_samples(3.0)
         ring = [*ring, ring[0]]
@@ -107,10 +144,13 @@ def report_figure(
         ax.plot(flown[0][1], flown[0][0], "o", color=_FLOWN, ms=7, label="start")
     for step, pos in steps:
         ax.annotate(str(step), (pos[1], pos[0]), fontsize=7, color=_FLOWN, xytext=(3, 3), textcoords="offset points")
-    if goal is not None:
-        ax.add_patch(Circle((goal[1], goal[0]), success_radius_m, fill=False, ec=_GOAL, lw=2,
-                            label=f"goal, {success_radius_m:g} m success radius"))  # fmt: skip
-        ax.plot(goal[1], goal[0], "*", color=_GOAL, ms=14)
+
+
+def _finish_map_axes(ax: Any, bounds: tuple[float, float, float, float], handles: list[Any]) -> None:
+    """Limits, labels, a scale bar and the legend of the top-down map."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    n0, n1, e0, e1 = bounds
     ax.set_xlim(e0, e1)
     ax.set_ylim(n0, n1)
     ax.set_aspect("equal")
@@ -123,6 +163,9 @@ def report_figure(
     bar_m = max(k * decade for k in (1, 2, 5) if k * decade <= span)
     ax.add_artist(AnchoredSizeBar(ax.transData, bar_m, f"{bar_m:g} m", "lower right", frameon=True, size_vertical=0))
     ax.legend(handles=[*ax.get_legend_handles_labels()[0], *handles], loc="upper left", fontsize=8, framealpha=0.85)
+
+
+def _draw_profile(prof: Any, flown: list[tuple[float, float, float]], flown_t_s: list[float]) -> None:
     if flown and len(flown_t_s) == len(flown):
         t0 = flown_t_s[0]
         prof.plot([t - t0 for t in flown_t_s], [-p[2] for p in flown], color=_FLOWN, lw=1.5, label="altitude")
@@ -132,10 +175,6 @@ def report_figure(
     prof.grid(True, alpha=0.3)
     if prof.get_lines():
         prof.legend(loc="lower right", fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    return fig
 
 
 def _md_escape(text: str) -> str:

@@ -45,7 +45,7 @@ from flight_app.perception.types import Perception, PerceptionError, Perceptor
 from flight_app.perception.worker import PerceptionWorker
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, PlanResult
-from flight_app.record import stmr_payload
+from flight_app.recording.writer import stmr_payload
 from flight_app.safety.actions import Action
 from flight_app.safety.geofence import AppFence
 from flight_app.sources.frames import EndOfStream, Frame, FrameSource, PoseHistory, SourceTimeout
@@ -220,7 +220,37 @@ class Mission:
 
     # ------------------------------------------------------------------ the mission
     async def run(self) -> MissionResult:
+        """Plan, set perception and the map up, open the camera, fly with every stage supervised."""
         await self._state_change("planning", instruction=self.instruction)
+        plan = await self._subgoals()
+        try:
+            await run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
+        except (ValueError, PerceptionError) as exc:  # e.g. more landmarks than the model's text input takes
+            self.result.outcome = MissionOutcome.ABORTED
+            self.result.detail = f"perception cannot take the vocabulary: {exc}"
+            return self.result
+        self._record_mission(plan)
+        async with AsyncExitStack() as stack:
+            # The camera must deliver before anything arms: open it and wait for one frame.
+            try:
+                await stack.enter_async_context(self.source)
+                with anyio.fail_after(self.opts.first_frame_timeout_s):
+                    await self.source.read()
+            except Exception as exc:  # the driver's own errors (no device, USB) included
+                self.result.outcome = MissionOutcome.ABORTED
+                self.result.detail = f"the camera delivers no frames ({type(exc).__name__}: {exc}); nothing flown"
+                log.error("mission.camera_not_ready", error=str(exc))
+                return self.result
+            sd_notify("READY=1", f"STATUS=flying: {self.instruction[:80]}")
+            landmarks = ", ".join(plan.vocabulary) or "none"
+            await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, landmarks: {landmarks}")
+            await self._fly()
+            self.runner.record_telemetry()  # after the last image the stages recorded: every one has a pose
+        self._finish()
+        await self._state_change("done", f"done: {self.result.outcome}", outcome=self.result.outcome)
+        return self.result
+
+    async def _subgoals(self) -> MissionPlan:
         try:
             with anyio.fail_after(self.opts.plan_timeout_s):
                 self.plan = await self.planner.subgoals(self.instruction)
@@ -228,15 +258,10 @@ class Mission:
             # A slow planner must not block every flight: the deterministic split always answers.
             log.warning("mission.subgoals_timeout", timeout_s=self.opts.plan_timeout_s, fallback="rule-based")
             self.plan = rule_based_plan(self.instruction)
-        plan = self.plan
-        try:
-            await run_sync(self.perceptor.set_vocabulary, plan.vocabulary)
-        except (ValueError, PerceptionError) as exc:  # e.g. more landmarks than the model's text input takes
-            self.result.outcome, self.result.detail = (
-                MissionOutcome.ABORTED,
-                f"perception cannot take the vocabulary: {exc}",
-            )
-            return self.result
+        return self.plan
+
+    def _record_mission(self, plan: MissionPlan) -> None:
+        """The map's label names, the /mission message (what replay needs) and the camera mount."""
         self.mapping.map.set_label_names(plan.label_names)
         self._record(
             "/mission",
@@ -252,39 +277,24 @@ class Mission:
         if self.recorder is not None:
             self.recorder.record_mount(self._now(), self.mount)
         log.info("mission.plan", subgoals=[s.description for s in plan.subgoals], vocabulary=plan.vocabulary)
-        async with AsyncExitStack() as stack:
-            # The camera must deliver before anything arms: open it and wait for one frame.
+
+    async def _fly(self) -> None:
+        """The runner flies the planner's actions while the pipeline's stages run beside it."""
+        async with anyio.create_task_group() as tg:
+            for name, stage in (
+                ("camera", self._camera_stage),
+                ("perception", lambda: self.worker.run(self.frames, self.percepts)),
+                ("mapping", self._mapping_stage),
+                ("telemetry", self._telemetry_stage),
+                ("watchdog", self._watchdog_stage),
+            ):
+                tg.start_soon(self._supervised, name, stage)
+            actions = self._actions()
             try:
-                await stack.enter_async_context(self.source)
-                with anyio.fail_after(self.opts.first_frame_timeout_s):
-                    await self.source.read()
-            except Exception as exc:  # the driver's own errors (no device, USB) included
-                self.result.outcome = MissionOutcome.ABORTED
-                self.result.detail = f"the camera delivers no frames ({type(exc).__name__}: {exc}); nothing flown"
-                log.error("mission.camera_not_ready", error=str(exc))
-                return self.result
-            sd_notify("READY=1", f"STATUS=flying: {self.instruction[:80]}")
-            landmarks = ", ".join(plan.vocabulary) or "none"
-            await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, landmarks: {landmarks}")
-            async with anyio.create_task_group() as tg:
-                for name, stage in (
-                    ("camera", self._camera_stage),
-                    ("perception", lambda: self.worker.run(self.frames, self.percepts)),
-                    ("mapping", self._mapping_stage),
-                    ("telemetry", self._telemetry_stage),
-                    ("watchdog", self._watchdog_stage),
-                ):
-                    tg.start_soon(self._supervised, name, stage)
-                actions = self._actions()
-                try:
-                    self.result.flight = await self.runner.fly(actions)
-                finally:
-                    await actions.aclose()
-                    tg.cancel_scope.cancel()
-            self.runner.record_telemetry()  # after the last image the stages recorded: every one has a pose
-        self._finish()
-        await self._state_change("done", f"done: {self.result.outcome}", outcome=self.result.outcome)
-        return self.result
+                self.result.flight = await self.runner.fly(actions)
+            finally:
+                await actions.aclose()
+                tg.cancel_scope.cancel()
 
     def _finish(self) -> None:
         r = self.result
@@ -450,79 +460,18 @@ class Mission:
         """The planner loop as the runner's action source: it yields each action and is sent back
         how it ended (accepted and flown, rejected by the gate, ...)."""
         assert self.plan is not None
-        plan = self.plan
         for step in range(self.opts.max_steps):
             await self._wait_for_map(self.mapped.seq)
             s = self.vehicle.state()
             if s.position_ned_m is None or s.yaw_deg is None:
                 yield Action(kind="hover")  # the monitor handles stale telemetry
                 continue
-            frame_t = self.mapped.peek()  # the newest frame in the map this STMR is made from
-            mapped_t = self.mapped.t_s  # when that frame went into the map
-            priority = plan.current_labels()
-            stmr = await run_sync(self._stmr, s.position_ned_m, s.yaw_deg, priority)
-            stmr_t = self._now()
-            # Recorded before anything else can run on the loop: every frame recorded so far is in
-            # this STMR and none after it, which is what replay reproduces.
-            self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=priority))
-            request = PlanRequest(
-                plan,
-                stmr,
-                s.position_ned_m,
-                s.yaw_deg,
-                s.altitude_above_home_m or 0.0,
-                step,
-                tuple(self._history[-self.opts.history_len :]) if self.opts.history_len else (),
-                self.opts.bounds,
-            )
-            planned_t = self._now()
+            request, rec = await self._request(step, s.position_ned_m, s.yaw_deg, s.altitude_above_home_m or 0.0)
             result = await self._ask(request)
-            if result.plan is not None and result.plan != plan:
-                await self._subgoal_changes(plan, result.plan)
-                plan = self.plan = result.plan
-            rec = StepRecord(
-                step,
-                self.planner.name,
-                str(result.action) if result.action else None,
-                Verdict.STOP if result.stop else (Verdict.NO_ACTION if result.action is None else Verdict.PENDING),
-                result.reason,
-                result.thought,
-                tuple(round(v, 2) for v in s.position_ned_m),  # type: ignore[arg-type]
-                round(s.yaw_deg, 1),
-                [sg.status for sg in plan.subgoals],
-                round(result.latency_s, 3),
-                result.tokens_in + result.tokens_out,
-                stmr.text if step % 5 == 0 or result.stop else "",
-                frame_t,
-                planned_t,
-                self._now(),
-                mapped_t_s=mapped_t,
-                stmr_t_s=stmr_t,
-            )
-            self.result.steps.append(rec)
-            self._record(
-                "/planner/reply",
-                {
-                    "step": step,
-                    "planner": self.planner.name,
-                    "prompt_version": result.prompt_version,
-                    "prompt": result.prompt,
-                    "raw_reply": result.raw_reply,
-                    "action": rec.action,
-                    "reason": result.reason,
-                    "thought": result.thought,
-                    "latency_s": result.latency_s,
-                    # What the planner was given besides the STMR: replay asks a planner again with it.
-                    "request": {
-                        "statuses": [sg.status for sg in request.plan.subgoals],
-                        "position_ned_m": list(request.position_ned_m),
-                        "heading_deg": request.heading_deg,
-                        "altitude_m": request.altitude_m,
-                        "history": [asdict(h) for h in request.history],
-                    },
-                },
-            )
-            log.info("mission.step", step=step, action=rec.action, reason=result.reason, statuses=rec.subgoals)
+            if result.plan is not None and result.plan != self.plan:
+                await self._subgoal_changes(self.plan, result.plan)
+                self.plan = result.plan
+            self._record_step(rec, request, result)
             if result.stop:
                 self._source_end = MissionOutcome.DECLARED_DONE
                 await self._state_change("declared done", "the planner declared the instruction done", step=step)
@@ -535,21 +484,92 @@ class Mission:
                 continue
             self.runner.planner_ok()
             outcome = yield result.action
-            rec.verdict = outcome.verdict if outcome else Verdict.ACCEPTED
-            if outcome is not None and outcome.verdict != Verdict.ACCEPTED:
-                rec.reason = f"{rec.reason}; {outcome.reason}"
-            after = self.vehicle.state()
-            self._history.append(
-                HistoryEntry(
-                    step,
-                    str(result.action),
-                    rec.verdict,
-                    outcome.reason if outcome else "",
-                    after.position_ned_m,
-                    after.yaw_deg,
-                )
-            )
+            self._action_ended(rec, result.action, outcome)
         await self._state_change("step limit", max_steps=self.opts.max_steps)
+
+    async def _request(
+        self, step: int, position_ned_m: tuple[float, float, float], yaw_deg: float, altitude_m: float
+    ) -> tuple[PlanRequest, StepRecord]:
+        """Build the STMR at the vehicle's pose (recorded at once) and the planner's request; the step
+        record so far holds the pose and the times up to the question."""
+        assert self.plan is not None
+        frame_t = self.mapped.peek()  # the newest frame in the map this STMR is made from
+        mapped_t = self.mapped.t_s  # when that frame went into the map
+        priority = self.plan.current_labels()
+        stmr = await run_sync(self._stmr, position_ned_m, yaw_deg, priority)
+        stmr_t = self._now()
+        # Recorded before anything else can run on the loop: every frame recorded so far is in
+        # this STMR and none after it, which is what replay reproduces.
+        self._record("/stmr", stmr_payload(stmr, step=step, priority_labels=priority))
+        request = PlanRequest(
+            self.plan,
+            stmr,
+            position_ned_m,
+            yaw_deg,
+            altitude_m,
+            step,
+            tuple(self._history[-self.opts.history_len :]) if self.opts.history_len else (),
+            self.opts.bounds,
+        )
+        rec = StepRecord(
+            step,
+            self.planner.name,
+            None,
+            Verdict.PENDING,
+            "",
+            position_ned_m=tuple(round(v, 2) for v in position_ned_m),  # type: ignore[arg-type]
+            heading_deg=round(yaw_deg, 1),
+            frame_t_s=frame_t,
+            planned_t_s=self._now(),
+            mapped_t_s=mapped_t,
+            stmr_t_s=stmr_t,
+        )
+        return request, rec
+
+    def _record_step(self, rec: StepRecord, request: PlanRequest, result: PlanResult) -> None:
+        """Complete the step record with the planner's answer; keep it and record the reply."""
+        assert self.plan is not None
+        rec.action = str(result.action) if result.action else None
+        rec.verdict = Verdict.STOP if result.stop else (Verdict.NO_ACTION if result.action is None else Verdict.PENDING)
+        rec.reason, rec.thought = result.reason, result.thought
+        rec.subgoals = [sg.status for sg in self.plan.subgoals]
+        rec.latency_s = round(result.latency_s, 3)
+        rec.tokens = result.tokens_in + result.tokens_out
+        rec.stmr_text = request.stmr.text if rec.step % 5 == 0 or result.stop else ""
+        rec.decided_t_s = self._now()
+        self.result.steps.append(rec)
+        self._record(
+            "/planner/reply",
+            {
+                "step": rec.step,
+                "planner": self.planner.name,
+                "prompt_version": result.prompt_version,
+                "prompt": result.prompt,
+                "raw_reply": result.raw_reply,
+                "action": rec.action,
+                "reason": result.reason,
+                "thought": result.thought,
+                "latency_s": result.latency_s,
+                # What the planner was given besides the STMR: replay asks a planner again with it.
+                "request": {
+                    "statuses": [sg.status for sg in request.plan.subgoals],
+                    "position_ned_m": list(request.position_ned_m),
+                    "heading_deg": request.heading_deg,
+                    "altitude_m": request.altitude_m,
+                    "history": [asdict(h) for h in request.history],
+                },
+            },
+        )
+        log.info("mission.step", step=rec.step, action=rec.action, reason=result.reason, statuses=rec.subgoals)
+
+    def _action_ended(self, rec: StepRecord, action: Action, outcome: ActionOutcome | None) -> None:
+        """The runner's verdict on the step's action goes into its record and the history."""
+        rec.verdict = outcome.verdict if outcome else Verdict.ACCEPTED
+        if outcome is not None and outcome.verdict != Verdict.ACCEPTED:
+            rec.reason = f"{rec.reason}; {outcome.reason}"
+        why = outcome.reason if outcome else ""
+        after = self.vehicle.state()
+        self._history.append(HistoryEntry(rec.step, str(action), rec.verdict, why, after.position_ned_m, after.yaw_deg))
 
     async def _subgoal_changes(self, old: MissionPlan, new: MissionPlan) -> None:
         for i, (a, b) in enumerate(zip(old.subgoals, new.subgoals, strict=False)):

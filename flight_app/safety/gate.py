@@ -175,6 +175,9 @@ class SafetyGate:
         now_s: float,
         base: tuple[float, float, float, float] | None = None,
     ) -> GateDecision:
+        """The verdict on one action: land / return always pass, hover nearly always; a turn or move
+        only on fresh telemetry, flying in OFFBOARD, within its step limit and inside the fence and
+        the altitude band, judged from ``base`` (the hold target) and the measured pose."""
         if action.kind == "land":
             return GateDecision(action, "land", "land is always allowed")
         if action.kind == "return":
@@ -190,39 +193,62 @@ class SafetyGate:
         if state.flight_mode != "OFFBOARD":
             return GateDecision(action, "rejected", f"vehicle is in {state.flight_mode}, not OFFBOARD")
         assert state.position_ned_m is not None
-        measured = state.position_ned_m
         value = float(action.value or 0.0)
-        lim = self.limits
-        n, e, d, yaw = start
         if action.kind in TURNS:
-            if value > lim.max_turn_deg:
-                return GateDecision(action, "rejected", f"{action} deg exceeds max_turn_deg {lim.max_turn_deg:g}")
-            target = (n, e, d, yaw + (value if action.kind == "turn_right" else -value))
-            return GateDecision(
-                action, "setpoints", "turn", SetpointRamp(start, target, now_s, value / lim.max_yaw_rate_deg_s, _TOKEN)
-            )
+            return self._turn(action, value, start, now_s)
         if action.kind in VERTICAL:
-            if value > lim.max_vertical_step_m:
-                return GateDecision(
-                    action, "rejected", f"{action} m exceeds max_vertical_step_m {lim.max_vertical_step_m:g}"
-                )
-            new_d = d - value if action.kind == "up" else d + value
-            if not self._vertical_ok((d, measured[2]), new_d):
-                alt = self.fence.altitude_m(new_d)
-                return GateDecision(
-                    action,
-                    "rejected",
-                    f"{action} m would reach {alt:.1f} m, outside the altitude band "
-                    f"{self.fence.floor_m:g}..{self.fence.ceiling_m:g} m above home",
-                )
-            target = (n, e, new_d, yaw)
+            return self._vertical(action, value, start, state.position_ned_m, now_s)
+        assert action.kind in MOVES
+        return self._move(action, value, start, state.position_ned_m, now_s)
+
+    def _turn(
+        self, action: Action, value: float, start: tuple[float, float, float, float], now_s: float
+    ) -> GateDecision:
+        lim = self.limits
+        if value > lim.max_turn_deg:
+            return GateDecision(action, "rejected", f"{action} deg exceeds max_turn_deg {lim.max_turn_deg:g}")
+        n, e, d, yaw = start
+        target = (n, e, d, yaw + (value if action.kind == "turn_right" else -value))
+        return GateDecision(
+            action, "setpoints", "turn", SetpointRamp(start, target, now_s, value / lim.max_yaw_rate_deg_s, _TOKEN)
+        )
+
+    def _vertical(
+        self,
+        action: Action,
+        value: float,
+        start: tuple[float, float, float, float],
+        measured: tuple[float, float, float],
+        now_s: float,
+    ) -> GateDecision:
+        lim = self.limits
+        if value > lim.max_vertical_step_m:
+            return GateDecision(
+                action, "rejected", f"{action} m exceeds max_vertical_step_m {lim.max_vertical_step_m:g}"
+            )
+        n, e, d, yaw = start
+        new_d = d - value if action.kind == "up" else d + value
+        if not self._vertical_ok((d, measured[2]), new_d):
+            alt = self.fence.altitude_m(new_d)
             return GateDecision(
                 action,
-                "setpoints",
-                "vertical move",
-                SetpointRamp(start, target, now_s, value / lim.max_vertical_speed_mps, _TOKEN),
+                "rejected",
+                f"{action} m would reach {alt:.1f} m, outside the altitude band "
+                f"{self.fence.floor_m:g}..{self.fence.ceiling_m:g} m above home",
             )
-        assert action.kind in MOVES
+        ramp = SetpointRamp(start, (n, e, new_d, yaw), now_s, value / lim.max_vertical_speed_mps, _TOKEN)
+        return GateDecision(action, "setpoints", "vertical move", ramp)
+
+    def _move(
+        self,
+        action: Action,
+        value: float,
+        start: tuple[float, float, float, float],
+        measured: tuple[float, float, float],
+        now_s: float,
+    ) -> GateDecision:
+        lim = self.limits
+        n, e, d, yaw = start
         if value > lim.max_step_m:
             return GateDecision(action, "rejected", f"{action} m exceeds max_step_m {lim.max_step_m:g}")
         if max(self.fence.altitude_violation_m(d), self.fence.altitude_violation_m(measured[2])) > 0:

@@ -136,21 +136,8 @@ class Monitor:
     def _rules(
         self, now: float, s: VehicleState, expecting_offboard: bool, move: MoveProgress | None
     ) -> list[Failsafe | None]:
+        """Every rule's verdict, in a fixed order (the first of equally severe ones wins)."""
         cfg = self.cfg
-        out: list[Failsafe | None] = []
-        if not s.connected:
-            out.append(
-                Failsafe("observe", FailsafeCause.LINK_LOST, "vehicle link lost: PX4's own failsafe is in charge")
-            )
-        if expecting_offboard and s.flight_mode != "OFFBOARD" and s.age_s(now, "mode") < 2.0:
-            out.append(
-                Failsafe(
-                    "observe",
-                    FailsafeCause.PILOT_OVERRIDE,
-                    f"vehicle left OFFBOARD (now {s.flight_mode}): pilot or PX4 failsafe in control; "
-                    "sending nothing until re-authorized",
-                )
-            )
         telemetry = self._stale(
             FailsafeCause.TELEMETRY,
             now,
@@ -158,77 +145,104 @@ class Monitor:
             self.telemetry_max_age_s,
             cfg.telemetry_stale_land_after_s,
         )
-        out.append(telemetry)
-        if s.battery_pct is not None and s.age_s(now, "battery") < 10.0:
-            if s.battery_pct <= cfg.battery_land_pct:
-                out.append(
-                    Failsafe(
-                        "land", FailsafeCause.BATTERY, f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %"
-                    )
-                )
-            elif s.battery_pct <= cfg.battery_return_pct:
-                out.append(
-                    Failsafe(
-                        "return",
-                        FailsafeCause.BATTERY,
-                        f"battery {s.battery_pct:.0f} % <= {cfg.battery_return_pct:g} %",
-                    )
-                )
+        fresh = s.position_ned_m is not None and s.age_s(now, "position") <= self.telemetry_max_age_s
+        return [
+            self._link(s),
+            self._left_offboard(now, s, expecting_offboard),
+            telemetry,
+            self._battery(now, s),
+            self._gps(now, s, telemetry),
+            self._camera(now),
+            self._planner(),
+            self._rejected(),
+            self._fence(s) if fresh else None,
+            self._late(now, move) if fresh else None,
+            self._off_track(s, move) if fresh else None,
+        ]
+
+    def _link(self, s: VehicleState) -> Failsafe | None:
+        if s.connected:
+            return None
+        return Failsafe("observe", FailsafeCause.LINK_LOST, "vehicle link lost: PX4's own failsafe is in charge")
+
+    def _left_offboard(self, now: float, s: VehicleState, expecting_offboard: bool) -> Failsafe | None:
+        if not (expecting_offboard and s.flight_mode != "OFFBOARD" and s.age_s(now, "mode") < 2.0):
+            return None
+        return Failsafe(
+            "observe",
+            FailsafeCause.PILOT_OVERRIDE,
+            f"vehicle left OFFBOARD (now {s.flight_mode}): pilot or PX4 failsafe in control; "
+            "sending nothing until re-authorized",
+        )
+
+    def _battery(self, now: float, s: VehicleState) -> Failsafe | None:
+        cfg = self.cfg
+        if s.battery_pct is None or s.age_s(now, "battery") >= 10.0:
+            return None
+        if s.battery_pct <= cfg.battery_land_pct:
+            return Failsafe(
+                "land", FailsafeCause.BATTERY, f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %"
+            )
+        if s.battery_pct <= cfg.battery_return_pct:
+            why = f"battery {s.battery_pct:.0f} % <= {cfg.battery_return_pct:g} %"
+            return Failsafe("return", FailsafeCause.BATTERY, why)
+        return None
+
+    def _gps(self, now: float, s: VehicleState, telemetry: Failsafe | None) -> Failsafe | None:
+        """A fresh GPS report of a bad fix is a GPS fault; GPS data that stopped together with the
+        rest of the telemetry is the telemetry rule's case."""
         gps_age = s.age_s(now, "gps")
-        # A fresh GPS report of a bad fix is a GPS fault; GPS data that stopped together with the rest
-        # of the telemetry is the telemetry rule's case.
         gps_stale = gps_age > 5.0
-        bad_fix = s.gps_fix_type < 3 or s.gps_satellites < cfg.gps_min_satellites
-        if (not gps_stale and bad_fix) or (gps_stale and telemetry is None):
-            shown = "no GPS data" if math.isinf(gps_age) else f"fix {s.gps_fix_type}, {s.gps_satellites} satellites"
-            out.append(Failsafe(cfg.gps_degraded_action, FailsafeCause.GPS, f"GPS degraded ({shown})"))
-        if self.camera_required and self._last_frame_s is not None:
-            out.append(
-                self._stale(
-                    FailsafeCause.CAMERA,
-                    now,
-                    now - self._last_frame_s,
-                    cfg.camera_stale_s,
-                    cfg.camera_stale_land_after_s,
-                )
-            )
-        if self._planner_failing_since is not None:
-            failing_for = self._planner_failing_for_s
-            if self._planner_failures >= cfg.planner_escalate_after_n or failing_for >= cfg.planner_escalate_after_s:
-                out.append(
-                    Failsafe(
-                        cfg.planner_escalate_action,
-                        FailsafeCause.PLANNER,
-                        f"planner failed {self._planner_failures} times over {failing_for:.0f} s",
-                    )
-                )
-            else:
-                out.append(Failsafe(cfg.planner_failure_action, FailsafeCause.PLANNER, "planner gave no valid action"))
-        if self._rejections >= cfg.planner_escalate_after_rejections:
-            out.append(
-                Failsafe(
-                    cfg.planner_escalate_action,
-                    FailsafeCause.REJECTIONS,
-                    f"the safety gate rejected {self._rejections} actions in a row",
-                )
-            )
-        if s.position_ned_m is not None and s.age_s(now, "position") <= self.telemetry_max_age_s:
-            n, e, d = s.position_ned_m
-            breach = self.fence.breach(s.position_ned_m)
-            if breach is not None:
-                out.append(Failsafe(cfg.geofence_breach_action, FailsafeCause.GEOFENCE, breach))
-            if move is not None:
-                late = now - move.started_s - move.expected_duration_s
-                if late > cfg.progress_timeout_s:
-                    out.append(
-                        Failsafe(
-                            "hover", FailsafeCause.PROGRESS, f"move not finished {late:.0f} s after it should have"
-                        )
-                    )
-                err = move.off_track_m((n, e, d))
-                if err > cfg.tracking_error_m:
-                    out.append(Failsafe("hover", FailsafeCause.TRACKING, f"{err:.1f} m off the commanded track"))
-        return out
+        bad_fix = s.gps_fix_type < 3 or s.gps_satellites < self.cfg.gps_min_satellites
+        if not ((not gps_stale and bad_fix) or (gps_stale and telemetry is None)):
+            return None
+        shown = "no GPS data" if math.isinf(gps_age) else f"fix {s.gps_fix_type}, {s.gps_satellites} satellites"
+        return Failsafe(self.cfg.gps_degraded_action, FailsafeCause.GPS, f"GPS degraded ({shown})")
+
+    def _camera(self, now: float) -> Failsafe | None:
+        if not self.camera_required or self._last_frame_s is None:
+            return None
+        cfg = self.cfg
+        return self._stale(
+            FailsafeCause.CAMERA, now, now - self._last_frame_s, cfg.camera_stale_s, cfg.camera_stale_land_after_s
+        )
+
+    def _planner(self) -> Failsafe | None:
+        cfg = self.cfg
+        if self._planner_failing_since is None:
+            return None
+        failing_for = self._planner_failing_for_s
+        if self._planner_failures >= cfg.planner_escalate_after_n or failing_for >= cfg.planner_escalate_after_s:
+            why = f"planner failed {self._planner_failures} times over {failing_for:.0f} s"
+            return Failsafe(cfg.planner_escalate_action, FailsafeCause.PLANNER, why)
+        return Failsafe(cfg.planner_failure_action, FailsafeCause.PLANNER, "planner gave no valid action")
+
+    def _rejected(self) -> Failsafe | None:
+        if self._rejections < self.cfg.planner_escalate_after_rejections:
+            return None
+        why = f"the safety gate rejected {self._rejections} actions in a row"
+        return Failsafe(self.cfg.planner_escalate_action, FailsafeCause.REJECTIONS, why)
+
+    def _fence(self, s: VehicleState) -> Failsafe | None:
+        assert s.position_ned_m is not None
+        breach = self.fence.breach(s.position_ned_m)
+        return None if breach is None else Failsafe(self.cfg.geofence_breach_action, FailsafeCause.GEOFENCE, breach)
+
+    def _late(self, now: float, move: MoveProgress | None) -> Failsafe | None:
+        if move is None:
+            return None
+        late = now - move.started_s - move.expected_duration_s
+        if late <= self.cfg.progress_timeout_s:
+            return None
+        return Failsafe("hover", FailsafeCause.PROGRESS, f"move not finished {late:.0f} s after it should have")
+
+    def _off_track(self, s: VehicleState, move: MoveProgress | None) -> Failsafe | None:
+        if move is None or s.position_ned_m is None:
+            return None
+        err = move.off_track_m(s.position_ned_m)
+        if err <= self.cfg.tracking_error_m:
+            return None
+        return Failsafe("hover", FailsafeCause.TRACKING, f"{err:.1f} m off the commanded track")
 
     def _stale(
         self, name: FailsafeCause, now: float, age: float, hover_after: float, land_after: float

@@ -46,6 +46,19 @@ class KinematicVehicle:
     ``yaw_deg``: the heading it stands at before take-off (0 = north); ``params`` override PX4's
     defaults."""
 
+    # A misspelt fault (``vehicle.batery_pct = 5``) raises instead of silently doing nothing.
+    __slots__ = (
+        "_last",
+        "clock",
+        "fence",
+        "freeze_telemetry",
+        "gcs_present",
+        "link_down",
+        "model",
+        "origin",
+        "sent_status_text",
+    )
+
     armed = _OfTheModel()
     landed = _OfTheModel()
     mode = _OfTheModel()

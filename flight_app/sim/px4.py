@@ -347,87 +347,87 @@ class SimPx4:
 
     # ------------------------------------------------------------------ outgoing streams
     def _stream(self, now: float) -> None:
-        s = self.model
+        """Every telemetry stream that is due, at PX4's rates; only the heartbeat while frozen."""
         if self._due("heartbeat", now, 1.0):
-            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0)
-            main, sub = CUSTOM_MODES[s.mode]
-            custom = (main << 16) | (sub << 24)
-            status = mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY
-            self._send(
-                self._mav.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, custom, status)
-            )
+            self._send_heartbeat()
         if self.freeze_telemetry:
             return
         if self._due("sys_status", now, 2.0):
-            present = _SENSORS | (mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER if self.rc_present else 0)
-            health = present if s.gps_ok else present & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-            # PX4 clears the pre-arm bit whenever it would deny arming, and says why (once).
-            denial = s.arming_denial(now) if s.landed and not s.armed else None
-            if denial is not None:
-                health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
-                if denial != self._said_denial:
-                    s.say(f"Preflight Fail: {denial}", Severity.CRITICAL)
-            self._said_denial = denial
-            volt = int((14.0 + 2.8 * s.battery_pct / 100.0) * 1000)
-            self._send(
-                self._mav.sys_status_encode(
-                    present, present, health, 300, volt, 1000, int(s.battery_pct), 0, 0, 0, 0, 0, 0
-                )
-            )
+            self._send_sys_status(now)
         if self._due("ext", now, 5.0):
-            landed_state = LANDED_STATES[s.landed_state]
+            landed_state = LANDED_STATES[self.model.landed_state]
             self._send(self._mav.extended_sys_state_encode(mavlink.MAV_VTOL_STATE_MC, landed_state))
-        if self._due("pos", now, 30.0) and s.gps_ok:
-            t = self._boot_ms(now)
-            n, e, d = s.pos_ned_m
-            self._send(self._mav.local_position_ned_encode(t, n, e, d, *s.vel_ned_mps))
-            lat, lon = ne_to_latlon(n, e, self.origin[0], self.origin[1])
-            hdg = int(s.yaw_deg % 360.0 * 100)
-            self._send(
-                self._mav.global_position_int_encode(
-                    t,
-                    int(lat * 1e7),
-                    int(lon * 1e7),
-                    int((self.origin[2] - d) * 1000),
-                    int(-d * 1000),
-                    int(s.vel_ned_mps[0] * 100),
-                    int(s.vel_ned_mps[1] * 100),
-                    int(s.vel_ned_mps[2] * 100),
-                    hdg,
-                )
-            )
+        if self._due("pos", now, 30.0) and self.model.gps_ok:
+            self._send_position(now)
         if self._due("att", now, 30.0):
-            t = self._boot_ms(now)
-            y = math.radians(s.yaw_deg)
+            t, y = self._boot_ms(now), math.radians(self.model.yaw_deg)
             self._send(self._mav.attitude_encode(t, 0.0, 0.0, math.atan2(math.sin(y), math.cos(y)), 0.0, 0.0, 0.0))
             self._send(
                 self._mav.attitude_quaternion_encode(t, math.cos(y / 2), 0.0, 0.0, math.sin(y / 2), 0.0, 0.0, 0.0)
             )
         if self._due("gps", now, 2.0):
-            lat, lon = ne_to_latlon(s.pos_ned_m[0], s.pos_ned_m[1], self.origin[0], self.origin[1])
-            fix, sats = (3, 14) if s.gps_ok else (0, 0)
-            self._send(
-                self._mav.gps_raw_int_encode(
-                    int(now * 1e6),
-                    fix,
-                    int(lat * 1e7),
-                    int(lon * 1e7),
-                    int((self.origin[2] - s.pos_ned_m[2]) * 1000),
-                    80,
-                    120,
-                    0,
-                    0,
-                    sats,
-                )
-            )
+            self._send_gps(now)
         if self._due("battery", now, 1.0):
-            cell = int((3.5 + 0.7 * s.battery_pct / 100.0) * 1000)
-            volts = [cell] * 4 + [65535] * 6
-            self._send(self._mav.battery_status_encode(0, 0, 0, 2500, volts, 1000, -1, -1, int(s.battery_pct)))
+            pct = self.model.battery_pct
+            volts = [int((3.5 + 0.7 * pct / 100.0) * 1000)] * 4 + [65535] * 6
+            self._send(self._mav.battery_status_encode(0, 0, 0, 2500, volts, 1000, -1, -1, int(pct)))
         if self._due("home", now, 0.5):
             self._send_home()
         if self.rc_present and self._due("rc", now, 2.0):
             self._send(self._mav.rc_channels_encode(self._boot_ms(now), 8, *([1500] * 8), *([0] * 10), 200))
+
+    def _send_heartbeat(self) -> None:
+        s = self.model
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if s.armed else 0)
+        main, sub = CUSTOM_MODES[s.mode]
+        status = mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY
+        self._send(
+            self._mav.heartbeat_encode(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, (main << 16) | (sub << 24), status
+            )
+        )
+
+    def _send_sys_status(self, now: float) -> None:
+        s = self.model
+        present = _SENSORS | (mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER if self.rc_present else 0)
+        health = present if s.gps_ok else present & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        # PX4 clears the pre-arm bit whenever it would deny arming, and says why (once).
+        denial = s.arming_denial(now) if s.landed and not s.armed else None
+        if denial is not None:
+            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            if denial != self._said_denial:
+                s.say(f"Preflight Fail: {denial}", Severity.CRITICAL)
+        self._said_denial = denial
+        volt = int((14.0 + 2.8 * s.battery_pct / 100.0) * 1000)
+        self._send(
+            self._mav.sys_status_encode(present, present, health, 300, volt, 1000, int(s.battery_pct), 0, 0, 0, 0, 0, 0)
+        )
+
+    def _send_position(self, now: float) -> None:
+        s = self.model
+        t = self._boot_ms(now)
+        (n, e, d), (vn, ve, vd) = s.pos_ned_m, s.vel_ned_mps
+        self._send(self._mav.local_position_ned_encode(t, n, e, d, vn, ve, vd))
+        lat, lon = ne_to_latlon(n, e, self.origin[0], self.origin[1])
+        amsl_mm, rel_mm = int((self.origin[2] - d) * 1000), int(-d * 1000)
+        velocity_cm_s = (int(vn * 100), int(ve * 100), int(vd * 100))
+        hdg = int(s.yaw_deg % 360.0 * 100)
+        self._send(
+            self._mav.global_position_int_encode(
+                t, int(lat * 1e7), int(lon * 1e7), amsl_mm, rel_mm, *velocity_cm_s, hdg
+            )
+        )
+
+    def _send_gps(self, now: float) -> None:
+        s = self.model
+        lat, lon = ne_to_latlon(s.pos_ned_m[0], s.pos_ned_m[1], self.origin[0], self.origin[1])
+        fix, sats = (3, 14) if s.gps_ok else (0, 0)
+        amsl_mm = int((self.origin[2] - s.pos_ned_m[2]) * 1000)
+        self._send(
+            self._mav.gps_raw_int_encode(
+                int(now * 1e6), fix, int(lat * 1e7), int(lon * 1e7), amsl_mm, 80, 120, 0, 0, sats
+            )
+        )
 
     def _send_home(self) -> None:
         lat, lon, alt = self.home

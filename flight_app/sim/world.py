@@ -95,134 +95,140 @@ class World:
         return [k for k, v in self.captions.items() if v == caption]
 
 
+_ROAD_W_M = 8.0
+_BUILDING_COLOURS = [
+    ("red brick building", (170, 60, 50)),
+    ("white building", (235, 235, 230)),
+    ("grey office building", (130, 130, 140)),
+    ("yellow house", (225, 200, 80)),
+    ("blue warehouse", (60, 90, 170)),
+]
+_CAR_COLOURS = [("white car", (240, 240, 240)), ("red car", (200, 30, 30)), ("black car", (25, 25, 25))]
+
+
 def generate_world(seed: int = 0, half_size_m: float = 200.0, block_m: float = 80.0) -> World:
     """A procedural town: roads every ``block_m`` metres, buildings, parking lots, trees, cars, a pond
     and a tower. The same seed always gives the same world."""
-    rng = np.random.default_rng(seed)
-    size = int(2 * half_size_m / _GROUND_RES_M)
-    gclass = np.full((size, size), CLASS_IDS["grass"], np.uint8)
-    ginst = np.zeros((size, size), np.int32)
-    captions: dict[int, str] = {}
-    inst_class: dict[int, int] = {}
-    next_id = [1]
-
-    def new_instance(cls: str, caption: str) -> int:
-        k = next_id[0]
-        next_id[0] += 1
-        captions[k] = caption
-        inst_class[k] = CLASS_IDS[cls]
-        return k
-
-    def cells(lo: float, hi: float) -> slice:
-        a = int(np.clip(np.floor((lo + half_size_m) / _GROUND_RES_M), 0, size))
-        b = int(np.clip(np.ceil((hi + half_size_m) / _GROUND_RES_M), 0, size))
-        return slice(a, b)
-
-    road_w = 8.0
+    town = _Town(seed, half_size_m)
     lines = np.arange(-half_size_m + block_m / 2, half_size_m, block_m)
-    for x in lines:  # north-south roads, then east-west roads
-        k = new_instance("road", "asphalt road")
-        gclass[:, cells(x - road_w / 2, x + road_w / 2)] = CLASS_IDS["road"]
-        ginst[:, cells(x - road_w / 2, x + road_w / 2)] = k
-    for x in lines:
-        k = new_instance("road", "asphalt road")
-        gclass[cells(x - road_w / 2, x + road_w / 2), :] = CLASS_IDS["road"]
-        ginst[cells(x - road_w / 2, x + road_w / 2), :] = k
-    # A pond in one block.
-    pc_n, pc_e = rng.uniform(-half_size_m / 2, half_size_m / 2, 2)
-    pond_r = rng.uniform(10.0, 18.0)
-    nn, ee = np.meshgrid(np.arange(size) - size / 2 + 0.5, np.arange(size) - size / 2 + 0.5, indexing="ij")
-    pond = ((nn - pc_n) ** 2 + (ee - pc_e) ** 2 < pond_r**2) & (gclass != CLASS_IDS["road"])
-    k = new_instance("water", "small pond")
-    gclass[pond], ginst[pond] = CLASS_IDS["water"], k
-
-    objects: list[SceneObject] = []
-    colours = [
-        ("red brick building", (170, 60, 50)),
-        ("white building", (235, 235, 230)),
-        ("grey office building", (130, 130, 140)),
-        ("yellow house", (225, 200, 80)),
-        ("blue warehouse", (60, 90, 170)),
-    ]
-    car_colours = [("white car", (240, 240, 240)), ("red car", (200, 30, 30)), ("black car", (25, 25, 25))]
+    town.roads(lines)
+    pond = town.pond()
     for bn in lines[:-1]:
         for be in lines[:-1]:
-            n0, e0 = bn + road_w / 2 + 4, be + road_w / 2 + 4
-            inner = block_m - road_w - 8
-            if pond[
-                int(np.clip(n0 + inner / 2 + half_size_m, 0, size - 1)),
-                int(np.clip(e0 + inner / 2 + half_size_m, 0, size - 1)),
-            ]:
-                continue
-            layout = rng.integers(0, 3)
-            if layout == 0:  # a parking lot with cars, and one building
-                k = new_instance("parking lot", "parking lot")
-                gclass[cells(n0, n0 + inner / 2), cells(e0, e0 + inner)] = CLASS_IDS["parking lot"]
-                ginst[cells(n0, n0 + inner / 2), cells(e0, e0 + inner)] = k
-                for c in range(int(rng.integers(2, 6))):
-                    caption, col = car_colours[int(rng.integers(0, len(car_colours)))]
-                    cn = n0 + 3 + 4 * (c % 2) * 1.5
-                    ce = e0 + 3 + 3.0 * c
-                    objects.append(
-                        SceneObject(
-                            new_instance("car", caption),
-                            CLASS_IDS["car"],
-                            caption,
-                            col,
-                            (cn, cn + 4.5),
-                            (ce, ce + 1.9),
-                            (0.0, 1.5),
-                        )
-                    )
-                rows = [(n0 + inner / 2 + 4, n0 + inner)]
-            else:
-                rows = [(n0, n0 + inner / 2 - 2), (n0 + inner / 2 + 2, n0 + inner)]
-            for r0, r1 in rows:
-                caption, col = colours[int(rng.integers(0, len(colours)))]
-                tall = rng.random() < 0.25
-                height = float(rng.uniform(25, 45) if tall else rng.uniform(6, 18))
-                if tall and caption == "white building":
-                    caption = "tall white building"
-                w = float(rng.uniform(10, inner))
-                objects.append(
-                    SceneObject(
-                        new_instance("building", caption),
-                        CLASS_IDS["building"],
-                        caption,
-                        col,
-                        (r0, r1),
-                        (e0, e0 + w),
-                        (0.0, height),
-                    )
-                )
-            for _ in range(int(rng.integers(1, 4))):  # trees along the block edge
-                tn = float(rng.uniform(n0, n0 + inner))
-                te = e0 + inner - 2
-                h = float(rng.uniform(5, 10))
-                objects.append(
-                    SceneObject(
-                        new_instance("tree", "green tree"),
-                        CLASS_IDS["tree"],
-                        "green tree",
-                        (40, 110, 40),
-                        (tn - 2, tn + 2),
-                        (te - 2, te + 2),
-                        (0.0, h),
-                    )
-                )
-    tn, te = rng.uniform(-half_size_m / 2, half_size_m / 2, 2)
-    objects.append(
-        SceneObject(
-            new_instance("tower", "radio tower"),
-            CLASS_IDS["tower"],
-            "radio tower",
-            (200, 200, 60),
-            (tn, tn + 3),
-            (te, te + 3),
-            (0.0, 50.0),
-        )
+            town.block(bn + _ROAD_W_M / 2 + 4, be + _ROAD_W_M / 2 + 4, block_m - _ROAD_W_M - 8, pond)
+    town.tower()
+    return World(
+        half_size_m,
+        town.gclass,
+        town.ginst,
+        town.objects,
+        town.captions,
+        town.inst_class,
+        seed,
+        tuple(float(x) for x in lines),
     )
-    return World(half_size_m, gclass, ginst, objects, captions, inst_class, seed, tuple(float(x) for x in lines))
+
+
+class _Town:
+    """The generator's state while it lays out a town (one random stream, in a fixed order)."""
+
+    def __init__(self, seed: int, half_size_m: float) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.half = half_size_m
+        self.size = int(2 * half_size_m / _GROUND_RES_M)
+        self.gclass = np.full((self.size, self.size), CLASS_IDS["grass"], np.uint8)
+        self.ginst = np.zeros((self.size, self.size), np.int32)
+        self.captions: dict[int, str] = {}
+        self.inst_class: dict[int, int] = {}
+        self.objects: list[SceneObject] = []
+
+    def new_instance(self, cls: str, caption: str) -> int:
+        k = len(self.captions) + 1
+        self.captions[k] = caption
+        self.inst_class[k] = CLASS_IDS[cls]
+        return k
+
+    def cells(self, lo: float, hi: float) -> slice:
+        a = int(np.clip(np.floor((lo + self.half) / _GROUND_RES_M), 0, self.size))
+        b = int(np.clip(np.ceil((hi + self.half) / _GROUND_RES_M), 0, self.size))
+        return slice(a, b)
+
+    def add(
+        self,
+        cls: str,
+        caption: str,
+        colour: tuple[int, int, int],
+        north: tuple[float, float],
+        east: tuple[float, float],
+        height_m: float,
+    ) -> None:
+        k = self.new_instance(cls, caption)
+        self.objects.append(SceneObject(k, CLASS_IDS[cls], caption, colour, north, east, (0.0, height_m)))
+
+    def roads(self, lines: npt.NDArray[np.floating]) -> None:
+        """North-south roads, then east-west ones, centred on ``lines``."""
+        for x in lines:
+            k = self.new_instance("road", "asphalt road")
+            band = self.cells(x - _ROAD_W_M / 2, x + _ROAD_W_M / 2)
+            self.gclass[:, band], self.ginst[:, band] = CLASS_IDS["road"], k
+        for x in lines:
+            k = self.new_instance("road", "asphalt road")
+            band = self.cells(x - _ROAD_W_M / 2, x + _ROAD_W_M / 2)
+            self.gclass[band, :], self.ginst[band, :] = CLASS_IDS["road"], k
+
+    def pond(self) -> npt.NDArray[np.bool_]:
+        """A pond in one block (never on a road); its mask."""
+        pc_n, pc_e = self.rng.uniform(-self.half / 2, self.half / 2, 2)
+        pond_r = self.rng.uniform(10.0, 18.0)
+        axis = np.arange(self.size) - self.size / 2 + 0.5
+        nn, ee = np.meshgrid(axis, axis, indexing="ij")
+        pond: npt.NDArray[np.bool_] = ((nn - pc_n) ** 2 + (ee - pc_e) ** 2 < pond_r**2) & (
+            self.gclass != CLASS_IDS["road"]
+        )
+        k = self.new_instance("water", "small pond")
+        self.gclass[pond], self.ginst[pond] = CLASS_IDS["water"], k
+        return pond
+
+    def block(self, n0: float, e0: float, inner: float, pond: npt.NDArray[np.bool_]) -> None:
+        """One block from its south-west corner: a parking lot with cars and a building, or two
+        buildings; trees along its east edge. A block whose middle is the pond stays empty."""
+        rng = self.rng
+        mid_i = int(np.clip(n0 + inner / 2 + self.half, 0, self.size - 1))
+        mid_j = int(np.clip(e0 + inner / 2 + self.half, 0, self.size - 1))
+        if pond[mid_i, mid_j]:
+            return
+        if rng.integers(0, 3) == 0:
+            self.parking_lot(n0, e0, inner)
+            rows = [(n0 + inner / 2 + 4, n0 + inner)]
+        else:
+            rows = [(n0, n0 + inner / 2 - 2), (n0 + inner / 2 + 2, n0 + inner)]
+        for r0, r1 in rows:
+            caption, col = _BUILDING_COLOURS[int(rng.integers(0, len(_BUILDING_COLOURS)))]
+            tall = rng.random() < 0.25
+            height = float(rng.uniform(25, 45) if tall else rng.uniform(6, 18))
+            if tall and caption == "white building":
+                caption = "tall white building"
+            w = float(rng.uniform(10, inner))
+            self.add("building", caption, col, (r0, r1), (e0, e0 + w), height)
+        for _ in range(int(rng.integers(1, 4))):
+            tn = float(rng.uniform(n0, n0 + inner))
+            te = e0 + inner - 2
+            self.add("tree", "green tree", (40, 110, 40), (tn - 2, tn + 2), (te - 2, te + 2), float(rng.uniform(5, 10)))
+
+    def parking_lot(self, n0: float, e0: float, inner: float) -> None:
+        """The block's southern half as a parking lot, with 2-5 cars in a row."""
+        k = self.new_instance("parking lot", "parking lot")
+        lot = (self.cells(n0, n0 + inner / 2), self.cells(e0, e0 + inner))
+        self.gclass[lot], self.ginst[lot] = CLASS_IDS["parking lot"], k
+        for c in range(int(self.rng.integers(2, 6))):
+            caption, col = _CAR_COLOURS[int(self.rng.integers(0, len(_CAR_COLOURS)))]
+            cn = n0 + 3 + 4 * (c % 2) * 1.5
+            ce = e0 + 3 + 3.0 * c
+            self.add("car", caption, col, (cn, cn + 4.5), (ce, ce + 1.9), 1.5)
+
+    def tower(self) -> None:
+        tn, te = self.rng.uniform(-self.half / 2, self.half / 2, 2)
+        self.add("tower", "radio tower", (200, 200, 60), (tn, tn + 3), (te, te + 3), 50.0)
 
 
 @dataclass(frozen=True)

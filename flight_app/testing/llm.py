@@ -114,96 +114,106 @@ class FakeLlmServer(LoopbackServer):
             return self._script[index]
 
     def _handler(self) -> type[QuietHandler]:
-        server = self
+        return type("Handler", (_Handler,), {"llm": self})
 
-        class Handler(QuietHandler):
-            disable_nagle_algorithm = True  # headers and body go out as separate writes
 
-            def _refused(self) -> bool:
-                if server.api_key is None or self.headers.get("Authorization") == f"Bearer {server.api_key}":
-                    return False
-                self._send(401, b'{"error": {"message": "Incorrect API key provided", "code": "invalid_api_key"}}')
-                return True
+class _Handler(QuietHandler):
+    """The fake server's HTTP handler; ``llm`` is the FakeLlmServer it answers for (set per server)."""
 
-            def do_GET(self) -> None:
-                if self._refused():
-                    return
-                if not self.path.endswith("/models"):
-                    self._send(404, b'{"error": "not found"}')
-                    return
-                data = [{"id": m, "object": "model", "owned_by": "fake"} for m in server.models]
-                self._send(200, json.dumps({"object": "list", "data": data}).encode())
+    llm: FakeLlmServer
+    disable_nagle_algorithm = True  # headers and body go out as separate writes
 
-            def do_POST(self) -> None:
-                length = int(self.headers.get("Content-Length", "0"))
-                try:
-                    request = json.loads(self.rfile.read(length) or b"{}")
-                except ValueError:
-                    request = {}
-                if self._refused():
-                    return
-                if not self.path.endswith("/chat/completions"):
-                    self._send(404, b'{"error": "not found"}')
-                    return
-                reply = server._next(request)
-                # The client may give up (deadline, size cap): that is the point of those modes.
-                with contextlib.suppress(BrokenPipeError, ConnectionResetError):
-                    self._serve(reply, request)
-                    server.answered += 1
+    def _refused(self) -> bool:
+        if self.llm.api_key is None or self.headers.get("Authorization") == f"Bearer {self.llm.api_key}":
+            return False
+        self._send(401, b'{"error": {"message": "Incorrect API key provided", "code": "invalid_api_key"}}')
+        return True
 
-            def _serve(self, reply: FakeReply, request: dict[str, Any]) -> None:
-                if reply.mode == "status":
-                    headers = {"Retry-After": f"{reply.retry_after_s:g}"} if reply.retry_after_s is not None else {}
-                    self._send(reply.status, b'{"error": {"message": "scripted failure"}}', headers)
-                    return
-                if reply.mode == "slow":
-                    time.sleep(reply.delay_s)
-                if reply.mode == "not_json":
-                    self._send(200, b"<html>502 Bad Gateway</html>")
-                    return
-                if reply.mode == "raw":
-                    self._send(reply.status, reply.content.encode())
-                    return
-                if reply.mode == "huge":
-                    self._send(200, b'{"choices": [{"message": {"content": "' + b"x" * reply.size_bytes + b'"}}]}')
-                    return
-                if reply.mode == "endless":
-                    self.send_response(200)
-                    self.send_header("Content-Type", "application/json")
-                    self.send_header("Transfer-Encoding", "chunked")
-                    self.end_headers()
-                    t_end = time.monotonic() + _ENDLESS_CAP_S
-                    while time.monotonic() < t_end:
-                        self.wfile.write(b"1\r\n \r\n")
-                        self.wfile.flush()
-                        time.sleep(0.05)
-                    self.wfile.write(b"0\r\n\r\n")
-                    return
-                body = {
-                    "id": "chatcmpl-fake",
-                    "object": "chat.completion",
-                    "model": request.get("model", "fake"),
-                    "choices": [
-                        {
-                            "index": 0,
-                            "message": {"role": "assistant", "content": reply.content},
-                            "finish_reason": "stop",
-                        }
-                    ],
-                    "usage": {"prompt_tokens": _words(request), "completion_tokens": len(reply.content.split())},
-                }
-                self._send(200, json.dumps(body).encode())
+    def do_GET(self) -> None:
+        if self._refused():
+            return
+        if not self.path.endswith("/models"):
+            self._send(404, b'{"error": "not found"}')
+            return
+        data = [{"id": m, "object": "model", "owned_by": "fake"} for m in self.llm.models]
+        self._send(200, json.dumps({"object": "list", "data": data}).encode())
 
-            def _send(self, status: int, data: bytes, headers: dict[str, str] | None = None) -> None:
-                self.send_response(status)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                for k, v in (headers or {}).items():
-                    self.send_header(k, v)
-                self.end_headers()
-                self.wfile.write(data)
+    def do_POST(self) -> None:
+        length = int(self.headers.get("Content-Length", "0"))
+        try:
+            request = json.loads(self.rfile.read(length) or b"{}")
+        except ValueError:
+            request = {}
+        if self._refused():
+            return
+        if not self.path.endswith("/chat/completions"):
+            self._send(404, b'{"error": "not found"}')
+            return
+        reply = self.llm._next(request)
+        # The client may give up (deadline, size cap): that is the point of those modes.
+        with contextlib.suppress(BrokenPipeError, ConnectionResetError):
+            self._serve(reply, request)
+            self.llm.answered += 1
 
-        return Handler
+    def _serve(self, reply: FakeReply, request: dict[str, Any]) -> None:
+        if reply.mode == "status":
+            headers = {"Retry-After": f"{reply.retry_after_s:g}"} if reply.retry_after_s is not None else {}
+            self._send(reply.status, b'{"error": {"message": "scripted failure"}}', headers)
+            return
+        if reply.mode == "slow":
+            time.sleep(reply.delay_s)
+        if reply.mode == "not_json":
+            self._send(200, b"<html>502 Bad Gateway</html>")
+            return
+        if reply.mode == "raw":
+            self._send(reply.status, reply.content.encode())
+            return
+        if reply.mode == "huge":
+            self._send(200, b'{"choices": [{"message": {"content": "' + b"x" * reply.size_bytes + b'"}}]}')
+            return
+        if reply.mode == "endless":
+            self._endless()
+            return
+        self._send(200, json.dumps(_completion(reply, request)).encode())
+
+    def _endless(self) -> None:
+        """A chunked body that never ends (until the cap): a server that hangs mid-reply."""
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Transfer-Encoding", "chunked")
+        self.end_headers()
+        t_end = time.monotonic() + _ENDLESS_CAP_S
+        while time.monotonic() < t_end:
+            self.wfile.write(b"1\r\n \r\n")
+            self.wfile.flush()
+            time.sleep(0.05)
+        self.wfile.write(b"0\r\n\r\n")
+
+    def _send(self, status: int, data: bytes, headers: dict[str, str] | None = None) -> None:
+        self.send_response(status)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(data)))
+        for k, v in (headers or {}).items():
+            self.send_header(k, v)
+        self.end_headers()
+        self.wfile.write(data)
+
+
+def _completion(reply: FakeReply, request: dict[str, Any]) -> dict[str, Any]:
+    """An OpenAI chat completion carrying ``reply.content``."""
+    return {
+        "id": "chatcmpl-fake",
+        "object": "chat.completion",
+        "model": request.get("model", "fake"),
+        "choices": [
+            {
+                "index": 0,
+                "message": {"role": "assistant", "content": reply.content},
+                "finish_reason": "stop",
+            }
+        ],
+        "usage": {"prompt_tokens": _words(request), "completion_tokens": len(reply.content.split())},
+    }
 
 
 def _words(request: dict[str, Any]) -> int:

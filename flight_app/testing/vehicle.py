@@ -59,6 +59,17 @@ def _named(result: CommandResult, method: str) -> CommandResult:
 async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.0, timeout_s: float = 30.0) -> None:
     """See the module docstring; raises :class:`ConformanceError` at the first failed expectation."""
     config = AppConfig(safety={"limits": {"max_horizontal_speed_mps": 5.0}})
+    gate = SafetyGate(GateLimits.from_config(config), AppFence.from_config(config.safety.geofence, (0.0, 0.0, 0.0)))
+    state = await _check_on_the_ground(vehicle, clock)
+    state = await _check_take_off(vehicle, clock, state, takeoff_m, timeout_s)
+    await _check_offboard(vehicle, clock, gate, state, timeout_s)
+    # Land and disarm.
+    _require(_named(await vehicle.land(), "land").ok, "lands on command", vehicle.state())
+    await _until(vehicle, clock, "landed and disarmed", lambda s: s.landed_and_disarmed, timeout_s)
+
+
+async def _check_on_the_ground(vehicle: Vehicle, clock: Clock) -> VehicleState:
+    """Telemetry, parameters, the fence, status text and the setpoint type check, before arming."""
     state = await _until(
         vehicle, clock, "position and ground state", lambda s: s.position_ned_m is not None and s.ground_state_known, 10
     )
@@ -68,8 +79,6 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
         state.age_s(now, "position") < 1.0, f"fresh position on the vehicle's clock ({state.age_s(now, 'position')})"
     )
     _require(state.yaw_deg is not None and state.attitude_q_wxyz is not None, "reports attitude")
-
-    # Ground-side calls.
     value = await vehicle.get_param("COM_OF_LOSS_T", float)
     _require(math.isclose(float(value), 1.0), f"COM_OF_LOSS_T reads PX4's default 1.0 (read {value})")
     _require((await vehicle.set_param("RTL_RETURN_ALT", 12.0)).ok, "sets a parameter")
@@ -81,16 +90,19 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
         back = await vehicle.download_geofence()
         _require(back.same_as(fence, tol_deg=5e-6, tol_m=0.5), f"gives the geofence back (got {back})")
     await vehicle.status_text("flight-app: conformance check")  # never raises
-
-    gate = SafetyGate(GateLimits.from_config(config), AppFence.from_config(config.safety.geofence, (0.0, 0.0, 0.0)))
     try:
         await vehicle.send(object())  # type: ignore[arg-type]
     except TypeError:
         pass
     else:
         raise ConformanceError("send() accepts something that is not a gate-approved setpoint")
+    return state
 
-    # Arm (as the health report said it would), take off, refuse to disarm in the air.
+
+async def _check_take_off(
+    vehicle: Vehicle, clock: Clock, state: VehicleState, takeoff_m: float, timeout_s: float
+) -> VehicleState:
+    """Arm (as the health report said it would), take off, refuse to disarm in the air."""
     armable = (await _until(vehicle, clock, "a health report", lambda s: math.isfinite(s.health_t_s), 10)).armable
     armed = _named(await vehicle.arm(), "arm")
     _require(armed.ok == armable, f"the pre-flight verdict (armable {armable}) matches the arming result ({armed})")
@@ -112,8 +124,13 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
     )
     refused = _named(await vehicle.disarm(), "disarm")
     _require(not refused.ok and vehicle.state().armed, "refuses to disarm in the air", vehicle.state())
+    return state
 
-    # Offboard: enter, move 5 m forward, then hold.
+
+async def _check_offboard(
+    vehicle: Vehicle, clock: Clock, gate: SafetyGate, state: VehicleState, timeout_s: float
+) -> None:
+    """Enter offboard, move 5 m forward through the gate's ramp, then hold on command."""
     hold = gate.hold(state)
     _require(_named(await vehicle.start_offboard(hold), "start_offboard").ok, "enters offboard", vehicle.state())
     state = await _until(vehicle, clock, "OFFBOARD", lambda s: s.flight_mode == "OFFBOARD", 5)
@@ -135,7 +152,3 @@ async def check_vehicle(vehicle: Vehicle, clock: Clock, *, takeoff_m: float = 5.
         _named(await vehicle.hold(), "hold").ok, "holds on command (stopping needs no permission)", vehicle.state()
     )
     await _until(vehicle, clock, "HOLD", lambda s: s.flight_mode == "HOLD", 5)
-
-    # Land and disarm.
-    _require(_named(await vehicle.land(), "land").ok, "lands on command", vehicle.state())
-    await _until(vehicle, clock, "landed and disarmed", lambda s: s.landed_and_disarmed, timeout_s)
