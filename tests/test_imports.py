@@ -38,16 +38,16 @@ def test_the_command_line_starts_without_the_heavy_libraries():
 #: layer's own package or to lower layers only. Cores at the bottom, adapters above them, the
 #: composition (flight, mission) above those, the commands at the top.
 LAYERS = {
-    "": 0, "errors": 0, "outcomes": 0, "clock": 0, "geo": 0, "logs": 0, "cells": 0, "recording_schemas": 0,
+    "": 0, "errors": 0, "outcomes": 0, "clock": 0, "geo": 0, "logs": 0, "cells": 0,
     "metrics": 0, "route": 0,
     "config": 1, "threads": 1, "compute": 1,
     "mapping": 2, "vehicle": 2,
     "sources": 3, "safety": 3,
     "perception": 4, "planning": 4, "sim": 4,
-    "record": 5,
+    "recording": 5,
     "flight": 7,
     "mission": 8,
-    "testing": 9, "replay": 9, "eval": 9, "bench": 10,
+    "testing": 9, "eval": 9, "bench": 10,
     "commands": 11, "cli": 12, "__main__": 13,
 }  # fmt: skip
 

@@ -23,7 +23,7 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
-    from flight_app.replay import replan, replay
+    from flight_app.recording.replay import replan, replay
 
     path = Path(args.file)
     if not path.is_file():

@@ -30,7 +30,7 @@ from flight_app.flight.preflight import (
 from flight_app.flight.runner import FlightRunner, FlightSummary
 from flight_app.logs import get_logger, new_flight_id
 from flight_app.outcomes import FlightOutcome
-from flight_app.record import FlightRecorder
+from flight_app.recording.writer import FlightRecorder
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateLimits, SafetyGate
 from flight_app.safety.monitor import Monitor

@@ -27,7 +27,8 @@ from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.mapping.stmr import Stmr
 from flight_app.perception.types import Perceptor
 from flight_app.planning.types import ActionBounds, HistoryEntry, MissionPlan, Planner, PlanRequest, Subgoal
-from flight_app.record import RecordedMessage, RecordingError, decode_image, read_messages, stmr_matrix
+from flight_app.recording.reader import RecordedMessage, RecordingError, decode_image, read_messages
+from flight_app.recording.writer import stmr_matrix
 from flight_app.sources.frames import Frame, depth_from_mm
 
 
@@ -69,62 +70,52 @@ def replay(path: Path | str, perceptor: Perceptor | None = None) -> ReplayReport
     With a ``perceptor`` (e.g. the ONNX models), perception runs again on the recorded colour frames
     with the mission's vocabulary and its labels replace the recorded ones, so the report shows how
     a different model or threshold would have changed the STMR the planner saw."""
-    report = ReplayReport(str(path))
-    mission: dict[str, Any] = {}
-    last_stmr: Stmr | None = None
+    replayer = _Replayer(ReplayReport(str(path)), perceptor)
     errors: list[RecordingError] = []
-    pipeline: MappingPipeline | None = None
-    params = MappingParams()
-    mount = CameraMount()
-    label_names: dict[int, str] = {}
-    frame: dict[str, Any] = {}
-
-    def flush_frame() -> None:
+    for msg in read_messages(path, errors):
         try:
-            _map_frame()
-        finally:
-            frame.clear()  # a frame that failed is dropped whole, never half-mapped later
+            replayer.handle(msg)
+        except Exception as exc:  # the file is untrusted: a bad message is reported and replay reads on
+            errors.append(RecordingError(f"{msg.topic}: {type(exc).__name__}: {str(exc)[:200]}", msg.offset))
+            if msg.topic.startswith(("/camera", "/perception")):
+                replayer.frame.clear()  # a frame with a bad part is not mapped at all
+    try:
+        replayer.flush_frame()
+    except Exception as exc:
+        errors.append(RecordingError(f"last frame: {type(exc).__name__}: {str(exc)[:200]}", -1))
+    report = replayer.report
+    report.damage = [{"error": str(e), "offset": e.offset} for e in errors]
+    if errors:
+        report.error, report.error_offset = str(errors[0]), errors[0].offset
+    return report
 
-    def _map_frame() -> None:
-        nonlocal pipeline
-        if frame.get("depth_mm") is None or "intr" not in frame:
-            return
-        report.frames += 1
-        pose = frame.get("pose")
-        if pose is None:
-            report.frames_without_pose += 1
-        else:
-            if pipeline is None:
-                pipeline = MappingPipeline(params, mount, label_names)
-            depth = depth_from_mm(frame["depth_mm"])
-            labels = frame.get("labels")
-            if perceptor is not None and frame.get("rgb") is not None:
-                intr = frame["intr"]
-                f = Frame(frame.get("seq", 0), 0.0, frame["rgb"], depth, intr, pose)
-                labels = perceptor.perceive(f).label_image(intr.height, intr.width)
-                report.frames_perceived += 1
-            pipeline.add_frame(depth, frame["intr"], pose, labels)
 
-    def handle(msg: RecordedMessage) -> None:
-        nonlocal mission, params, label_names, mount, pipeline, last_stmr
-        d = msg.data
+class _Replayer:
+    """Replay's state while it reads: the mission's parameters, the frame being assembled from its
+    channels, the mapping pipeline and the last STMR recomputed."""
+
+    def __init__(self, report: ReplayReport, perceptor: Perceptor | None) -> None:
+        self.report = report
+        self.perceptor = perceptor
+        self.mission: dict[str, Any] = {}
+        self.last_stmr: Stmr | None = None
+        self.pipeline: MappingPipeline | None = None
+        self.params = MappingParams()
+        self.mount = CameraMount()
+        self.label_names: dict[int, str] = {}
+        self.frame: dict[str, Any] = {}
+
+    def handle(self, msg: RecordedMessage) -> None:
+        d, frame = msg.data, self.frame
         if msg.topic == "/mission":
-            mission = d
-            base = MappingParams()
-            params = MappingParams(
-                float(d.get("voxel_m", base.voxel_m)),
-                float(d.get("min_range_m", base.min_range_m)),
-                float(d.get("max_range_m", base.max_range_m)),
-                int(d.get("decimation", base.decimation)),
-            )
-            label_names = {int(k): str(v) for k, v in d.get("label_names", {}).items()}
-            if perceptor is not None:
-                perceptor.set_vocabulary([label_names[k] for k in sorted(label_names)])
+            self._mission(d)
         elif msg.topic == "/camera/mount":
             fwd, right, down = (float(v) for v in d["offset_frd_m"])
-            mount = CameraMount((fwd, right, down), float(d["yaw_deg"]), float(d["pitch_deg"]), float(d["roll_deg"]))
+            self.mount = CameraMount(
+                (fwd, right, down), float(d["yaw_deg"]), float(d["pitch_deg"]), float(d["roll_deg"])
+            )
         elif msg.topic == "/camera/frame":
-            flush_frame()
+            self.flush_frame()
             frame["seq"] = d["seq"]
             # The exact librealsense model (the calibration carries Foxglove's name for it).
             frame["distortion"] = (d.get("distortion_model", "none"), tuple(d.get("distortion_coeffs", ())))
@@ -133,41 +124,69 @@ def replay(path: Path | str, perceptor: Perceptor | None = None) -> ReplayReport
             model, coeffs = frame.get("distortion", ("none", ()))
             frame["intr"] = Intrinsics(int(d["width"]), int(d["height"]), k[0], k[4], k[2], k[5], model, coeffs)
         elif msg.topic == "/camera/pose":
-            p, o = d["pose"]["position"], d["pose"]["orientation"]
-            q = [float(o[k]) for k in "wxyz"]
-            position = [float(p[k]) for k in "xyz"]
-            if not (math.isfinite(sum(q) + sum(position)) and 0.5 < math.hypot(*q) < 1.5):
-                raise ValueError(f"pose is not a position and a unit quaternion: {position}, {q}")
-            frame["pose"] = Pose.from_quaternion(position, q)
+            frame["pose"] = _pose(d)
         elif msg.topic == "/camera/depth":
             frame["depth_mm"] = decode_image(d)
-        elif msg.topic == "/camera/color" and perceptor is not None:
+        elif msg.topic == "/camera/color" and self.perceptor is not None:
             frame["rgb"] = decode_image(d)
         elif msg.topic == "/perception/labels":
             frame["labels"] = decode_image(d)
         elif msg.topic == "/stmr":
-            flush_frame()
-            if pipeline is None:
-                pipeline = MappingPipeline(params, mount, label_names)
-            last_stmr = _compare(pipeline, d, report)
-        elif msg.topic == "/planner/reply" and last_stmr is not None and "request" in d:
-            report.requests.append((_request(mission, d, last_stmr), d.get("action")))
+            self.flush_frame()
+            self.last_stmr = _compare(self._pipeline(), d, self.report)
+        elif msg.topic == "/planner/reply" and self.last_stmr is not None and "request" in d:
+            self.report.requests.append((_request(self.mission, d, self.last_stmr), d.get("action")))
 
-    for msg in read_messages(path, errors):
+    def _mission(self, d: dict[str, Any]) -> None:
+        self.mission = d
+        base = MappingParams()
+        self.params = MappingParams(
+            float(d.get("voxel_m", base.voxel_m)),
+            float(d.get("min_range_m", base.min_range_m)),
+            float(d.get("max_range_m", base.max_range_m)),
+            int(d.get("decimation", base.decimation)),
+        )
+        self.label_names = {int(k): str(v) for k, v in d.get("label_names", {}).items()}
+        if self.perceptor is not None:
+            self.perceptor.set_vocabulary([self.label_names[k] for k in sorted(self.label_names)])
+
+    def _pipeline(self) -> MappingPipeline:
+        if self.pipeline is None:
+            self.pipeline = MappingPipeline(self.params, self.mount, self.label_names)
+        return self.pipeline
+
+    def flush_frame(self) -> None:
         try:
-            handle(msg)
-        except Exception as exc:  # the file is untrusted: a bad message is reported and replay reads on
-            errors.append(RecordingError(f"{msg.topic}: {type(exc).__name__}: {str(exc)[:200]}", msg.offset))
-            if msg.topic.startswith(("/camera", "/perception")):
-                frame.clear()  # a frame with a bad part is not mapped at all
-    try:
-        flush_frame()
-    except Exception as exc:
-        errors.append(RecordingError(f"last frame: {type(exc).__name__}: {str(exc)[:200]}", -1))
-    report.damage = [{"error": str(e), "offset": e.offset} for e in errors]
-    if errors:
-        report.error, report.error_offset = str(errors[0]), errors[0].offset
-    return report
+            self._map_frame()
+        finally:
+            self.frame.clear()  # a frame that failed is dropped whole, never half-mapped later
+
+    def _map_frame(self) -> None:
+        frame = self.frame
+        if frame.get("depth_mm") is None or "intr" not in frame:
+            return
+        self.report.frames += 1
+        pose = frame.get("pose")
+        if pose is None:
+            self.report.frames_without_pose += 1
+            return
+        depth = depth_from_mm(frame["depth_mm"])
+        labels = frame.get("labels")
+        if self.perceptor is not None and frame.get("rgb") is not None:
+            intr = frame["intr"]
+            f = Frame(frame.get("seq", 0), 0.0, frame["rgb"], depth, intr, pose)
+            labels = self.perceptor.perceive(f).label_image(intr.height, intr.width)
+            self.report.frames_perceived += 1
+        self._pipeline().add_frame(depth, frame["intr"], pose, labels)
+
+
+def _pose(d: dict[str, Any]) -> Pose:
+    p, o = d["pose"]["position"], d["pose"]["orientation"]
+    q = [float(o[k]) for k in "wxyz"]
+    position = [float(p[k]) for k in "xyz"]
+    if not (math.isfinite(sum(q) + sum(position)) and 0.5 < math.hypot(*q) < 1.5):
+        raise ValueError(f"pose is not a position and a unit quaternion: {position}, {q}")
+    return Pose.from_quaternion(position, q)
 
 
 def _request(mission: dict[str, Any], d: dict[str, Any], stmr: Stmr) -> PlanRequest:

@@ -162,7 +162,7 @@ def check_foxglove_recording(path, messages) -> None:
     import jsonschema
     from mcap.reader import make_reader
 
-    from flight_app.recording_schemas import SCHEMAS, viewer_problems
+    from flight_app.recording.schemas import SCHEMAS, viewer_problems
 
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()

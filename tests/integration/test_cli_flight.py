@@ -82,7 +82,7 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     assert verdicts[3] == ("forward 50", "rejected")  # beyond max_step_m 20
     assert "max_step_m" in summary["actions"][3]["reason"]
     # The flight was recorded: decisions, setpoints and telemetry are in the MCAP file.
-    from flight_app.record import read_messages
+    from flight_app.recording.reader import read_messages
 
     topics = {m.topic for m in read_messages(summary["recording"])}
     assert {"/actions", "/safety/decision", "/setpoints", "/vehicle/telemetry", "/log"} <= topics

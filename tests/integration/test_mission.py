@@ -20,8 +20,8 @@ from flight_app.mission.simulated import fly_sim
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import PlanResult
-from flight_app.record import read_messages
-from flight_app.replay import replan, replay
+from flight_app.recording.reader import read_messages
+from flight_app.recording.replay import replan, replay
 from flight_app.safety.actions import Action
 from flight_app.sources.frames import Frame, FrameSource, SourceTimeout
 from flight_app.testing.llm import HOSTILE_CONTENT, FakeLlmServer, FakeReply, step_reply

@@ -20,7 +20,7 @@ from flight_app.mapping.geometry import Intrinsics
 from flight_app.perception.kserve import HEADER_LENGTH, OUTPUTS, Tensor, decode, encode
 from flight_app.perception.onnx_models import OnnxPerceptor
 from flight_app.perception.remote import RemotePerceptor
-from flight_app.record import read_messages
+from flight_app.recording.reader import read_messages
 from flight_app.sources.frames import Frame, FrameSource
 from flight_app.testing.ground_station import StationProcess
 from flight_app.testing.models import write_tiny_models

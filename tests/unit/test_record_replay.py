@@ -15,8 +15,9 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
-from flight_app.record import IMAGE_TOPICS, FlightRecorder, decode_image, read_messages, stmr_payload
-from flight_app.replay import replay
+from flight_app.recording.reader import decode_image, read_messages
+from flight_app.recording.replay import replay
+from flight_app.recording.writer import IMAGE_TOPICS, FlightRecorder, stmr_payload
 from flight_app.sim.camera import SimCamera, d435_like_intrinsics
 from flight_app.sim.world import generate_world
 from flight_app.sources.frames import depth_to_mm
@@ -331,7 +332,7 @@ def test_every_app_schema_is_one_the_viewers_parser_takes():
     """Foxglove's / Lichtblick's JSON-Schema channel parser drops a channel whose schema has a
     property without one type (anyOf with null, an enum alone), nested arrays or an object without
     properties: none of ours does, and the rules catch each of those."""
-    from flight_app.recording_schemas import SCHEMAS, viewer_problems
+    from flight_app.recording.schemas import SCHEMAS, viewer_problems
 
     assert {topic: viewer_problems(schema) for topic, (_, schema) in SCHEMAS.items()} == {
         topic: [] for topic in SCHEMAS
@@ -358,7 +359,7 @@ def test_every_app_schema_is_one_the_viewers_parser_takes():
 
 def test_missing_values_are_left_out_and_old_matrices_still_read():
     from flight_app.config import drop_none
-    from flight_app.record import stmr_matrix
+    from flight_app.recording.writer import stmr_matrix
 
     assert drop_none({"a": None, "b": [{"c": None, "d": 1}], "e": {"f": None}}) == {"b": [{"d": 1}], "e": {}}
     new = {"matrix_rows": ["0 1 2", "3 0 0"]}
