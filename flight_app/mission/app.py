@@ -36,7 +36,7 @@ from flight_app.perception.matching import make_matcher
 from flight_app.perception.process import ProcessPerceptor
 from flight_app.perception.types import PerceptionError, Perceptor
 from flight_app.planning.types import ActionBounds, Planner
-from flight_app.record import FlightRecorder
+from flight_app.recording.writer import FlightRecorder
 from flight_app.safety.geofence import AppFence
 from flight_app.sim.world import CLASSES, DepthNoise, World
 from flight_app.sources.frames import FrameSource
@@ -215,43 +215,43 @@ def build_source(
     return RealSenseCamera(cam)
 
 
+@dataclass
+class MissionParts:
+    """What a caller may hand a mission instead of having it built from the config: the simulated
+    ``world`` (for the simulated camera and ground-truth perception), a ``planner``, ``perceptor``,
+    ``mapping`` pipeline or ``recorder``; ``on_state`` hears each mission state; ``seed`` seeds the
+    simulated camera and the planner; ``wrap_source`` wraps the configured frame source (fault
+    injection in tests)."""
+
+    world: World | None = None
+    planner: Planner | None = None
+    perceptor: Perceptor | None = None
+    mapping: MappingPipeline | None = None
+    recorder: FlightRecorder | None = None
+    on_state: Callable[[str], None] | None = None
+    seed: int = 0
+    wrap_source: Callable[[FrameSource], FrameSource] | None = None
+
+
 async def fly_mission(
     config: AppConfig,
     vehicle: Vehicle,
     instruction: str,
+    parts: MissionParts | None = None,
     *,
-    world: World | None = None,
-    planner: Planner | None = None,
-    perceptor: Perceptor | None = None,
-    mapping: MappingPipeline | None = None,
-    recorder: FlightRecorder | None = None,
     authorize: Callable[[CheckReport], bool] | None = None,
-    on_state: Callable[[str], None] | None = None,
-    seed: int = 0,
-    wrap_source: Callable[[FrameSource], FrameSource] | None = None,
 ) -> MissionRun:
-    """Pre-flight checks, authorization, then the mission on a connected ``vehicle``. Parts
-    not given (planner, perceptor, mapping) are built from ``config``; ``wrap_source`` may wrap the
-    configured frame source (fault injection in tests).
+    """Pre-flight checks, authorization, then the mission on a connected ``vehicle``; what ``parts``
+    does not give is built from ``config``.
 
-    A FAIL in the check, a refused authorization or a camera that delivers no frame flies nothing.
-    READY=1 goes to systemd once the camera has delivered (vehicle link and config are up by then)."""
+    A vehicle already armed or flying is only observed; a FAIL in the check, a refused authorization
+    or a camera that delivers no frame flies nothing. READY=1 goes to systemd once the camera has
+    delivered (vehicle link and config are up by then)."""
+    parts = parts or MissionParts()
+    refused = await _not_ready(config, vehicle, instruction)
+    if refused is not None:
+        return MissionRun(refused, CheckReport([]))
     result = MissionResult(instruction)
-    state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
-    if not state.ground_state_known:
-        # Without armed / landed telemetry "disarmed on the ground" is only a default: never act on it.
-        result.outcome = MissionOutcome.OBSERVE_ONLY
-        result.detail = "no armed / landed state from the vehicle yet: observe only, nothing sent"
-        log.warning("mission.ground_state_unknown")
-        await vehicle.status_text(f"flight-app: {result.detail}", "warning")
-        return MissionRun(result, CheckReport([]))
-    if state.armed or state.in_air:
-        # A restart (crash, watchdog, power blip) must never take over a flying vehicle.
-        result.outcome = MissionOutcome.OBSERVE_ONLY
-        result.detail = "the vehicle is already armed or in the air: observe only, nothing sent"
-        log.warning("mission.observe_only", armed=state.armed, in_air=state.in_air)
-        await vehicle.status_text(f"flight-app: {result.detail}", "warning")
-        return MissionRun(result, CheckReport([]))
     report = await run_checks(config, vehicle)
     if not report.passed:
         result.outcome = MissionOutcome.REFUSED
@@ -261,20 +261,7 @@ async def fly_mission(
         result.outcome, result.detail = MissionOutcome.REFUSED, "the operator did not authorize the flight"
         return MissionRun(result, report)
     async with AsyncExitStack() as stack:
-        mission, runner = await build_mission(
-            config,
-            vehicle,
-            instruction,
-            stack,
-            world=world,
-            planner=planner,
-            perceptor=perceptor,
-            mapping=mapping,
-            recorder=recorder,
-            on_state=on_state,
-            seed=seed,
-            wrap_source=wrap_source,
-        )
+        mission, runner = await build_mission(config, vehicle, instruction, stack, parts)
         bringup.on_signals(runner.request_stop)
         try:
             result = await mission.run()
@@ -283,32 +270,67 @@ async def fly_mission(
     return MissionRun(result, report, mission.mapping.map, runner.fence, list(runner.send_times))
 
 
+async def _not_ready(config: AppConfig, vehicle: Vehicle, instruction: str) -> MissionResult | None:
+    """An observe-only result when the vehicle must not be flown from here (None: it may)."""
+    state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
+    if not state.ground_state_known:
+        # Without armed / landed telemetry "disarmed on the ground" is only a default: never act on it.
+        why = "no armed / landed state from the vehicle yet: observe only, nothing sent"
+        log.warning("mission.ground_state_unknown")
+    elif state.armed or state.in_air:
+        # A restart (crash, watchdog, power blip) must never take over a flying vehicle.
+        why = "the vehicle is already armed or in the air: observe only, nothing sent"
+        log.warning("mission.observe_only", armed=state.armed, in_air=state.in_air)
+    else:
+        return None
+    await vehicle.status_text(f"flight-app: {why}", "warning")
+    return MissionResult(instruction, outcome=MissionOutcome.OBSERVE_ONLY, detail=why)
+
+
 async def build_mission(
-    config: AppConfig,
-    vehicle: Vehicle,
-    instruction: str,
-    stack: AsyncExitStack,
-    *,
-    world: World | None = None,
-    planner: Planner | None = None,
-    perceptor: Perceptor | None = None,
-    mapping: MappingPipeline | None = None,
-    recorder: FlightRecorder | None = None,
-    on_state: Callable[[str], None] | None = None,
-    seed: int = 0,
-    wrap_source: Callable[[FrameSource], FrameSource] | None = None,
+    config: AppConfig, vehicle: Vehicle, instruction: str, stack: AsyncExitStack, parts: MissionParts
 ) -> tuple[Mission, FlightRunner]:
     """Every part of a mission from ``config``: the runner (gate, fence, monitor, on the running
-    loop's clock), planner, perceptor, frame source, mapping; parts given are used as they are.
-    What must be closed afterwards (the LLM client, the models) goes on ``stack``. Returns the
-    mission and its runner (whose setpoint send times the caller reports)."""
+    loop's clock), planner, perceptor, frame source, mapping; ``parts`` given are used as they are.
+    What must be closed afterwards (the LLM client, the models, the compute processes) goes on
+    ``stack``. Returns the mission and its runner (whose setpoint send times the caller reports)."""
+    planner = parts.planner
     if planner is None:
-        planner, close = build_planner(config, seed=seed)
+        planner, close = build_planner(config, seed=parts.seed)
         if close is not None:
             stack.push_async_callback(close)
-    runner = await bringup.build_runner(config, vehicle, camera_required=True, recorder=recorder, on_progress=on_state)
+    runner = await bringup.build_runner(
+        config, vehicle, camera_required=True, recorder=parts.recorder, on_progress=parts.on_state
+    )
     rt = config.runtime
     loop_priority = stack.enter_context(realtime_priority(rt.realtime_priority))
+    mapping_process, perceptor = await _compute(config, parts, stack)
+    source = build_source(config, vehicle, parts.world, seed=parts.seed, clock=runner.clock)
+    mission = Mission(
+        vehicle=vehicle,
+        runner=runner,
+        source=parts.wrap_source(source) if parts.wrap_source else source,
+        perceptor=perceptor,
+        planner=planner,
+        mapping=parts.mapping or mapping_pipeline(config),
+        mount=camera_mount(config),
+        instruction=instruction,
+        options=mission_options(config),
+        recorder=parts.recorder,
+        on_state=parts.on_state,
+        mapping_process=mapping_process,
+    )
+    mission.result.runtime = {"compute": rt.compute, "loop_priority": loop_priority}
+    return mission, runner
+
+
+async def _compute(
+    config: AppConfig, parts: MissionParts, stack: AsyncExitStack
+) -> tuple[ComputeProcess | None, Perceptor]:
+    """The mapping process (``runtime.compute = "process"``) and the perceptor, in its own process
+    when there is one for it; both closed by ``stack``."""
+    rt = config.runtime
+    perceptor = parts.perceptor
     mapping_process = perception_process = None
     if rt.compute == "process":
         mapping_process = ComputeProcess("mapping", nice=rt.compute_nice)
@@ -323,31 +345,15 @@ async def build_mission(
     if perceptor is None:
         # Loading models (and a first TensorRT engine build) takes seconds to minutes: not on the loop.
         if perception_process is not None:
-            factory = functools.partial(build_perceptor, config, world)
+            factory = functools.partial(build_perceptor, config, parts.world)
             perceptor = await run_sync(ProcessPerceptor, perception_process, factory)
             log.info("mission.compute_process", process="perception", **perceptor.describe()["process"])
         else:
-            perceptor = await run_sync(build_perceptor, config, world)
+            perceptor = await run_sync(build_perceptor, config, parts.world)
         close_perceptor = getattr(perceptor, "close", None)
         if close_perceptor is not None:
             stack.callback(close_perceptor)
-    source = build_source(config, vehicle, world, seed=seed, clock=runner.clock)
-    mission = Mission(
-        vehicle=vehicle,
-        runner=runner,
-        source=wrap_source(source) if wrap_source else source,
-        perceptor=perceptor,
-        planner=planner,
-        mapping=mapping or mapping_pipeline(config),
-        mount=camera_mount(config),
-        instruction=instruction,
-        options=mission_options(config),
-        recorder=recorder,
-        on_state=on_state,
-        mapping_process=mapping_process,
-    )
-    mission.result.runtime = {"compute": rt.compute, "loop_priority": loop_priority}
-    return mission, runner
+    return mapping_process, perceptor
 
 
 async def observe(

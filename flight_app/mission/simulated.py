@@ -13,8 +13,8 @@ from __future__ import annotations
 import datetime
 import functools
 import socket
-from collections.abc import Callable, Mapping
-from contextlib import AsyncExitStack
+from collections.abc import AsyncIterator, Callable, Mapping
+from contextlib import AsyncExitStack, asynccontextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,12 +28,12 @@ from flight_app.flight import bringup
 from flight_app.flight.preflight import apply_profile, settled_state
 from flight_app.logs import get_logger
 from flight_app.mapping.pipeline import MappingPipeline
-from flight_app.mission.app import MissionRun, fly_mission
+from flight_app.mission.app import MissionParts, MissionRun, fly_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.outcomes import MissionOutcome
 from flight_app.planning.types import Planner
-from flight_app.record import RecorderReport
+from flight_app.recording.writer import RecorderReport
 from flight_app.sim.kinematic import KinematicVehicle
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from flight_app.sim.scenario import Scenario, builtin_scenario, widen_fence
@@ -143,6 +143,42 @@ def sim_config(
     return AppConfig.model_validate(data)
 
 
+@asynccontextmanager
+async def simulated_autopilot(
+    vehicle: str,
+    scenario: Scenario,
+    base: AppConfig,
+    *,
+    px4_params: Mapping[str, float] | None = None,
+    on_simulator: Callable[[Any], None] | None = None,
+) -> AsyncIterator[tuple[KinematicVehicle | None, str]]:
+    """Start the autopilot ``vehicle`` names, standing at the scenario's start heading: ``"kinematic"``
+    (in process, on the running loop's clock), ``"mavlink"`` (the simulated PX4 on a loopback UDP
+    port, with a simulated ground station's heartbeat) or anything else (an autopilot's URL, started
+    by someone else). Yields the in-process vehicle (or None) and the URL to connect to; stops what
+    it started. ``on_simulator`` gets the simulator (for fault injection) once it runs."""
+    if vehicle == "kinematic":
+        kinematic = KinematicVehicle(current_clock(), params=dict(px4_params or {}), yaw_deg=scenario.start_yaw_deg)
+        if on_simulator is not None:
+            on_simulator(kinematic)
+        yield kinematic, base.vehicle.url
+        return
+    if vehicle != "mavlink":
+        yield None, vehicle
+        return
+    port = free_udp_port()
+    px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params, yaw_deg=scenario.start_yaw_deg).start()
+    # The simulated ground station: with the approved profile (NAV_DLL_ACT) PX4 arms only with one.
+    gcs = GcsHeartbeat(px4.port).start()
+    try:
+        if on_simulator is not None:
+            on_simulator(px4)
+        yield None, f"udpin://127.0.0.1:{port}"
+    finally:
+        gcs.stop()
+        px4.stop()
+
+
 async def fly_sim(
     base: AppConfig,
     *,
@@ -162,52 +198,31 @@ async def fly_sim(
     camera_px: tuple[int, int] = (320, 240),
 ) -> SimOutcome:
     """Fly the built-in scenario ``seed`` (or ``scenario``, e.g. an evaluation episode, in its
-    world) with ``vehicle``: ``"kinematic"`` (:class:`~flight_app.sim.kinematic.KinematicVehicle`
-    in this process, on the running loop's clock: under :func:`flight_app.clock.run_virtual` in
-    virtual time), ``"mavlink"`` (the built-in simulated PX4 over UDP, real time) or an autopilot's
-    URL. ``px4_params`` go to the simulated autopilot (tests use a fast airframe); ``on_simulator``
-    gets it (SimPx4 or KinematicVehicle) once it runs, for fault injection. A simulated autopilot
-    gets the approved profile and the (widened) fence; an external one gets ``base``'s own profile
-    and fence only with ``apply_to_external`` (an evaluation's episodes), and nothing widened ever.
-    ``report``: write the Markdown / PNG report; ``camera_px``: the simulated camera's width, height."""
+    world) with ``vehicle`` (see :func:`simulated_autopilot`; the kinematic vehicle flies under
+    :func:`flight_app.clock.run_virtual` in virtual time). ``px4_params`` go to the simulated
+    autopilot (tests use a fast airframe); ``on_simulator`` gets it for fault injection. A simulated
+    autopilot gets the approved profile and the (widened) fence; an external one gets ``base``'s own
+    profile and fence only with ``apply_to_external`` (an evaluation's episodes), and nothing widened
+    ever. ``report``: write the Markdown / PNG report; ``camera_px``: the simulated camera's width,
+    height."""
     if scenario is None:
         scenario = await run_sync(builtin_scenario, seed)
-    seed = scenario.seed
-    world = await run_sync(generate_world, seed)
-    px4: SimPx4 | None = None
-    gcs: GcsHeartbeat | None = None
-    kinematic: KinematicVehicle | None = None
-    vehicle_url = vehicle
-    if vehicle == "kinematic":
-        kinematic = KinematicVehicle(current_clock(), params=dict(px4_params or {}), yaw_deg=scenario.start_yaw_deg)
-        vehicle_url = base.vehicle.url
-        if on_simulator is not None:
-            on_simulator(kinematic)
-    elif vehicle == "mavlink":
-        port = free_udp_port()
-        vehicle_url = f"udpin://127.0.0.1:{port}"
-        px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params, yaw_deg=scenario.start_yaw_deg).start()
-        # The simulated ground station: with the approved profile (NAV_DLL_ACT) PX4 arms only with one.
-        gcs = GcsHeartbeat(px4.port).start()
-        if on_simulator is not None:
-            on_simulator(px4)
-    simulated = kinematic is not None or px4 is not None
-    config = sim_config(
-        base,
-        scenario,
-        vehicle_url=vehicle_url,
-        planner=planner,
-        out_dir=out_dir,
-        widen=simulated,
-        camera_px=camera_px,
-    )
-    recorder = bringup.new_recorder(config, out_dir)
+    world = await run_sync(generate_world, scenario.seed)
+    simulated = vehicle in ("kinematic", "mavlink")
     started = datetime.datetime.now(datetime.timezone.utc)
     clock = current_clock()
     t0 = clock.monotonic()
     run: MissionRun | None = None
+    recorder = None
     try:
         async with AsyncExitStack() as stack:
+            kinematic, url = await stack.enter_async_context(
+                simulated_autopilot(vehicle, scenario, base, px4_params=px4_params, on_simulator=on_simulator)
+            )
+            config = sim_config(
+                base, scenario, vehicle_url=url, planner=planner, out_dir=out_dir, widen=simulated, camera_px=camera_px
+            )
+            recorder = bringup.new_recorder(config, out_dir)
             autopilot: Vehicle
             if kinematic is not None:
                 autopilot = kinematic
@@ -218,31 +233,36 @@ async def fly_sim(
                 # On the ground: give it the approved profile and fence.
                 for line in await apply_profile(config, autopilot):
                     log.info("sim.profile", applied=line)
-            run = await fly_mission(
-                config,
-                autopilot,
-                scenario.instruction,
+            parts = MissionParts(
                 world=world,
                 planner=planner_obj,
                 mapping=mapping,
                 recorder=recorder,
                 on_state=on_state,
-                seed=seed,
+                seed=scenario.seed,
                 wrap_source=wrap_source,
             )
+            run = await fly_mission(config, autopilot, scenario.instruction, parts)
     finally:
         recording = await bringup.close_recorder(recorder)
-        if gcs is not None:
-            gcs.stop()
-        if px4 is not None:
-            px4.stop()
     assert run is not None  # fly_mission returned (an exception would have left above)
-    result = run.result
-    outcome = SimOutcome(scenario, result, recording=recording, duration_s=clock.monotonic() - t0)
+    outcome = SimOutcome(scenario, run.result, recording=recording, duration_s=clock.monotonic() - t0)
     outcome.recorder = recorder.report if recorder is not None else None
     outcome.setpoint_send_times = run.setpoint_times_s
     outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in run.checks.items]
-    outcome.metrics = scenario.score(result.path_ned_m, steps=len(result.steps), step_cap=config.planner.max_steps)
+    outcome.metrics = scenario.score(
+        run.result.path_ned_m, steps=len(run.result.steps), step_cap=config.planner.max_steps
+    )
+    if report:
+        await _write_report(outcome, run, config, out_dir, started)
+    return outcome
+
+
+async def _write_report(
+    outcome: SimOutcome, run: MissionRun, config: AppConfig, out_dir: Path, started: datetime.datetime
+) -> None:
+    """The Markdown / PNG report of one simulated flight, its paths in ``outcome``."""
+    recording = outcome.recording
     about = {
         "flight": str(structlog.contextvars.get_contextvars().get("flight_id", "-")),
         "recording": Path(recording).name if recording else "none",
@@ -251,14 +271,12 @@ async def fly_sim(
         "date": started.strftime("%Y-%m-%d %H:%M UTC"),
         "duration": f"{outcome.duration_s:.0f} s",
     }
-    if not report:
-        return outcome
     md, png = await run_sync(
         functools.partial(
             write_report,
             out_dir,
-            scenario=scenario,
-            result=result,
+            scenario=outcome.scenario,
+            result=run.result,
             metrics=outcome.metrics,
             semantic_map=run.semantic_map,
             fence=run.fence,
@@ -267,4 +285,3 @@ async def fly_sim(
         )
     )
     outcome.report_md, outcome.report_png = str(md), str(png)
-    return outcome
