@@ -24,8 +24,7 @@ from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.perception.ground_truth import GroundTruthPerceptor
 from flight_app.perception.manifest import ManifestError
-from flight_app.perception.onnx_models import OnnxPerceptor
-from flight_app.perception.processing import (
+from flight_app.perception.model_io import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     ImageInput,
@@ -33,6 +32,7 @@ from flight_app.perception.processing import (
     sam_image,
     sam_mask,
 )
+from flight_app.perception.onnx_models import OnnxPerceptor
 from flight_app.perception.types import Perception, Perceptor
 from flight_app.sim.camera import d435_like_intrinsics
 from flight_app.sim.world import CLASSES, generate_world, render

@@ -96,7 +96,7 @@ def flown_requests(suite: str = "complex", index: int = 0) -> list[PlanRequest]:
     from flight_app.clock import run_virtual
     from flight_app.eval.evaluator import KINEMATIC_AIRFRAME, EvalOptions, eval_config
     from flight_app.eval.tasks import load_suite
-    from flight_app.mission.simulated import fly_sim
+    from flight_app.mission.simulated import simulate_mission
     from flight_app.planning.executor import OraclePlanner
     from flight_app.route import step_from_dict
 
@@ -105,7 +105,7 @@ def flown_requests(suite: str = "complex", index: int = 0) -> list[PlanRequest]:
     config = eval_config(EvalOptions(planner="oracle"))
     with tempfile.TemporaryDirectory() as out:
         run_virtual(
-            fly_sim(
+            simulate_mission(
                 config, scenario=scenario, planner_obj=witness, vehicle="kinematic", out_dir=Path(out),
                 px4_params=KINEMATIC_AIRFRAME, report=False,
             )

@@ -143,7 +143,7 @@ def _in_fresh_process(layout: str, planner_delay_s: float, seed: int, camera_px:
 
 
 def _run(layout: str, planner_delay_s: float, seed: int, camera_px: tuple[int, int]) -> dict[str, Any]:
-    from flight_app.mission.simulated import fly_sim
+    from flight_app.mission.simulated import simulate_mission
 
     base = AppConfig(
         safety={"limits": {"max_horizontal_speed_mps": 8.0, "max_vertical_speed_mps": 3.0}},
@@ -152,7 +152,7 @@ def _run(layout: str, planner_delay_s: float, seed: int, camera_px: tuple[int, i
     )
     with tempfile.TemporaryDirectory() as tmp:
         outcome = asyncio.run(
-            fly_sim(
+            simulate_mission(
                 base,
                 seed=seed,
                 planner_obj=SlowPlanner(planner_delay_s),

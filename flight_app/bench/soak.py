@@ -31,7 +31,7 @@ from flight_app.clock import Clock, current_clock, run_virtual
 from flight_app.config import AppConfig
 from flight_app.eval.evaluator import EVAL_CAMERA_FPS, KINEMATIC_AIRFRAME
 from flight_app.mission.app import mapping_pipeline
-from flight_app.mission.simulated import SimOutcome, fly_sim, sim_config
+from flight_app.mission.simulated import SimOutcome, sim_config, simulate_mission
 from flight_app.outcomes import Verdict
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult
@@ -113,7 +113,7 @@ async def _soak(limit_s: float, out_dir: Path, samples: list[dict[str, float]]) 
         recorder={"min_free_disk_mb": 0},
     )
     scenario = builtin_scenario(0)
-    # The pipeline the mission maps into, built as fly_sim builds its own, kept to sample the map.
+    # The pipeline the mission maps into, built as simulate_mission builds its own, kept to sample the map.
     mapping = mapping_pipeline(sim_config(config, scenario, vehicle_url=config.vehicle.url, out_dir=out_dir))
     clock = current_clock()
     t0 = clock.monotonic()
@@ -139,7 +139,7 @@ async def _soak(limit_s: float, out_dir: Path, samples: list[dict[str, float]]) 
         if steps[0] % 10 == 1:
             sample()
 
-    outcome = await fly_sim(
+    outcome = await simulate_mission(
         config,
         scenario=scenario,
         planner_obj=Wander(clock, t0 + limit_s, on_step),

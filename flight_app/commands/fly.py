@@ -45,7 +45,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.skip_checks:
         err("flight-app: WARNING: --skip-checks: flying without the pre-flight check")
     try:
-        summary = asyncio.run(bringup.fly(config, actions, skip_checks=args.skip_checks, on_report=show_report))
+        summary = asyncio.run(bringup.fly_actions(config, actions, skip_checks=args.skip_checks, on_report=show_report))
     except (VehicleError, FenceError) as exc:
         err(f"flight-app: {exc}")
         return EXIT_CHECK_FAILED

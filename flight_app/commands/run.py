@@ -31,7 +31,7 @@ def handle(args: argparse.Namespace) -> int:
 
     from flight_app.flight import bringup
     from flight_app.flight.preflight import CheckReport
-    from flight_app.mission.app import MissionParts, fly_mission, observe
+    from flight_app.mission.app import MissionParts, observe, run_mission
     from flight_app.mission.instruction import take_instruction
     from flight_app.outcomes import MissionOutcome
     from flight_app.perception.types import PerceptionError
@@ -67,7 +67,7 @@ def handle(args: argparse.Namespace) -> int:
                     out(f"observe only (no authorized instruction): {why}")
                     return EXIT_OK
                 parts = MissionParts(world=world, on_state=say, recorder=recorder)
-                run = await fly_mission(config, vehicle, instruction, parts, authorize=authorize)
+                run = await run_mission(config, vehicle, instruction, parts, authorize=authorize)
                 result = run.result
                 if result.outcome == MissionOutcome.OBSERVE_ONLY:  # restarted in the air: watch until it is down
                     result.detail += "; " + await observe(config, vehicle, recorder)

@@ -51,14 +51,14 @@ def handle(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.clock import run_virtual
-    from flight_app.mission.simulated import fly_sim
+    from flight_app.mission.simulated import simulate_mission
     from flight_app.planning.llm_client import LlmError
     from flight_app.vehicle.base import VehicleError
 
     config = load(args.config, args)
     say = progress(args.json)
     say(f"simulated mission, world seed {args.seed}, planner {args.planner or config.planner.kind}, {args.vehicle}")
-    mission = fly_sim(
+    mission = simulate_mission(
         config,
         seed=args.seed,
         planner=args.planner,

@@ -32,7 +32,7 @@ import numpy as np
 from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
 from flight_app.metrics import SUCCESS_RADIUS_M, mcnemar_p, wilson_interval
-from flight_app.mission.simulated import SimOutcome, fly_sim
+from flight_app.mission.simulated import SimOutcome, simulate_mission
 from flight_app.outcomes import MissionOutcome, Verdict
 from flight_app.route import TAGS
 from flight_app.sim.scenario import Scenario
@@ -223,7 +223,7 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
         if not scenario.program:
             raise ValueError(f"{scenario.name} has no route program: the oracle flies v2 suites only")
         planner = OraclePlanner([step_from_dict(d) for d in scenario.program])
-    o = await fly_sim(
+    o = await simulate_mission(
         config,
         scenario=scenario,
         planner_obj=planner,

@@ -120,20 +120,22 @@ async def close_recorder(recorder: FlightRecorder | None) -> str | None:
     return report.path
 
 
-async def fly(
+async def fly_actions(
     config: AppConfig,
     actions: list[Action],
     *,
     skip_checks: bool = False,
     on_report: Callable[[CheckReport], None] | None = None,
 ) -> FlightSummary:
-    """Connect to ``config.vehicle.url`` and :func:`fly_on` it (SIGTERM / SIGINT end it safely)."""
+    """Connect to ``config.vehicle.url`` and :func:`fly_actions_on` it (SIGTERM / SIGINT end it safely)."""
     async with connected(config) as vehicle:
-        summary = await fly_on(config, vehicle, actions, skip_checks=skip_checks, on_report=on_report, signals=True)
+        summary = await fly_actions_on(
+            config, vehicle, actions, skip_checks=skip_checks, on_report=on_report, signals=True
+        )
     return summary
 
 
-async def fly_on(
+async def fly_actions_on(
     config: AppConfig,
     vehicle: Vehicle,
     actions: list[Action],
@@ -241,4 +243,4 @@ async def back_to_start(config: AppConfig, *, yaw_deg: float = 0.0) -> FlightSum
             return None
         await apply_profile(config, vehicle)
     steps = actions_to_origin((n, e), state.yaw_deg, config.safety.limits.max_step_m, final_yaw_deg=yaw_deg)
-    return await fly(config, steps)
+    return await fly_actions(config, steps)

@@ -1,5 +1,5 @@
 """The composition root for missions: :func:`build_mission` builds every part from the config,
-:func:`fly_mission` runs the mission's states around it.
+:func:`run_mission` runs the mission's states around it.
 
 The one place that chooses implementations for ``flight-app run``, ``sim`` and ``eval``: frame
 source (RealSense, recording, simulated camera), perceptor, planner, mapping, and through
@@ -32,8 +32,8 @@ from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.notify import sd_notify
 from flight_app.mission.runtime import Mission, MissionOptions, MissionResult
 from flight_app.outcomes import MissionOutcome
+from flight_app.perception.in_child import ProcessPerceptor
 from flight_app.perception.matching import make_matcher
-from flight_app.perception.process import ProcessPerceptor
 from flight_app.perception.types import PerceptionError, Perceptor
 from flight_app.planning.types import ActionBounds, Planner
 from flight_app.recording.writer import FlightRecorder
@@ -50,7 +50,7 @@ _GROUND_STATE_MAX_AGE_S = 3.0  # armed rides on the 1 Hz heartbeat, landed state
 
 @dataclass
 class MissionRun:
-    """What :func:`fly_mission` gives its callers: the result, the pre-flight check and, when the
+    """What :func:`run_mission` gives its callers: the result, the pre-flight check and, when the
     mission flew, the map it made, the fence it was held to and when each setpoint went out (on the
     mission clock)."""
 
@@ -233,7 +233,7 @@ class MissionParts:
     wrap_source: Callable[[FrameSource], FrameSource] | None = None
 
 
-async def fly_mission(
+async def run_mission(
     config: AppConfig,
     vehicle: Vehicle,
     instruction: str,

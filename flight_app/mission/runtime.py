@@ -244,7 +244,7 @@ class Mission:
             sd_notify("READY=1", f"STATUS=flying: {self.instruction[:80]}")
             landmarks = ", ".join(plan.vocabulary) or "none"
             await self._state_change("flying", f"{len(plan.subgoals)} sub-goals, landmarks: {landmarks}")
-            await self._fly()
+            await self._run_stages()
             self.runner.record_telemetry()  # after the last image the stages recorded: every one has a pose
         self._finish()
         await self._state_change("done", f"done: {self.result.outcome}", outcome=self.result.outcome)
@@ -278,7 +278,7 @@ class Mission:
             self.recorder.record_mount(self._now(), self.mount)
         log.info("mission.plan", subgoals=[s.description for s in plan.subgoals], vocabulary=plan.vocabulary)
 
-    async def _fly(self) -> None:
+    async def _run_stages(self) -> None:
         """The runner flies the planner's actions while the pipeline's stages run beside it."""
         async with anyio.create_task_group() as tg:
             for name, stage in (

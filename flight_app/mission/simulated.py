@@ -28,7 +28,7 @@ from flight_app.flight import bringup
 from flight_app.flight.preflight import apply_profile, settled_state
 from flight_app.logs import get_logger
 from flight_app.mapping.pipeline import MappingPipeline
-from flight_app.mission.app import MissionParts, MissionRun, fly_mission
+from flight_app.mission.app import MissionParts, MissionRun, run_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.outcomes import MissionOutcome
@@ -179,7 +179,7 @@ async def simulated_autopilot(
         px4.stop()
 
 
-async def fly_sim(
+async def simulate_mission(
     base: AppConfig,
     *,
     seed: int = 0,
@@ -242,10 +242,10 @@ async def fly_sim(
                 seed=scenario.seed,
                 wrap_source=wrap_source,
             )
-            run = await fly_mission(config, autopilot, scenario.instruction, parts)
+            run = await run_mission(config, autopilot, scenario.instruction, parts)
     finally:
         recording = await bringup.close_recorder(recorder)
-    assert run is not None  # fly_mission returned (an exception would have left above)
+    assert run is not None  # run_mission returned (an exception would have left above)
     outcome = SimOutcome(scenario, run.result, recording=recording, duration_s=clock.monotonic() - t0)
     outcome.recorder = recorder.report if recorder is not None else None
     outcome.setpoint_send_times = run.setpoint_times_s

@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from flight_app.logs import get_logger
 from flight_app.perception.manifest import Manifest, ManifestError, TensorSpec, load_manifest
-from flight_app.perception.processing import (
+from flight_app.perception.model_io import (
     ClipBpe,
     ImageInput,
     TextInputs,

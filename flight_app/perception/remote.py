@@ -41,7 +41,7 @@ from flight_app.perception.kserve import (
     image_tensor,
 )
 from flight_app.perception.matching import Matcher, TfidfMatcher, best_match
-from flight_app.perception.processing import unpack_masks
+from flight_app.perception.model_io import unpack_masks
 from flight_app.perception.types import Instance, Perception, PerceptionError, Perceptor
 from flight_app.sources.frames import Frame
 

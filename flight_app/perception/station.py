@@ -26,7 +26,7 @@ import numpy.typing as npt
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import Intrinsics
 from flight_app.perception.kserve import OUTPUTS
-from flight_app.perception.processing import pack_masks
+from flight_app.perception.model_io import pack_masks
 from flight_app.perception.types import PerceptionError, Perceptor
 from flight_app.sources.frames import Frame
 

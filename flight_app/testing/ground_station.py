@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.perception.kserve import HEADER_LENGTH, OUTPUTS, Tensor, decode, encode
-from flight_app.perception.processing import pack_masks
+from flight_app.perception.model_io import pack_masks
 from flight_app.perception.station import MODEL, decode_image
 from flight_app.testing.http import LoopbackServer, QuietHandler
 

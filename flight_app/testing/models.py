@@ -272,7 +272,7 @@ def clip_vocab_and_merges() -> tuple[dict[str, int], list[str]]:
     """A tiny CLIP BPE vocabulary: bytes, every prefix of ``OWL_WORDS`` and the word-end tokens,
     with the merges that build each word left to right (merges of different words interfere, as in
     any BPE: "warehouse" ends up in pieces; "radio" and "tower" come out whole)."""
-    from flight_app.perception.processing import _bytes_to_unicode
+    from flight_app.perception.model_io import _bytes_to_unicode
 
     tokens = list(_bytes_to_unicode().values())
     tokens += [t + "</w>" for t in tokens]

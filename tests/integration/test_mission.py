@@ -16,7 +16,7 @@ import anyio
 import pytest
 
 from flight_app.config import AppConfig
-from flight_app.mission.simulated import fly_sim
+from flight_app.mission.simulated import simulate_mission
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import PlanResult
@@ -53,7 +53,7 @@ async def _fly(tmp_path: Path, **kw):
         data = base.model_dump()
         data["planner"]["llm"]["base_url"] = kw.pop("llm_url")
         base = AppConfig.model_validate(data)
-    return await fly_sim(base, out_dir=tmp_path, px4_params=FAST_PX4, **kw)
+    return await simulate_mission(base, out_dir=tmp_path, px4_params=FAST_PX4, **kw)
 
 
 async def test_the_loop_watch_catches_work_and_sleeps_on_the_loop():

@@ -121,7 +121,7 @@ async def test_two_autopilots_with_one_system_id_are_refused(sim, tmp_path):
         report, _ = await bringup.safety_check(cfg)
         link = next(i for i in report.items if i.name == "vehicle link")
         assert link.status == "FAIL" and "two autopilots" in link.detail, report.lines()
-        summary = await bringup.fly(cfg, [], skip_checks=True)
+        summary = await bringup.fly_actions(cfg, [], skip_checks=True)
         assert summary.outcome == "aborted" and "two autopilots" in summary.detail
     assert not px4.snapshot()["armed"]
 

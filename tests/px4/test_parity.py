@@ -52,7 +52,7 @@ def _kinematic_two_flights(tmp_path) -> tuple[list[str], list[str]]:
         await apply_profile(config, vehicle)
         outcomes = []
         for _ in range(2):
-            summary = await bringup.fly_on(config, vehicle, parse_actions(FLIGHT))
+            summary = await bringup.fly_actions_on(config, vehicle, parse_actions(FLIGHT))
             outcomes.append(str(summary.outcome))
         await vehicle.clock.sleep(3.0)
         return outcomes, list(vehicle.status_log)

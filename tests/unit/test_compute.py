@@ -20,8 +20,8 @@ import pytest
 from flight_app import compute
 from flight_app.compute import ComputeCrashed, ComputeProcess, realtime_priority
 from flight_app.mapping.geometry import Intrinsics
+from flight_app.perception.in_child import ProcessPerceptor
 from flight_app.perception.onnx_models import OnnxPerceptor
-from flight_app.perception.process import ProcessPerceptor
 from flight_app.sources.frames import Frame
 from flight_app.testing.models import write_tiny_models
 

@@ -20,7 +20,7 @@ from flight_app.eval.evaluator import (
     markdown_table,
 )
 from flight_app.eval.tasks import SCHEMA, generate_suite, load_suite, parse_suite, suite_document
-from flight_app.mission.simulated import fly_sim
+from flight_app.mission.simulated import simulate_mission
 from flight_app.planning.baselines import ScriptedPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.safety.actions import parse_actions
@@ -83,7 +83,7 @@ def test_gate_rejections_and_the_step_cap_are_counted(tmp_path):
     script = ScriptedPlanner(parse_actions("forward 30; " + "; ".join(["turn_left 90"] * 4)))
     config = eval_config(EvalOptions(max_steps=5))
     o = run_virtual(
-        fly_sim(config, scenario=ep, planner_obj=script, vehicle="kinematic", out_dir=tmp_path, report=False)
+        simulate_mission(config, scenario=ep, planner_obj=script, vehicle="kinematic", out_dir=tmp_path, report=False)
     )
     r = episode_result(o, "scripted", 1.0)
     assert r["gate_rejections"] == 1 and r["metrics"]["sr"] == 0 and r["outcome"] == "step limit"

@@ -6,12 +6,12 @@ import asyncio
 import time
 
 from flight_app.config import AppConfig
-from flight_app.mission.app import fly_mission, observe
+from flight_app.mission.app import observe, run_mission
 from flight_app.vehicle.state import VehicleState
 
 
 class _Vehicle:
-    """Only what observe / the start of fly_mission use: a state that the test changes, and STATUSTEXT."""
+    """Only what observe / the start of run_mission use: a state that the test changes, and STATUSTEXT."""
 
     def __init__(self, state: VehicleState) -> None:
         self.current = state
@@ -58,7 +58,7 @@ async def test_stale_ground_state_keeps_observing_until_stopped():
 async def test_a_mission_without_ground_state_is_observe_only():
     vehicle = _Vehicle(VehicleState(connected=True))
     config = AppConfig(vehicle={"connect_timeout_s": 0.3})
-    run = await fly_mission(config, vehicle, "fly to the red building")  # type: ignore[arg-type]
+    run = await run_mission(config, vehicle, "fly to the red building")  # type: ignore[arg-type]
     result = run.result
     assert result.outcome == "observe_only" and run.semantic_map is None and not run.setpoint_times_s
     assert "no armed / landed state" in result.detail and vehicle.texts

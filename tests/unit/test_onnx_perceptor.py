@@ -13,8 +13,7 @@ import tomli_w
 
 from flight_app.mapping.geometry import Intrinsics
 from flight_app.perception.manifest import ManifestError, load_manifest, sha256_of
-from flight_app.perception.onnx_models import PROVIDERS, OnnxPerceptor
-from flight_app.perception.processing import (
+from flight_app.perception.model_io import (
     WordPiece,
     cxcywh_to_xyxy,
     grounding_detections,
@@ -25,6 +24,7 @@ from flight_app.perception.processing import (
     sam_mask,
     unpack_masks,
 )
+from flight_app.perception.onnx_models import PROVIDERS, OnnxPerceptor
 from flight_app.sources.frames import Frame
 from flight_app.testing.models import VOCAB, write_tiny_models
 

@@ -214,7 +214,7 @@ async def test_latest_cell_times_out():
 
 
 def test_lookup_table_preprocessing_matches_the_reference_and_reuses_its_buffer():
-    from flight_app.perception.processing import IMAGENET_MEAN, IMAGENET_STD, ImageInput, normalized_nchw, sam_image
+    from flight_app.perception.model_io import IMAGENET_MEAN, IMAGENET_STD, ImageInput, normalized_nchw, sam_image
 
     rng = np.random.default_rng(3)
     det = ImageInput((96, 64), IMAGENET_MEAN, IMAGENET_STD)

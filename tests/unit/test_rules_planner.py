@@ -15,7 +15,7 @@ from flight_app.clock import run_virtual
 from flight_app.eval.evaluator import KINEMATIC_AIRFRAME, EvalOptions, compare, episode_result, eval_config
 from flight_app.eval.tasks import load_suite
 from flight_app.flight.bringup import actions_to_origin
-from flight_app.mission.simulated import fly_sim
+from flight_app.mission.simulated import simulate_mission
 from flight_app.planning.executor import OraclePlanner, RulesPlanner
 from flight_app.route import step_from_dict
 from flight_app.sim.kinematic import KinematicVehicle
@@ -24,7 +24,7 @@ from flight_app.sim.kinematic import KinematicVehicle
 def _fly(scenario, planner, tmp_path: Path):
     config = eval_config(EvalOptions(planner=planner.name))
     return run_virtual(
-        fly_sim(
+        simulate_mission(
             config,
             scenario=scenario,
             planner_obj=planner,
