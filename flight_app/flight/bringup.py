@@ -13,7 +13,6 @@ from collections.abc import AsyncIterator, Callable
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from pathlib import Path
-from typing import Any
 
 import structlog
 
@@ -27,7 +26,7 @@ from flight_app.flight.preflight import (
     run_checks,
     settled_state,
 )
-from flight_app.flight.runner import FlightRunner, FlightSummary
+from flight_app.flight.runner import FlightRunner, FlightSummary, Recorder
 from flight_app.logs import get_logger, new_flight_id
 from flight_app.outcomes import FlightOutcome
 from flight_app.recording.writer import FlightRecorder
@@ -70,15 +69,23 @@ def on_signals(callback: Callable[[str], None]) -> None:
 
 
 async def build_runner(
-    config: AppConfig, vehicle: Vehicle, *, camera_required: bool = False, **options: Any
+    config: AppConfig,
+    vehicle: Vehicle,
+    *,
+    camera_required: bool = False,
+    recorder: Recorder | None = None,
+    on_progress: Callable[[str], None] | None = None,
+    wait_timeout_s: float = 60.0,
 ) -> FlightRunner:
-    """Gate, fence and monitor from the config and the vehicle's home; ``options`` go to the runner.
-    ``camera_required``: missions that map need frames (the monitor's camera-stale failsafe)."""
+    """Gate, fence and monitor from the config and the vehicle's home, and the runner over them on
+    the running loop's clock (virtual under :func:`flight_app.clock.run_virtual`).
+    ``camera_required``: missions that map need frames (the monitor's camera-stale failsafe);
+    ``recorder`` gets the runner's decisions; ``on_progress`` hears a climb's or a landing's
+    progress; ``wait_timeout_s`` bounds each wait for the vehicle (armed, airborne, landed)."""
     state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
     fence = app_fence(config, state)
     gate = SafetyGate(GateLimits.from_config(config), fence)
     monitor = Monitor(config.failsafe, fence, config.vehicle.telemetry_max_age_s, camera_required=camera_required)
-    options.setdefault("clock", current_clock())  # virtual under flight_app.clock.run_virtual
     return FlightRunner(
         vehicle,
         gate,
@@ -87,7 +94,10 @@ async def build_runner(
         setpoint_rate_hz=config.safety.limits.setpoint_rate_hz,
         telemetry_rate_hz=config.recorder.telemetry_rate_hz,
         end_action=config.failsafe.mission_end,
-        **options,
+        wait_timeout_s=wait_timeout_s,
+        clock=current_clock(),
+        recorder=recorder,
+        on_progress=on_progress,
     )
 
 

@@ -30,12 +30,12 @@ from flight_app.mapping.geometry import CameraMount, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
 from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.notify import sd_notify
-from flight_app.mission.runtime import Mission, MissionOptions, MissionResult
+from flight_app.mission.runtime import Mission, MissionResult
 from flight_app.outcomes import MissionOutcome
 from flight_app.perception.in_child import ProcessPerceptor
 from flight_app.perception.matching import make_matcher
 from flight_app.perception.types import PerceptionError, Perceptor
-from flight_app.planning.types import ActionBounds, Planner
+from flight_app.planning.types import Planner
 from flight_app.recording.writer import FlightRecorder
 from flight_app.safety.geofence import AppFence
 from flight_app.sim.world import CLASSES, DepthNoise, World
@@ -64,21 +64,6 @@ class MissionRun:
 def camera_mount(config: AppConfig) -> CameraMount:
     m = config.camera.mount
     return CameraMount((m.offset_forward_m, m.offset_right_m, m.offset_down_m), m.yaw_deg, m.pitch_deg, m.roll_deg)
-
-
-def mission_options(config: AppConfig) -> MissionOptions:
-    lim = config.safety.limits
-    return MissionOptions(
-        stmr_cells=config.mapping.stmr_cells,
-        stmr_cell_m=config.mapping.stmr_cell_m,
-        orientation=config.mapping.orientation,
-        height_layer=config.mapping.height_layer,
-        history_len=config.planner.history_len,
-        max_steps=config.planner.max_steps,
-        plan_timeout_s=config.planner.step_timeout_s,
-        bounds=ActionBounds(lim.max_step_m, lim.max_vertical_step_m, lim.max_turn_deg),
-        pose_max_age_s=config.camera.pose_max_age_s,
-    )
 
 
 def mapping_pipeline(config: AppConfig) -> MappingPipeline:
@@ -315,7 +300,7 @@ async def build_mission(
         mapping=parts.mapping or mapping_pipeline(config),
         mount=camera_mount(config),
         instruction=instruction,
-        options=mission_options(config),
+        config=config,
         recorder=parts.recorder,
         on_state=parts.on_state,
         mapping_process=mapping_process,

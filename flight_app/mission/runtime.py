@@ -33,6 +33,7 @@ import numpy.typing as npt
 from flight_app.cells import LatestCell
 from flight_app.clock import Clock
 from flight_app.compute import ComputeCrashed, ComputeProcess
+from flight_app.config import AppConfig
 from flight_app.flight.runner import ActionOutcome, FlightSummary
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
@@ -82,21 +83,20 @@ class FlightControl(Protocol):
     def record_telemetry(self) -> None: ...
 
 
-@dataclass(frozen=True)
-class MissionOptions:
-    stmr_cells: int = 20
-    stmr_cell_m: float = 5.0
-    orientation: str = "north-up"
-    height_layer: bool = False
-    history_len: int = 10
-    max_steps: int = 100
-    plan_timeout_s: float = 30.0  # the planner's deadline per step
-    map_wait_s: float = 2.0  # how long to wait for a map update after an action before planning anyway
-    retry_after_failure_s: float = 1.0  # pause before asking a planner again after a failed answer
-    bounds: ActionBounds = field(default_factory=ActionBounds)
-    pose_max_age_s: float = 0.1
-    stall_warn_s: float = 0.25  # event-loop lag that the watchdog reports (and stops pinging for)
-    first_frame_timeout_s: float = 10.0  # the camera must deliver a frame within this before arming
+#: How long the mission waits for a map update after an action before it plans anyway (s).
+MAP_WAIT_S = 2.0
+#: The pause before a planner is asked again after a failed answer (s).
+RETRY_AFTER_FAILURE_S = 1.0
+#: Event-loop lag that the watchdog reports, and stops pinging the systemd watchdog for (s).
+STALL_WARN_S = 0.25
+#: The camera must deliver a frame within this before anything arms (s).
+FIRST_FRAME_TIMEOUT_S = 10.0
+
+
+def action_bounds(config: AppConfig) -> ActionBounds:
+    """The action values the planner is told it may use: the gate's own step limits."""
+    lim = config.safety.limits
+    return ActionBounds(lim.max_step_m, lim.max_vertical_step_m, lim.max_turn_deg)
 
 
 @dataclass
@@ -172,7 +172,7 @@ class Mission:
         mapping: MappingPipeline,
         mount: CameraMount,
         instruction: str,
-        options: MissionOptions | None = None,
+        config: AppConfig,
         recorder: Any = None,
         on_state: Callable[[str], None] | None = None,
         mapping_process: ComputeProcess | None = None,
@@ -185,12 +185,13 @@ class Mission:
         self.mapping = mapping
         self.mount = mount
         self.instruction = instruction
-        self.opts = options or MissionOptions()
+        self.config = config
+        self.bounds = action_bounds(config)
         self.recorder = recorder
         self.on_state = on_state
         self.mapping_process = mapping_process  # where each frame is reduced (None: the worker thread)
         self.result = MissionResult(instruction)
-        self.poses = PoseHistory(max_age_s=self.opts.pose_max_age_s)
+        self.poses = PoseHistory(max_age_s=config.camera.pose_max_age_s)
         self.worker = PerceptionWorker(perceptor, runner.clock)
         self.frames: LatestCell[Frame] = LatestCell("frames")
         self.percepts: LatestCell[tuple[Frame, Perception]] = LatestCell("percepts")
@@ -234,7 +235,7 @@ class Mission:
             # The camera must deliver before anything arms: open it and wait for one frame.
             try:
                 await stack.enter_async_context(self.source)
-                with anyio.fail_after(self.opts.first_frame_timeout_s):
+                with anyio.fail_after(FIRST_FRAME_TIMEOUT_S):
                     await self.source.read()
             except Exception as exc:  # the driver's own errors (no device, USB) included
                 self.result.outcome = MissionOutcome.ABORTED
@@ -252,11 +253,11 @@ class Mission:
 
     async def _subgoals(self) -> MissionPlan:
         try:
-            with anyio.fail_after(self.opts.plan_timeout_s):
+            with anyio.fail_after(self.config.planner.step_timeout_s):
                 self.plan = await self.planner.subgoals(self.instruction)
         except TimeoutError:
             # A slow planner must not block every flight: the deterministic split always answers.
-            log.warning("mission.subgoals_timeout", timeout_s=self.opts.plan_timeout_s, fallback="rule-based")
+            log.warning("mission.subgoals_timeout", timeout_s=self.config.planner.step_timeout_s, fallback="rule-based")
             self.plan = rule_based_plan(self.instruction)
         return self.plan
 
@@ -270,7 +271,7 @@ class Mission:
                 "subgoals": [{"description": s.description, "landmarks": list(s.landmarks)} for s in plan.subgoals],
                 "label_names": {str(k): v for k, v in plan.label_names.items()},
                 "planner": self.planner.name,
-                "bounds": asdict(self.opts.bounds),
+                "bounds": asdict(self.bounds),
                 **self.mapping.params.as_dict(),
             },
         )
@@ -424,7 +425,7 @@ class Mission:
             now = self._now()
             stall = now - t0 - period
             self.result.max_loop_stall_ms = max(self.result.max_loop_stall_ms, round(stall * 1000.0, 1))
-            if stall > self.opts.stall_warn_s:
+            if stall > STALL_WARN_S:
                 log.warning("mission.loop_stall", stall_ms=round(stall * 1000.0))
             elif interval is not None and now - last_ping >= interval:
                 sd_notify("WATCHDOG=1")
@@ -436,31 +437,31 @@ class Mission:
             return self.mapping.map.stmr(
                 center,
                 heading_deg=heading_deg,
-                cells=self.opts.stmr_cells,
-                cell_m=self.opts.stmr_cell_m,
-                orientation=self.opts.orientation,
+                cells=self.config.mapping.stmr_cells,
+                cell_m=self.config.mapping.stmr_cell_m,
+                orientation=self.config.mapping.orientation,
                 priority_labels=priority,
-                height_layer=self.opts.height_layer,
+                height_layer=self.config.mapping.height_layer,
             )
 
     async def _wait_for_map(self, after_seq: int) -> None:
         try:
-            await self.mapped.next_after(after_seq, timeout_s=self.opts.map_wait_s)
+            await self.mapped.next_after(after_seq, timeout_s=MAP_WAIT_S)
         except TimeoutError:
-            log.warning("mission.map_not_updated", waited_s=self.opts.map_wait_s)
+            log.warning("mission.map_not_updated", waited_s=MAP_WAIT_S)
 
     async def _ask(self, request: PlanRequest) -> PlanResult:
         try:
-            with anyio.fail_after(self.opts.plan_timeout_s):
+            with anyio.fail_after(self.config.planner.step_timeout_s):
                 return await self.planner.next_action(request)
         except TimeoutError:
-            return PlanResult(None, f"planner timed out after {self.opts.plan_timeout_s:g} s")
+            return PlanResult(None, f"planner timed out after {self.config.planner.step_timeout_s:g} s")
 
     async def _actions(self) -> AsyncGenerator[Action, ActionOutcome | None]:
         """The planner loop as the runner's action source: it yields each action and is sent back
         how it ended (accepted and flown, rejected by the gate, ...)."""
         assert self.plan is not None
-        for step in range(self.opts.max_steps):
+        for step in range(self.config.planner.max_steps):
             await self._wait_for_map(self.mapped.seq)
             s = self.vehicle.state()
             if s.position_ned_m is None or s.yaw_deg is None:
@@ -480,12 +481,12 @@ class Mission:
                 self.runner.planner_failed(self._now())
                 self._history.append(HistoryEntry(step, "none", Verdict.NO_ACTION, result.reason, s.position_ned_m))
                 yield Action(kind="hover")  # lets the runner check failsafes; the escalation may end here
-                await anyio.sleep(self.opts.retry_after_failure_s)
+                await anyio.sleep(RETRY_AFTER_FAILURE_S)
                 continue
             self.runner.planner_ok()
             outcome = yield result.action
             self._action_ended(rec, result.action, outcome)
-        await self._state_change("step limit", max_steps=self.opts.max_steps)
+        await self._state_change("step limit", max_steps=self.config.planner.max_steps)
 
     async def _request(
         self, step: int, position_ned_m: tuple[float, float, float], yaw_deg: float, altitude_m: float
@@ -508,8 +509,8 @@ class Mission:
             yaw_deg,
             altitude_m,
             step,
-            tuple(self._history[-self.opts.history_len :]) if self.opts.history_len else (),
-            self.opts.bounds,
+            tuple(self._history[-self.config.planner.history_len :]) if self.config.planner.history_len else (),
+            self.bounds,
         )
         rec = StepRecord(
             step,
