@@ -10,7 +10,8 @@ from __future__ import annotations
 import asyncio
 import math
 import shutil
-from dataclasses import asdict, dataclass
+from collections.abc import Awaitable, Callable
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -207,6 +208,89 @@ def _runtime_item(config: AppConfig) -> CheckItem:
     )
 
 
+@dataclass
+class CheckContext:
+    """What the vehicle checks share: the config, the vehicle, its state (a check may refresh it,
+    as the ground-mode check does after selecting Hold) and the PX4 parameters read."""
+
+    config: AppConfig
+    vehicle: Vehicle
+    state: VehicleState
+    params: dict[str, int | float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Check:
+    """One pre-flight check, registered the way PX4's arming checks are: its name (the first item
+    it reports under) and what it runs, which judges and reports its own items."""
+
+    name: str
+    run: Callable[[CheckContext], Awaitable[list[CheckItem]]]
+
+
+async def _link_check(ctx: CheckContext) -> list[CheckItem]:
+    url = ctx.config.vehicle.url
+    if ctx.state.duplicate_system:
+        why = f"two autopilots with the same system id on {url}: their telemetry is mixed; "
+        return [CheckItem("vehicle link", "FAIL", why + "give each its own MAV_SYS_ID or port")]
+    return [CheckItem("vehicle link", "PASS", f"PX4 on {url}")]
+
+
+async def _ground_mode_check(ctx: CheckContext) -> list[CheckItem]:
+    item, ctx.state = await _ground_mode_item(ctx.vehicle, ctx.state)
+    return [] if item is None else [item]
+
+
+async def _health_check(ctx: CheckContext) -> list[CheckItem]:
+    return [_health_item(ctx.config, ctx.state, await ctx.vehicle.arming_check())]
+
+
+async def _gps_check(ctx: CheckContext) -> list[CheckItem]:
+    s, need = ctx.state, ctx.config.failsafe.gps_min_satellites
+    ok = s.gps_fix_type >= 3 and s.gps_satellites >= need
+    detail = f"fix type {s.gps_fix_type}, {s.gps_satellites} satellites (need 3-D, >= {need})"
+    return [CheckItem("gps", "PASS" if ok else "FAIL", detail)]
+
+
+async def _battery_check(ctx: CheckContext) -> list[CheckItem]:
+    pct, return_pct = ctx.state.battery_pct, ctx.config.failsafe.battery_return_pct
+    if pct is None:
+        return [CheckItem("battery", "FAIL", "no battery telemetry")]
+    status: Status = "FAIL" if pct <= return_pct else "WARN" if pct < return_pct + 30 else "PASS"
+    return [CheckItem("battery", status, f"{pct:.0f} % (return at {return_pct:g} %)")]
+
+
+async def _landed_check(ctx: CheckContext) -> list[CheckItem]:
+    s = ctx.state
+    if not s.ground_state_known:
+        return [CheckItem("landed and disarmed", "FAIL", "no armed / landed telemetry from the vehicle")]
+    ok = s.on_ground and not s.armed
+    detail = f"landed state {s.landed_state}, {'armed' if s.armed else 'disarmed'}"
+    return [CheckItem("landed and disarmed", "PASS" if ok else "FAIL", detail)]
+
+
+async def _params_check(ctx: CheckContext) -> list[CheckItem]:
+    items, ctx.params = await _param_items(ctx.config, ctx.vehicle)
+    return items
+
+
+async def _fence_check(ctx: CheckContext) -> list[CheckItem]:
+    return await _fence_items(ctx.config, ctx.vehicle, ctx.state, ctx.params)
+
+
+#: The vehicle's checks, in the order they run and report (the fence check uses the parameters read).
+VEHICLE_CHECKS: tuple[Check, ...] = (
+    Check("vehicle link", _link_check),
+    Check("ground mode", _ground_mode_check),
+    Check("health", _health_check),
+    Check("gps", _gps_check),
+    Check("battery", _battery_check),
+    Check("landed and disarmed", _landed_check),
+    Check("param", _params_check),
+    Check("px4 geofence", _fence_check),
+)
+
+
 async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: str | None = None) -> CheckReport:
     """Evaluate every item. ``vehicle`` is None when the link could not be made (``connect_error``)."""
     items = [CheckItem("config", "PASS", "valid")]
@@ -214,55 +298,11 @@ async def run_checks(config: AppConfig, vehicle: Vehicle | None, connect_error: 
         items.append(CheckItem("vehicle link", "FAIL", connect_error or "not connected"))
         items.append(_disk_item(config))
         return CheckReport(items)
-    state = await settled_state(vehicle)
+    await settled_state(vehicle)
     await asyncio.sleep(0.5)  # long enough for interleaved samples of a second autopilot to show
-    state = vehicle.state()
-    if state.duplicate_system:
-        items.append(
-            CheckItem(
-                "vehicle link",
-                "FAIL",
-                f"two autopilots with the same system id on {config.vehicle.url}: their telemetry is mixed; "
-                "give each its own MAV_SYS_ID or port",
-            )
-        )
-    else:
-        items.append(CheckItem("vehicle link", "PASS", f"PX4 on {config.vehicle.url}"))
-    ground_mode, state = await _ground_mode_item(vehicle, state)
-    if ground_mode is not None:
-        items.append(ground_mode)
-    items.append(_health_item(config, state, await vehicle.arming_check()))
-    fs = config.failsafe
-    gps_ok = state.gps_fix_type >= 3 and state.gps_satellites >= fs.gps_min_satellites
-    items.append(
-        CheckItem(
-            "gps",
-            "PASS" if gps_ok else "FAIL",
-            f"fix type {state.gps_fix_type}, {state.gps_satellites} satellites (need 3-D, >= {fs.gps_min_satellites})",
-        )
-    )
-    if state.battery_pct is None:
-        items.append(CheckItem("battery", "FAIL", "no battery telemetry"))
-    else:
-        status: Status = "PASS"
-        if state.battery_pct <= fs.battery_return_pct:
-            status = "FAIL"
-        elif state.battery_pct < fs.battery_return_pct + 30:
-            status = "WARN"
-        items.append(CheckItem("battery", status, f"{state.battery_pct:.0f} % (return at {fs.battery_return_pct:g} %)"))
-    landed = state.ground_state_known and state.on_ground and not state.armed
-    items.append(
-        CheckItem(
-            "landed and disarmed",
-            "PASS" if landed else "FAIL",
-            f"landed state {state.landed_state}, {'armed' if state.armed else 'disarmed'}"
-            if state.ground_state_known
-            else "no armed / landed telemetry from the vehicle",
-        )
-    )
-    param_items, params = await _param_items(config, vehicle)
-    items += param_items
-    items += await _fence_items(config, vehicle, state, params)
+    ctx = CheckContext(config, vehicle, vehicle.state())
+    for check in VEHICLE_CHECKS:
+        items += await check.run(ctx)
     items.append(_disk_item(config))
     items.append(_runtime_item(config))
     items += await _payload_items(config)
