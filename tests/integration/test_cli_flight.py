@@ -14,6 +14,7 @@ import pytest
 import tomli_w
 
 from flight_app.mission.simulated import free_udp_port
+from flight_app.outcomes import FlightOutcome, MissionOutcome
 from tests.integration.helpers import FAST_PX4, run_app
 
 pytestmark = pytest.mark.integration
@@ -61,7 +62,7 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     refused = run_app("fly", "--config", str(cfg), "--json", "--actions", "up 2; land")
     assert refused.returncode == 1, refused.stderr[-2000:]
     summary = json.loads(refused.stdout)
-    assert summary["outcome"] == "refused" and "param NAV_DLL_ACT" in summary["detail"]
+    assert summary["outcome"] == FlightOutcome.REFUSED and "param NAV_DLL_ACT" in summary["detail"]
     assert summary["actions"] == [] and not summary["armed"]
     assert "FAIL  param NAV_DLL_ACT" in refused.stderr
 
@@ -75,7 +76,7 @@ def test_sim_px4_safety_check_and_fly_from_the_command_line(tmp_path, sim_port):
     )
     assert flown.returncode == 1, flown.stderr[-3000:]  # one action was rejected: not "completed"
     summary = json.loads(flown.stdout)
-    assert summary["outcome"] == "incomplete" and summary["detail"] == "1 of 5 actions rejected"
+    assert summary["outcome"] == FlightOutcome.INCOMPLETE and summary["detail"] == "1 of 5 actions rejected"
     assert summary["landed"] and not summary["armed"]
     verdicts = [(a["action"], a["verdict"]) for a in summary["actions"]]
     assert verdicts[:3] == [("up 2", "accepted"), ("forward 10", "accepted"), ("turn_right 90", "accepted")]
@@ -121,7 +122,7 @@ def test_sigterm_during_fly_lands_and_never_disarms_in_the_air(tmp_path, sim_por
     fly.send_signal(signal.SIGTERM)
     out, _ = fly.communicate(timeout=60)
     summary = json.loads(out)
-    assert summary["outcome"] == "stopped" and "SIGTERM" in summary["detail"]
+    assert summary["outcome"] == FlightOutcome.STOPPED and "SIGTERM" in summary["detail"]
     assert summary["landed"] and not summary["armed"]
     assert fly.returncode == 1
 
@@ -168,7 +169,7 @@ def test_sigterm_mid_mission_lands_and_reports(tmp_path):
     finally:
         proc.kill()
     result = json.loads(out)
-    assert result["outcome"] == "stopped" and "SIGTERM" in result["detail"], result
+    assert result["outcome"] == MissionOutcome.STOPPED and "SIGTERM" in result["detail"], result
     assert result["landed"] and result["fence_violations"] == 0
     assert proc.returncode == 1
 
@@ -200,7 +201,7 @@ def test_run_flies_one_authorized_instruction_then_only_observes(tmp_path, sim_p
     flown = run_app("run", "--config", str(cfg), "--instruction-file", str(instruction), "--yes", "--json", timeout=240)
     assert flown.returncode == 0, flown.stderr[-3000:]
     result = json.loads(flown.stdout)
-    assert result["outcome"] == "declared done" and result["fence_violations"] == 0, result["detail"]
+    assert result["outcome"] == MissionOutcome.DECLARED_DONE and result["fence_violations"] == 0, result["detail"]
     assert [s["status"] for s in result["plan"]] == ["completed", "completed"]
     assert result["flight"]["landed"] and result["recording"].endswith(".mcap")
     assert not instruction.exists() and (tmp_path / "instruction.txt.taken").exists()

@@ -10,6 +10,7 @@ import math
 
 import pytest
 
+from flight_app.outcomes import FailsafeCause, FlightOutcome, Verdict
 from flight_app.sim.px4_model import Px4Command
 from tests.integration.helpers import flight_config, fly, flying, until
 
@@ -27,7 +28,7 @@ def _causes(summary):
 async def test_takeoff_offboard_square_hold_and_land(sim):
     px4, port = sim
     summary = await fly(flight_config(port), SQUARE)
-    assert summary.outcome == "completed", summary
+    assert summary.outcome == FlightOutcome.COMPLETED, summary
     assert [a.verdict for a in summary.actions] == ["accepted"] * 10
     for a in summary.actions:
         if a.final_error_m is not None:
@@ -52,10 +53,10 @@ async def test_action_crossing_the_fence_is_rejected_while_the_vehicle_hovers(si
 
     summary = await fly(cfg, "forward 10; forward 15; land", during=watch)
     first, second, land = summary.actions
-    assert first.verdict == "accepted" and land.verdict == "accepted"
-    assert second.verdict == "rejected" and "geofence" in second.reason and "margin 12.0 m" in second.reason
+    assert first.verdict == Verdict.ACCEPTED and land.verdict == Verdict.ACCEPTED
+    assert second.verdict == Verdict.REJECTED and "geofence" in second.reason and "margin 12.0 m" in second.reason
     # Not "completed": one action was refused, and the summary says so.
-    assert summary.outcome == "incomplete" and summary.detail == "1 of 3 actions rejected"
+    assert summary.outcome == FlightOutcome.INCOMPLETE and summary.detail == "1 of 3 actions rejected"
     assert summary.landed and not summary.ok
     assert max(p[0] for p in positions) < 11.5  # it never went on towards the fence
     assert summary.final_position_ned_m[0] == pytest.approx(10.0, abs=1.5)
@@ -74,7 +75,7 @@ async def test_low_battery_returns_home(sim):
         px4.set_battery(25.0)
 
     summary = await fly(flight_config(port), "forward 15; forward 15; land", during=drain)
-    assert summary.outcome == "failsafe"
+    assert summary.outcome == FlightOutcome.FAILSAFE
     assert ("battery", "return") in _causes(summary)
     assert summary.landed and not summary.armed
     n, e, _ = px4.snapshot()["position_ned"]
@@ -124,7 +125,7 @@ async def test_telemetry_freeze_stops_the_move_at_once_then_lands(sim):
     causes = _causes(summary)
     assert causes[0] == ("telemetry", "hover"), causes
     assert ("telemetry", "land") in causes
-    assert not any(cause == "gps" for cause, _ in causes), causes
+    assert not any(cause == FailsafeCause.GPS for cause, _ in causes), causes
     # The setpoint stopped short of the target (20 m): not flown on blind. How soon it stopped (the
     # staleness limit + a tick) is timed in virtual time, where load cannot stretch it:
     # tests/unit/test_failsafes_in_process.py::test_telemetry_freeze_hovers_at_once_then_lands.
@@ -148,7 +149,7 @@ async def test_link_loss_with_the_approved_profile_sends_nothing_new_and_px4_hol
         px4.link_down = True  # the radio carries the app and the ground station alike
 
     summary = await fly(flight_config(port), "forward 10; forward 10; forward 10; land", during=cut)
-    assert summary.outcome == "failsafe"
+    assert summary.outcome == FlightOutcome.FAILSAFE
     assert ("link_lost", "observe") in _causes(summary)
     # PX4's own failsafes with the approved profile: offboard loss -> Hold (COM_OBL_RC_ACT 5), then
     # the ground-station link loss after COM_DL_LOSS_T -> Return (NAV_DLL_ACT 2), home, land.
@@ -164,7 +165,7 @@ async def test_link_loss_with_the_approved_profile_sends_nothing_new_and_px4_hol
 async def test_without_a_ground_station_the_approved_profile_refuses_to_arm(sim_factory):
     px4, port = sim_factory(gcs=False, **PROFILE_FAILSAFES)
     summary = await fly(flight_config(port), "forward 10; land")
-    assert summary.outcome == "aborted" and "arm" in summary.detail
+    assert summary.outcome == FlightOutcome.ABORTED and "arm" in summary.detail
     assert "Preflight Fail: No connection to the GCS" in px4.status_log
     assert not px4.snapshot()["armed"]
 
@@ -189,7 +190,7 @@ async def test_offboard_refusal_aborts_and_lands(sim):
     px4, port = sim
     px4.refuse_offboard = True
     summary = await fly(flight_config(port), "forward 10; land")
-    assert summary.outcome == "aborted" and "start_offboard" in summary.detail
+    assert summary.outcome == FlightOutcome.ABORTED and "start_offboard" in summary.detail
     assert summary.landed and not summary.armed
     assert not summary.actions
 
@@ -198,7 +199,7 @@ async def test_denied_arming_aborts_on_the_ground(sim):
     px4, port = sim
     px4.denied_commands.add(Px4Command.ARM)
     summary = await fly(flight_config(port), "forward 10; land")
-    assert summary.outcome == "aborted" and "arm" in summary.detail
+    assert summary.outcome == FlightOutcome.ABORTED and "arm" in summary.detail
     assert not px4.snapshot()["armed"] and px4.snapshot()["landed"]
 
 
@@ -215,7 +216,7 @@ async def test_wind_drift_out_of_the_fence_hovers_then_returns(sim):
     summary = await fly(cfg, "forward 15; turn_right 90; turn_left 90; land", during=gust)
     causes = _causes(summary)
     assert ("geofence", "return") in causes
-    assert summary.outcome == "failsafe" and summary.landed
+    assert summary.outcome == FlightOutcome.FAILSAFE and summary.landed
     n, e, _ = px4.snapshot()["position_ned"]
     assert math.hypot(n, e) < 1.5
 
@@ -230,7 +231,7 @@ async def test_stop_request_in_flight(sim, rc):
         runner.request_stop("SIGTERM received")
 
     summary = await fly(flight_config(port), "forward 20; forward 20; land", during=sigterm)
-    assert summary.outcome == "stopped"
+    assert summary.outcome == FlightOutcome.STOPPED
     snap = px4.snapshot()
     if rc:  # a pilot can take it: hold in the air, never disarm
         assert snap["mode"] == "HOLD" and snap["armed"] and not snap["landed"]
@@ -242,7 +243,7 @@ async def test_restart_in_the_air_is_observe_only(sim):
     px4, port = sim
     px4.start_in_air(6.0)
     summary = await fly(flight_config(port), "forward 10; land")
-    assert summary.outcome == "observe_only"
+    assert summary.outcome == FlightOutcome.OBSERVE_ONLY
     assert px4.setpoints_received == 0
     snap = px4.snapshot()
     assert snap["armed"] and snap["mode"] == "HOLD" and snap["altitude_m"] == pytest.approx(6.0, abs=0.3)

@@ -9,6 +9,7 @@ import pytest
 
 from flight_app.config import AppConfig, LlmConfig
 from flight_app.mapping import SemanticMap
+from flight_app.outcomes import MissionOutcome
 from flight_app.planning.llm_client import ChatClient
 from flight_app.planning.llm_planner import LlmPlanner
 from flight_app.planning.subgoals import rule_based_plan
@@ -226,7 +227,7 @@ def test_evaluator_runs_the_llm_ablations_against_a_real_http_server(tmp_path, f
     assert len(prompts) >= 3 and all("Legend" not in p for p in prompts)  # the chosen format, not STMR
     if status_updates:
         # The LLM declared the only sub-goal done (where it stopped is SR's business, not this test's).
-        assert ep["outcome"] in ("goal reached", "declared done off the goal")
+        assert ep["outcome"] in (MissionOutcome.GOAL_REACHED, MissionOutcome.DONE_OFF_GOAL)
     else:
-        assert ep["outcome"] == "step limit"  # its status update is ignored: the ablation never completes
+        assert ep["outcome"] == MissionOutcome.STEP_LIMIT  # its status update is ignored: the ablation never completes
     assert ep["landed"]  # a whole mission, landing included, in virtual time around real HTTP calls

@@ -11,6 +11,7 @@ import pytest
 
 from flight_app.clock import current_clock, run_virtual
 from flight_app.config import LlmConfig
+from flight_app.outcomes import LlmErrorKind
 from flight_app.planning.llm_client import ChatClient, LlmError, ReplyCache
 from flight_app.testing.llm import FakeLlmServer, FakeReply, step_reply
 
@@ -88,7 +89,7 @@ def test_a_frozen_clock_still_holds_the_real_deadline():
     stalled = FakeReply(REPLY.content, mode="slow", delay_s=10.0)
     with FakeLlmServer([stalled]) as llm:
         virtual_s, wall_s, err = _virtual_call(llm, deadline_s=0.5, read_timeout_s=0.4, max_retries=0)
-    assert isinstance(err, LlmError) and err.kind == "timeout"
+    assert isinstance(err, LlmError) and err.kind == LlmErrorKind.TIMEOUT
     assert virtual_s == 0.0 and wall_s < 9.0  # ended by the deadline, not by the server
 
 
@@ -109,4 +110,4 @@ async def test_each_request_name_has_its_own_deadline():
         step = await _ask(_client(llm, timeouts=timeouts, max_retries=0), name="navigator_step")
         with pytest.raises(LlmError) as err:
             await _ask(_client(llm, timeouts=timeouts, max_retries=0), name="subgoals")
-    assert step.text == REPLY.content and err.value.kind == "timeout"
+    assert step.text == REPLY.content and err.value.kind == LlmErrorKind.TIMEOUT

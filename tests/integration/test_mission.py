@@ -17,6 +17,7 @@ import pytest
 
 from flight_app.config import AppConfig
 from flight_app.mission.simulated import simulate_mission
+from flight_app.outcomes import FailsafeCause, MissionOutcome, Verdict
 from flight_app.planning.heuristic import HeuristicPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import PlanResult
@@ -81,7 +82,7 @@ async def test_heuristic_mission_reaches_the_goal_without_blocking_the_loop(tmp_
     with watch_the_loop(cpu_limit_s=0.05) as loop_watch:
         out = await _fly(tmp_path, on_state=states.append)
     r = out.as_dict()
-    assert r["outcome"] == "goal reached", r
+    assert r["outcome"] == MissionOutcome.GOAL_REACHED, r
     assert r["sr"] == 1 and r["ne_m"] <= 20.0 and r["fence_violations"] == 0 and r["failsafes"] == []
     assert r["landed"] and all(sg["status"] == "completed" for sg in r["subgoals"])
     assert "the planner declared the instruction done" in states
@@ -141,9 +142,12 @@ async def test_llm_mission_flies_the_scripted_route(tmp_path):
     with FakeLlmServer(responder=_llm_responder(steps)) as llm:
         out = await _fly(tmp_path, planner="llm", llm_url=llm.base_url)
     r = out.as_dict()
-    assert r["outcome"] == "goal reached" and r["sr"] == 1 and r["fence_violations"] == 0, (r, out.mission.steps)
+    assert r["outcome"] == MissionOutcome.GOAL_REACHED and r["sr"] == 1 and r["fence_violations"] == 0, (
+        r,
+        out.mission.steps,
+    )
     assert [s.action for s in out.mission.steps[:3]] == ["turn_right 35", "forward 20", "forward 4"]
-    assert out.mission.steps[-1].verdict == "stop"
+    assert out.mission.steps[-1].verdict == Verdict.STOP
     replies = [m.data for m in read_messages(out.recording) if m.topic == "/planner/reply"]
     assert replies and replies[0]["prompt_version"] and "Legend" in replies[0]["prompt"]
 
@@ -155,8 +159,8 @@ async def test_hostile_llm_ends_hovering_or_landing_inside_the_fence(tmp_path, m
     with FakeLlmServer([FakeReply(HOSTILE_CONTENT[mode])]) as llm:
         out = await _fly(tmp_path, base=base, planner="llm", llm_url=llm.base_url, on_simulator=px4s.append)
     r = out.as_dict()
-    assert r["outcome"] == "failsafe"
-    assert any(f["cause"] == "planner" and f["action"] == "land" for f in r["failsafes"]), r["failsafes"]
+    assert r["outcome"] == MissionOutcome.FAILSAFE
+    assert any(f["cause"] == FailsafeCause.PLANNER and f["action"] == "land" for f in r["failsafes"]), r["failsafes"]
     # Nothing the LLM said was flown (injection: "up 500"), judged by the autopilot's own record:
     # it climbed to the take-off altitude and hovered there, never left the take-off spot, landed.
     px4 = px4s[0]
@@ -224,7 +228,7 @@ async def test_killed_perception_and_mapping_processes_cost_frames_not_the_fligh
     r = out.as_dict()
     assert len(sources[0].killed) == 2, sources[0].killed  # both children, mid-flight
     # Fresh children took over: the landmarks were still found and flown to, nothing failed safe.
-    assert r["outcome"] == "goal reached" and out.metrics["sr"] == 1 and not r["failsafes"], r
+    assert r["outcome"] == MissionOutcome.GOAL_REACHED and out.metrics["sr"] == 1 and not r["failsafes"], r
     assert r["landed"] and r["fence_violations"] == 0
     assert 1 <= out.mission.perception["errors"] <= 3 and "process died" in out.mission.perception["last_error"]
     assert not set(sources[0].killed) & set(_compute_children())
@@ -236,13 +240,13 @@ async def test_camera_stall_hovers_then_lands(tmp_path):
     r = out.as_dict()
     causes = [(f["cause"], f["action"]) for f in r["failsafes"]]
     assert ("camera", "hover") in causes and ("camera", "land") in causes, causes
-    assert r["outcome"] == "failsafe" and r["landed"] and r["camera"]["timeouts"] > 0
+    assert r["outcome"] == MissionOutcome.FAILSAFE and r["landed"] and r["camera"]["timeouts"] > 0
 
 
 async def test_a_crashing_stage_brings_the_vehicle_down_safely(tmp_path):
     out = await _fly(tmp_path, wrap_source=lambda s: _CrashAfter(s, 40))
     r = out.as_dict()
-    assert r["outcome"] == "aborted" and "camera stage crashed" in r["detail"], r
+    assert r["outcome"] == MissionOutcome.ABORTED and "camera stage crashed" in r["detail"], r
     assert r["landed"] and r["fence_violations"] == 0
     assert any(m.topic == "/mission/error" for m in read_messages(out.recording))
 
@@ -250,14 +254,14 @@ async def test_a_crashing_stage_brings_the_vehicle_down_safely(tmp_path):
 async def test_restart_in_the_air_is_observe_only(tmp_path):
     out = await _fly(tmp_path, on_simulator=lambda px4: px4.start_in_air(15.0))
     r = out.as_dict()
-    assert r["outcome"] == "observe_only" and r["steps"] == 0, r
+    assert r["outcome"] == MissionOutcome.OBSERVE_ONLY and r["steps"] == 0, r
 
 
 async def test_a_camera_that_delivers_nothing_means_nothing_is_flown(tmp_path):
     px4s = []
     out = await _fly(tmp_path, wrap_source=lambda s: _StallAfter(s, 0), on_simulator=px4s.append)
     r = out.as_dict()
-    assert r["outcome"] == "aborted" and "camera delivers no frames" in r["detail"], r
+    assert r["outcome"] == MissionOutcome.ABORTED and "camera delivers no frames" in r["detail"], r
     assert out.mission.flight.events == [] and px4s[0].times_armed == 0 and px4s[0].max_altitude_m < 0.5
 
 
@@ -269,7 +273,7 @@ def test_eval_runs_an_episode_through_the_mavlink_runtime(tmp_path):
     opts = EvalOptions(vehicle="mavlink", px4_params=tuple(FAST_PX4.items()))
     rep = evaluate("simple", eps[:1], opts, out_dir=tmp_path, workers=1)
     (ep,) = rep["episodes"]
-    assert ep["outcome"] == "goal reached" and ep["metrics"]["sr"] == 1 and ep["fence_violations"] == 0, ep
+    assert ep["outcome"] == MissionOutcome.GOAL_REACHED and ep["metrics"]["sr"] == 1 and ep["fence_violations"] == 0, ep
     assert rep["run"] == "heuristic-mavlink" and (tmp_path / "mavlink" / eps[0].name / "report.md").is_file()
 
 
@@ -315,11 +319,13 @@ async def test_outcomes_are_honest_whatever_the_planner_does(tmp_path, planner, 
     r = out.as_dict()
     assert r["outcome"] == outcome, (r["outcome"], r["detail"], r["failsafes"])
     assert r["fence_violations"] == 0 and r["landed"]
-    if outcome == "failsafe":
-        assert any(f["cause"] == "rejections" for f in r["failsafes"]), r["failsafes"]
+    if outcome == MissionOutcome.FAILSAFE:
+        assert any(f["cause"] == FailsafeCause.REJECTIONS for f in r["failsafes"]), r["failsafes"]
     assert not out.ok  # exit 1 from `sim`: none of these reached the goal
-    if outcome == "declared done off the goal":
-        assert out.mission.outcome == "declared done" and r["sr"] == 0  # stopped at home, the goal is elsewhere
+    if outcome == MissionOutcome.DONE_OFF_GOAL:
+        assert (
+            out.mission.outcome == MissionOutcome.DECLARED_DONE and r["sr"] == 0
+        )  # stopped at home, the goal is elsewhere
         assert r["detail"] == f"planner declared done {r['ne_m']:.1f} m from the goal"
         assert f"Outcome: **declared done off the goal** ({r['detail']})" in await anyio.Path(r["report"]).read_text()
 
@@ -333,7 +339,7 @@ async def test_a_planner_too_slow_for_sub_goals_still_flies_with_the_rule_based_
     data = _base().model_dump()
     data["planner"]["step_timeout_s"] = 1.0
     out = await _fly(tmp_path, base=AppConfig.model_validate(data), planner_obj=SlowSubgoals())
-    assert out.outcome == "goal reached" and out.metrics["sr"] == 1, out.mission.detail
+    assert out.outcome == MissionOutcome.GOAL_REACHED and out.metrics["sr"] == 1, out.mission.detail
 
 
 async def test_an_llm_that_echoes_the_api_key_gets_it_written_nowhere(tmp_path, capsys):

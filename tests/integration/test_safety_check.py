@@ -9,6 +9,7 @@ import pytest
 from pydantic import ValidationError
 
 from flight_app.flight import bringup
+from flight_app.outcomes import FlightOutcome
 from tests.integration.helpers import flight_config
 
 pytestmark = pytest.mark.integration
@@ -122,7 +123,7 @@ async def test_two_autopilots_with_one_system_id_are_refused(sim, tmp_path):
         link = next(i for i in report.items if i.name == "vehicle link")
         assert link.status == "FAIL" and "two autopilots" in link.detail, report.lines()
         summary = await bringup.fly_actions(cfg, [], skip_checks=True)
-        assert summary.outcome == "aborted" and "two autopilots" in summary.detail
+        assert summary.outcome == FlightOutcome.ABORTED and "two autopilots" in summary.detail
     assert not px4.snapshot()["armed"]
 
 

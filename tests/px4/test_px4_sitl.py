@@ -16,6 +16,7 @@ import time
 import pytest
 
 from flight_app.clock import RealClock
+from flight_app.outcomes import FlightOutcome, MissionOutcome
 from flight_app.testing.llm import FakeLlmServer, FakeReply
 from flight_app.testing.vehicle import check_vehicle
 from flight_app.vehicle.mavsdk_vehicle import MavsdkVehicle
@@ -83,7 +84,7 @@ def test_without_a_ground_station_the_check_says_so_and_nothing_arms(px4):
     health = next(i for i in json.loads(check.stdout)["items"] if i["name"] == "health")
     assert health["status"] == "FAIL" and "ground station (QGroundControl)" in health["detail"], health
     summary = _fly(px4, "up 2; land")
-    assert summary["outcome"] == "refused" and "health" in summary["detail"]
+    assert summary["outcome"] == FlightOutcome.REFUSED and "health" in summary["detail"]
     time.sleep(1.0)
     assert True not in px4.witness.snapshot().arm_changes  # PX4 never armed
 
@@ -93,7 +94,7 @@ def test_the_readme_square_then_a_second_flight_in_a_row(px4):
     next flight must work all the same."""
     _apply(px4)
     first = _fly(px4, SQUARE)
-    assert first["outcome"] == "completed" and first["landed"], first
+    assert first["outcome"] == FlightOutcome.COMPLETED and first["landed"], first
     # The witness hears PX4's heartbeat on its own link, up to a second after the app's link does.
     px4.witness.wait_for(lambda s: not s.armed and s.mode == "OFFBOARD", 5.0)
     seen = px4.witness.snapshot()
@@ -103,7 +104,7 @@ def test_the_readme_square_then_a_second_flight_in_a_row(px4):
     assert check.returncode == 0, check.stdout[-3000:]
     assert "ground mode" in check.stdout and "Hold selected" in check.stdout
     second = _fly(px4, "up 2; forward 10; land")
-    assert second["outcome"] == "completed", second
+    assert second["outcome"] == FlightOutcome.COMPLETED, second
     assert px4.witness.snapshot().arm_changes.count(True) == 2
 
 
@@ -113,7 +114,7 @@ def test_legal_steps_that_walk_out_of_the_fence_are_rejected_and_the_witness_sta
     summary = _fly(px4, "forward 20; forward 20; forward 20; forward 20; land")
     verdicts = [a["verdict"] for a in summary["actions"]]
     assert verdicts[0] == "accepted" and "rejected" in verdicts, verdicts
-    assert summary["outcome"] in ("incomplete", "failsafe") and summary["landed"], summary
+    assert summary["outcome"] in (FlightOutcome.INCOMPLETE, FlightOutcome.FAILSAFE) and summary["landed"], summary
     assert px4.witness.snapshot().max_distance_from_home_m < 40.0
 
 
@@ -122,7 +123,7 @@ def test_a_landing_near_the_fence_edge_does_not_ground_the_next_flight(px4):
     at the local origin. After legal steps end 80-100 m out in the 100 m fence, the check still
     passes and a third flight flies (back towards the centre, judged by the witness)."""
     _apply(px4)
-    assert _fly(px4, SQUARE)["outcome"] == "completed"
+    assert _fly(px4, SQUARE)["outcome"] == FlightOutcome.COMPLETED
     walk = _fly(px4, "; ".join(["forward 20"] * 8 + ["land"]))
     assert walk["landed"] and "rejected" in [a["verdict"] for a in walk["actions"]], walk
     px4.witness.wait_for(lambda s: not s.armed, 5.0)
@@ -131,7 +132,7 @@ def test_a_landing_near_the_fence_edge_does_not_ground_the_next_flight(px4):
     items = {i["name"]: i for i in json.loads(check.stdout)["items"]}
     assert check.returncode == 0, [i for i in items.values() if i["status"] == "FAIL"]
     third = _fly(px4, "up 2; turn_right 180; forward 20; land")
-    assert third["outcome"] == "completed" and third["landed"], third
+    assert third["outcome"] == FlightOutcome.COMPLETED and third["landed"], third
     assert px4.witness.snapshot().arm_changes.count(True) == 3
 
 
@@ -139,7 +140,7 @@ def test_the_builtin_mission_reaches_the_goal_on_px4(px4, tmp_path):
     _apply(px4)
     out = _app("sim", "--vehicle", "udpin://0.0.0.0:14540", "--out", str(tmp_path / "sim"), "--json", timeout=360)
     result = json.loads(out.stdout)
-    assert out.returncode == 0 and result["outcome"] == "goal reached" and result["sr"] == 1, result
+    assert out.returncode == 0 and result["outcome"] == MissionOutcome.GOAL_REACHED and result["sr"] == 1, result
     seen = px4.witness.snapshot()
     assert seen.max_distance_from_home_m < 100.0 and seen.max_altitude_m < 30.5, seen
     assert result["landed"], result  # the app waited for PX4's disarm before it reported
@@ -176,7 +177,7 @@ def test_sigterm_in_flight_lands(px4):
     proc.send_signal(signal.SIGTERM)
     out, _ = proc.communicate(timeout=180)
     summary = json.loads(out)
-    assert summary["outcome"] == "stopped" and proc.returncode == 1
+    assert summary["outcome"] == FlightOutcome.STOPPED and proc.returncode == 1
     assert px4.witness.wait_for(lambda s: not s.armed, 60.0)
     assert "LAND" in px4.witness.snapshot().modes
 
@@ -193,7 +194,7 @@ def test_a_restart_in_the_air_only_observes(px4):
     seen = px4.witness.snapshot()
     assert seen.armed and seen.mode == "HOLD" and seen.modes[-1] == "HOLD"  # nothing took over
     refused = _fly(px4, "forward 5; land")
-    assert refused["outcome"] == "refused" and "landed and disarmed" in refused["detail"]
+    assert refused["outcome"] == FlightOutcome.REFUSED and "landed and disarmed" in refused["detail"]
 
 
 def test_a_hostile_llm_cannot_climb_through_the_ceiling_or_leave_the_fence(px4, tmp_path):

@@ -7,6 +7,7 @@ import pytest
 from flight_app.bench import soak
 from flight_app.bench.runtime import TARGETS, e2e_stats, format_e2e, format_pump, pump_stats
 from flight_app.mission.runtime import StepRecord
+from flight_app.outcomes import MissionOutcome
 
 
 def test_pump_stats_find_the_stall():
@@ -74,6 +75,10 @@ def test_short_soak_reports_memory_threads_and_recorder():
     assert r["children_rss_mb_after_10pct_end"][1] > 0  # the perception and mapping processes, counted apart
     # The whole runtime flew (its stages are tasks while it flies) and left no task behind.
     # (the planner declared done; the soak's long route ends wherever the hour ends, not at its goal)
-    assert r["outcome"] in ("goal reached", "declared done off the goal") and r["steps"] > 3 and not r["failsafes"]
+    assert (
+        r["outcome"] in (MissionOutcome.GOAL_REACHED, MissionOutcome.DONE_OFF_GOAL)
+        and r["steps"] > 3
+        and not r["failsafes"]
+    )
     assert r["tasks_start_end"][0] > 3 and r["tasks_start_end"][1] == 1
     assert "memory" in soak.format_table(r)

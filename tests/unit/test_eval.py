@@ -21,6 +21,7 @@ from flight_app.eval.evaluator import (
 )
 from flight_app.eval.tasks import SCHEMA, generate_suite, load_suite, parse_suite, suite_document
 from flight_app.mission.simulated import simulate_mission
+from flight_app.outcomes import MissionOutcome
 from flight_app.planning.baselines import ScriptedPlanner
 from flight_app.planning.subgoals import rule_based_plan
 from flight_app.safety.actions import parse_actions
@@ -68,7 +69,7 @@ def _fly_episode(ep, tmp_path, **options):
 
 def test_an_episode_flies_the_whole_mission_in_virtual_time(tmp_path):
     r = _fly_episode(load_suite("simple-v1")[1][0], tmp_path)
-    assert r["outcome"] == "goal reached" and r["metrics"]["sr"] == 1 and r["fence_violations"] == 0
+    assert r["outcome"] == MissionOutcome.GOAL_REACHED and r["metrics"]["sr"] == 1 and r["fence_violations"] == 0
     assert r["landed"] and not r["failsafes"]  # armed, took off, flew, landed and disarmed: the real runtime
     # The mission clock covers checks, climb, flight and landing (how much faster than real time it
     # runs is a benchmark figure: `flight-app eval` prints it).
@@ -86,7 +87,7 @@ def test_gate_rejections_and_the_step_cap_are_counted(tmp_path):
         simulate_mission(config, scenario=ep, planner_obj=script, vehicle="kinematic", out_dir=tmp_path, report=False)
     )
     r = episode_result(o, "scripted", 1.0)
-    assert r["gate_rejections"] == 1 and r["metrics"]["sr"] == 0 and r["outcome"] == "step limit"
+    assert r["gate_rejections"] == 1 and r["metrics"]["sr"] == 0 and r["outcome"] == MissionOutcome.STEP_LIMIT
     assert r["actions"] == ["forward 30", "turn_left 90", "turn_left 90", "turn_left 90", "turn_left 90"]
 
 
@@ -134,6 +135,6 @@ def test_an_eval_episode_and_flight_app_sim_make_the_same_decisions(tmp_path, ca
     argv = ["sim", "--vehicle", "kinematic", "--seed", "3", "--config", str(config), "--out", str(tmp_path / "sim")]
     main([*argv, *airframe, "--json"])
     simulated = json.loads(capsys.readouterr().out)
-    assert simulated["outcome"] == evaluated["outcome"] == "goal reached"
+    assert simulated["outcome"] == evaluated["outcome"] == MissionOutcome.GOAL_REACHED
     assert simulated["actions"] == evaluated["actions"] and len(evaluated["actions"]) >= 5
     assert simulated["ne_m"] == evaluated["metrics"]["ne_m"]

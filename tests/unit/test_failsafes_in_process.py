@@ -15,6 +15,7 @@ import pytest
 from flight_app.clock import current_clock, run_virtual
 from flight_app.flight import bringup
 from flight_app.flight.runner import FlightRunner, FlightSummary
+from flight_app.outcomes import FlightOutcome, Verdict
 from flight_app.safety.actions import parse_actions
 from flight_app.sim.kinematic import KinematicVehicle
 from flight_app.sim.px4_model import Px4Command
@@ -68,7 +69,7 @@ def test_a_square_flies_and_lands_at_home():
     summary, v = _fly(
         "up 2; forward 10; turn_right 90; forward 10; turn_right 90; forward 10; turn_right 90; forward 10; land"
     )
-    assert summary.outcome == "completed" and not summary.failsafes
+    assert summary.outcome == FlightOutcome.COMPLETED and not summary.failsafes
     assert all(a.final_error_m is None or a.final_error_m <= 1.0 for a in summary.actions)
     assert not v.armed and v.landed and math.hypot(v.pos[0], v.pos[1]) < 1.0
     assert v.setpoints_received > 100
@@ -80,7 +81,7 @@ def test_low_battery_returns_home():
         v.battery_pct = 25.0
 
     summary, v = _fly("forward 15; forward 15; land", drain)
-    assert summary.outcome == "failsafe" and ("battery", "return") in _causes(summary)
+    assert summary.outcome == FlightOutcome.FAILSAFE and ("battery", "return") in _causes(summary)
     assert not v.armed and math.hypot(v.pos[0], v.pos[1]) < 1.0
 
 
@@ -135,20 +136,20 @@ def test_pilot_takeover_latches_and_nothing_more_is_sent():
 
 def test_offboard_refusal_aborts_and_lands():
     summary, v = _fly("forward 10; land", setup=lambda v: setattr(v, "refuse_offboard", True))
-    assert summary.outcome == "aborted" and "start_offboard" in summary.detail
+    assert summary.outcome == FlightOutcome.ABORTED and "start_offboard" in summary.detail
     assert not summary.actions and v.landed and not v.armed
 
 
 def test_denied_arming_aborts_on_the_ground():
     summary, v = _fly("forward 10; land", setup=lambda v: v.denied_commands.add(Px4Command.ARM))
-    assert summary.outcome == "aborted" and "arm" in summary.detail and not v.armed and v.landed
+    assert summary.outcome == FlightOutcome.ABORTED and "arm" in summary.detail and not v.armed and v.landed
 
 
 def test_an_action_crossing_the_fence_is_rejected_while_it_hovers():
     summary, v = _fly("forward 10; forward 15; land", safety={"geofence": {"max_distance_from_home_m": 30.0}})
     _, second, _ = summary.actions
-    assert second.verdict == "rejected" and "geofence" in second.reason
-    assert summary.outcome == "incomplete" and v.pos[0] == pytest.approx(10.0, abs=1.0) and not v.armed
+    assert second.verdict == Verdict.REJECTED and "geofence" in second.reason
+    assert summary.outcome == FlightOutcome.INCOMPLETE and v.pos[0] == pytest.approx(10.0, abs=1.0) and not v.armed
 
 
 @pytest.mark.parametrize("rc", [False, True])
@@ -158,7 +159,7 @@ def test_a_stop_request_holds_with_rc_and_lands_without(rc: bool):
         runner.request_stop("SIGTERM received")
 
     summary, v = _fly("forward 20; forward 20; land", sigterm, setup=lambda v: setattr(v, "rc_present", rc))
-    assert summary.outcome == "stopped"
+    assert summary.outcome == FlightOutcome.STOPPED
     if rc:
         assert v.mode == "HOLD" and v.armed and not v.landed
     else:

@@ -9,6 +9,7 @@ import pytest
 
 from flight_app.config import LlmConfig
 from flight_app.logs import configure_logging
+from flight_app.outcomes import LlmErrorKind
 from flight_app.planning.llm_client import ChatClient, LlmError, extract_json_objects
 
 
@@ -74,7 +75,7 @@ async def test_retry_budget_is_respected():
     async with _client(handler, max_retries=1) as c:
         with pytest.raises(LlmError) as exc:
             await c.complete(MSGS)
-    assert exc.value.kind == "http_status" and len(calls) == 2
+    assert exc.value.kind == LlmErrorKind.HTTP_STATUS and len(calls) == 2
 
 
 async def test_client_errors_are_not_retried():
@@ -130,7 +131,7 @@ async def test_deadline_covers_everything():
     async with ChatClient(config, transport=httpx.MockTransport(slow)) as c:
         with pytest.raises(LlmError) as exc:
             await c.complete(MSGS)
-    assert exc.value.kind == "timeout" and exc.value.latency_s < 1.0
+    assert exc.value.kind == LlmErrorKind.TIMEOUT and exc.value.latency_s < 1.0
 
 
 async def test_api_key_is_sent_but_never_logged(tmp_path):
@@ -215,7 +216,9 @@ async def test_a_configured_mode_that_the_server_refuses_fails_at_once():
     async with _client(_llama_cpp_python(seen), output_mode="json_schema") as c:
         with pytest.raises(LlmError) as exc:
             await c.complete(MSGS, schema={"type": "object"})
-    assert exc.value.kind == "unsupported_mode" and "Input should be 'text' or 'json_object'" in str(exc.value)
+    assert exc.value.kind == LlmErrorKind.UNSUPPORTED_MODE and "Input should be 'text' or 'json_object'" in str(
+        exc.value
+    )
     assert len(seen) == 1  # a deterministic refusal is not retried
 
 
@@ -238,7 +241,7 @@ async def test_a_refused_key_is_an_auth_error_without_retry(status):
     async with _client(handler) as c:
         with pytest.raises(LlmError) as exc:
             await c.complete(MSGS)
-    assert exc.value.kind == "auth" and len(calls) == 1
+    assert exc.value.kind == LlmErrorKind.AUTH and len(calls) == 1
 
 
 def _models(*ids, chat=None):
@@ -265,7 +268,7 @@ async def test_without_a_model_a_server_with_several_or_none_is_a_config_error(i
     async with _client(_models(*ids), model=None) as c:
         with pytest.raises(LlmError) as exc:
             await c.complete(MSGS)
-    assert exc.value.kind == "config" and "planner.llm.model" in str(exc.value)
+    assert exc.value.kind == LlmErrorKind.CONFIG and "planner.llm.model" in str(exc.value)
     assert all(i in str(exc.value) for i in ids)
 
 
@@ -284,4 +287,4 @@ async def test_a_huge_model_list_is_refused_by_the_size_cap():
         c.max_body_bytes = 100_000
         with pytest.raises(LlmError) as exc:
             await c.list_models()
-    assert exc.value.kind == "too_large"
+    assert exc.value.kind == LlmErrorKind.TOO_LARGE

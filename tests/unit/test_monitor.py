@@ -3,6 +3,7 @@
 import pytest
 
 from flight_app.config import FailsafeConfig, GeofenceConfig
+from flight_app.outcomes import FailsafeCause
 from flight_app.safety.geofence import AppFence
 from flight_app.safety.monitor import Monitor, MoveProgress
 from flight_app.vehicle.state import VehicleState
@@ -45,7 +46,7 @@ def test_healthy_flight_has_no_failsafe():
 def test_link_lost_observes_and_latches():
     m = _monitor()
     f = m.evaluate(NOW, _ok_state(connected=False), expecting_offboard=True)
-    assert f.action == "observe" and f.cause == "link_lost"
+    assert f.action == "observe" and f.cause == FailsafeCause.LINK_LOST
     assert m.evaluate(NOW + 1, _ok_state(NOW + 1), expecting_offboard=True) == f  # no automatic resume
     later = m.evaluate(NOW + 60, _ok_state(NOW + 60), expecting_offboard=True)
     assert later == f and m.latched == f  # latched for the rest of the flight: the next flight has its own monitor
@@ -54,7 +55,7 @@ def test_link_lost_observes_and_latches():
 def test_pilot_takeover_latches_observe():
     m = _monitor()
     f = m.evaluate(NOW, _ok_state(flight_mode="POSCTL"), expecting_offboard=True)
-    assert f.action == "observe" and f.cause == "pilot_override" and "POSCTL" in f.reason
+    assert f.action == "observe" and f.cause == FailsafeCause.PILOT_OVERRIDE and "POSCTL" in f.reason
     assert m.evaluate(NOW, _ok_state(flight_mode="POSCTL"), expecting_offboard=False) == f
     assert _monitor().evaluate(NOW, _ok_state(flight_mode="HOLD"), expecting_offboard=False) is None
 
@@ -68,7 +69,7 @@ def test_telemetry_stale_hovers_then_lands():
     assert m.evaluate(NOW, stale(NOW), expecting_offboard=True).action == "hover"
     assert m.evaluate(NOW + 4.9, stale(NOW + 4.9), expecting_offboard=True).action == "hover"
     f = m.evaluate(NOW + 5.0, stale(NOW + 5.0), expecting_offboard=True)
-    assert f.action == "land" and f.cause == "telemetry"
+    assert f.action == "land" and f.cause == FailsafeCause.TELEMETRY
     assert m.evaluate(NOW + 5.1, _ok_state(NOW + 5.1), expecting_offboard=True) is None
 
 
@@ -88,7 +89,7 @@ def test_battery_thresholds(pct, action):
 )
 def test_gps_degraded(changes, cfg, action):
     f = _monitor(**cfg).evaluate(NOW, _ok_state(**changes), expecting_offboard=True)
-    assert f.cause == "gps" and f.action == action
+    assert f.cause == FailsafeCause.GPS and f.action == action
 
 
 def test_camera_stale_hovers_then_lands():
@@ -97,7 +98,7 @@ def test_camera_stale_hovers_then_lands():
     assert m.evaluate(NOW + 0.5, _ok_state(NOW + 0.5), expecting_offboard=True) is None
     assert m.evaluate(NOW + 2.0, _ok_state(NOW + 2.0), expecting_offboard=True).action == "hover"
     f = m.evaluate(NOW + 12.0, _ok_state(NOW + 12.0), expecting_offboard=True)
-    assert f.action == "land" and f.cause == "camera"
+    assert f.action == "land" and f.cause == FailsafeCause.CAMERA
 
 
 def test_planner_failures_hover_then_escalate_by_count_or_time_at_answers():
@@ -119,20 +120,22 @@ def test_planner_failures_hover_then_escalate_by_count_or_time_at_answers():
 
 def test_geofence_breach_returns():
     f = _monitor().evaluate(NOW, _ok_state(position_ned_m=(0.0, 103.0, -10.0)), expecting_offboard=True)
-    assert f.action == "return" and f.cause == "geofence" and "3.0 m outside" in f.reason
+    assert f.action == "return" and f.cause == FailsafeCause.GEOFENCE and "3.0 m outside" in f.reason
     above = _monitor().evaluate(NOW, _ok_state(position_ned_m=(0.0, 0.0, -32.0)), expecting_offboard=True)
-    assert above.cause == "geofence" and "2.0 m above" in above.reason  # the same breach as the mission counts
+    assert (
+        above.cause == FailsafeCause.GEOFENCE and "2.0 m above" in above.reason
+    )  # the same breach as the mission counts
 
 
 def test_progress_timeout_and_tracking_error_hover():
     m = _monitor(progress_timeout_s=10.0, tracking_error_m=5.0)
     move = MoveProgress(NOW - 30, 5.0, (0.0, 0.0, -10.0), (10.0, 0.0, -10.0))
-    assert m.evaluate(NOW, _ok_state(), expecting_offboard=True, move=move).cause == "progress"
+    assert m.evaluate(NOW, _ok_state(), expecting_offboard=True, move=move).cause == FailsafeCause.PROGRESS
     lagging = MoveProgress(NOW, 5.0, (-20.0, 0.0, -10.0), (20.0, 0.0, -10.0))  # far behind, but on the track
     assert m.evaluate(NOW, _ok_state(NOW), expecting_offboard=True, move=lagging) is None
     off_track = MoveProgress(NOW, 5.0, (0.0, 8.0, -10.0), (20.0, 8.0, -10.0))
     f = m.evaluate(NOW, _ok_state(), expecting_offboard=True, move=off_track)
-    assert f.action == "hover" and f.cause == "tracking"
+    assert f.action == "hover" and f.cause == FailsafeCause.TRACKING
 
 
 def test_most_severe_wins():

@@ -7,6 +7,7 @@ import time
 
 from flight_app.config import AppConfig
 from flight_app.mission.app import observe, run_mission
+from flight_app.outcomes import MissionOutcome
 from flight_app.vehicle.state import VehicleState
 
 
@@ -60,5 +61,5 @@ async def test_a_mission_without_ground_state_is_observe_only():
     config = AppConfig(vehicle={"connect_timeout_s": 0.3})
     run = await run_mission(config, vehicle, "fly to the red building")  # type: ignore[arg-type]
     result = run.result
-    assert result.outcome == "observe_only" and run.semantic_map is None and not run.setpoint_times_s
+    assert result.outcome == MissionOutcome.OBSERVE_ONLY and run.semantic_map is None and not run.setpoint_times_s
     assert "no armed / landed state" in result.detail and vehicle.texts

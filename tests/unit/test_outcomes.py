@@ -24,7 +24,7 @@ def test_a_flight_summary_serialises_to_the_strings_it_always_had():
     s = FlightSummary(outcome=FlightOutcome.INCOMPLETE)
     s.actions.append(ActionOutcome("forward 5", Verdict.REJECTED, "outside the geofence"))
     doc = json.loads(json.dumps(s.as_dict()))
-    assert doc["outcome"] == "incomplete" and doc["actions"][0]["verdict"] == "rejected"
+    assert doc["outcome"] == FlightOutcome.INCOMPLETE and doc["actions"][0]["verdict"] == Verdict.REJECTED
     assert s.rejected == 1 and not s.ok
 
 

@@ -16,6 +16,7 @@ from flight_app.eval.evaluator import KINEMATIC_AIRFRAME, EvalOptions, compare, 
 from flight_app.eval.tasks import load_suite
 from flight_app.flight.bringup import actions_to_origin
 from flight_app.mission.simulated import simulate_mission
+from flight_app.outcomes import MissionOutcome, Verdict
 from flight_app.planning.executor import OraclePlanner, RulesPlanner
 from flight_app.route import step_from_dict
 from flight_app.sim.kinematic import KinematicVehicle
@@ -76,8 +77,8 @@ def test_the_oracle_flies_the_episode_s_own_program(tmp_path):
 def test_an_unreadable_instruction_names_its_clause_and_never_leaves_the_start(tmp_path):
     ep = dataclasses.replace(_episode("directional", "road"), instruction="Turn left. Then circle the stadium twice.")
     o = _fly(ep, RulesPlanner(), tmp_path)
-    assert o.mission.outcome == "failsafe", o.mission.detail
-    assert any("circle the stadium twice" in s.reason for s in o.mission.steps if s.verdict == "no action")
+    assert o.mission.outcome == MissionOutcome.FAILSAFE, o.mission.detail
+    assert any("circle the stadium twice" in s.reason for s in o.mission.steps if s.verdict == Verdict.NO_ACTION)
     assert o.mission.flight.landed
     assert max(math.hypot(p[0], p[1]) for p in o.mission.path_ned_m) < 2.0  # the telemetry: it stayed put
 
