@@ -16,64 +16,50 @@ from flight_app.commands.base import EXIT_OK, EXIT_USAGE, err, out, positive_int
 def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     bench = sub.add_parser("bench", parents=[common], help="performance benchmarks (print figures)")
     bench_sub = bench.add_subparsers(dest="bench_command", metavar="BENCHMARK")
-    bm = bench_sub.add_parser("mapping", parents=[common], help="depth -> voxel map -> STMR per-frame cost")
-    bm.add_argument("--json", action="store_true", help="print one JSON document")
+
+    def benchmark(name: str, help_text: str, handler: Any = None, json_help: str = "print one JSON document") -> Any:
+        """One benchmark's parser, with --json."""
+        b = bench_sub.add_parser(name, parents=[common], help=help_text)
+        b.add_argument("--json", action="store_true", help=json_help)
+        b.set_defaults(handler=handler or handle_one)
+        return b
+
+    bm = benchmark("mapping", "depth -> voxel map -> STMR per-frame cost", handle_mapping)
     bm.add_argument("--frames", type=positive_int, default=40)
     bm.add_argument("--prefill-voxels", type=positive_int, default=5_000_000)
-    bm.set_defaults(handler=handle_mapping)
-    bp = bench_sub.add_parser(
-        "prompt", parents=[common], help="prompt size per format and matrix size; LLM client overhead"
+    benchmark("prompt", "prompt size per format and matrix size; LLM client overhead").add_argument(
+        "--calls", type=positive_int, default=50
     )
-    bp.add_argument("--json", action="store_true", help="print one JSON document")
-    bp.add_argument("--calls", type=positive_int, default=50)
-    bp.set_defaults(handler=handle_one)
-    br = bench_sub.add_parser("render", parents=[common], help="simulated camera: ms per frame at 320x240 and 640x480")
-    br.add_argument("--json", action="store_true", help="print one JSON document")
-    br.add_argument("--frames", type=positive_int, default=20)
-    br.set_defaults(handler=handle_one)
-    bmt = bench_sub.add_parser(
-        "matching", parents=[common], help="landmark matchers: precision / recall on a labelled phrase set"
+    benchmark("render", "simulated camera: ms per frame at 320x240 and 640x480").add_argument(
+        "--frames", type=positive_int, default=20
     )
-    bmt.add_argument("--json", action="store_true", help="print one JSON document")
-    bmt.set_defaults(handler=handle_one)
-    bpc = bench_sub.add_parser(
-        "perception", parents=[common], help="per-stage perception latency (ONNX on this machine's provider)"
-    )
-    bpc.add_argument("--json", action="store_true", help="print one JSON document")
+    benchmark("matching", "landmark matchers: precision / recall on a labelled phrase set")
+    models = "real models' manifest; default: tiny generated models"
+    bpc = benchmark("perception", "per-stage perception latency (ONNX on this machine's provider)")
     bpc.add_argument("--frames", type=positive_int, default=10)
-    bpc.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
-    bpc.set_defaults(handler=handle_one)
-    bst = bench_sub.add_parser(
+    bpc.add_argument("--manifest", metavar="FILE", help=models)
+    bst = benchmark(
         "station",
-        parents=[common],
-        help="offloaded perception: round trip to a real `flight-app station` on 127.0.0.1 vs the same models here",
+        "offloaded perception: round trip to a real `flight-app station` on 127.0.0.1 vs the same models here",
     )
-    bst.add_argument("--json", action="store_true", help="print one JSON document")
     bst.add_argument("--frames", type=positive_int, default=20)
-    bst.add_argument("--manifest", metavar="FILE", help="real models' manifest; default: tiny generated models")
-    bst.set_defaults(handler=handle_one)
+    bst.add_argument("--manifest", metavar="FILE", help=models)
     for name, help_text in (
         ("pump", "setpoint interval jitter and loop stalls during a mission with a slow planner"),
         ("e2e", "frame -> setpoint latency during a mission, planner time excluded"),
     ):
-        b = bench_sub.add_parser(name, parents=[common], help=help_text)
-        b.add_argument("--json", action="store_true", help="print one JSON document (pump and e2e together)")
+        b = benchmark(name, help_text, json_help="print one JSON document (pump and e2e together)")
         b.add_argument("--planner-delay", type=float, default=1.0, metavar="S", help="planner wait per step")
         b.add_argument("--load", type=int, default=0, metavar="N", help="N busy processes hog the CPU meanwhile")
         b.add_argument(
             "--camera", type=_resolution, default=(320, 240), metavar="WxH", help="simulated camera (default 320x240)"
         )
-        b.set_defaults(handler=handle_one)
-    bs = bench_sub.add_parser(
-        "soak", parents=[common], help="an accelerated long flight: memory, threads, tasks, recorder drops"
+    benchmark("soak", "an accelerated long flight: memory, threads, tasks, recorder drops").add_argument(
+        "--sim-hours", type=float, default=1.0
     )
-    bs.add_argument("--json", action="store_true", help="print one JSON document")
-    bs.add_argument("--sim-hours", type=float, default=1.0)
-    bs.set_defaults(handler=handle_one)
-    ba = bench_sub.add_parser("all", parents=[common], help="every benchmark, one JSON document")
-    ba.add_argument("--json", action="store_true", help="compact JSON (one line)")
-    ba.add_argument("--sim-hours", type=float, default=1.0, help="soak length")
-    ba.set_defaults(handler=handle_all)
+    benchmark("all", "every benchmark, one JSON document", handle_all, "compact JSON (one line)").add_argument(
+        "--sim-hours", type=float, default=1.0, help="soak length"
+    )
 
 
 def _resolution(text: str) -> tuple[int, int]:

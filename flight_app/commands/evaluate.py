@@ -31,6 +31,13 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
         "simple-v1 | complex-v1 (landmark chains) | a task file (default simple)",
     )
     ev.add_argument("--episodes", type=positive_int, help="only the first N episodes")
+    _planner_options(ev.add_argument_group("planner and perception"))
+    _llm_options(ev.add_argument_group("the LLM planner"))
+    _run_options(ev.add_argument_group("the run"))
+    ev.set_defaults(handler=handle)
+
+
+def _planner_options(ev: Any) -> None:
     ev.add_argument(
         "--planner", choices=["heuristic", "rules", "oracle", "llm", "random", "sampling"], default="heuristic"
     )
@@ -46,6 +53,11 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
         default="none",
         help="ground-truth perception with detector-like errors (docs/evaluation.md)",
     )
+    ev.add_argument("--cells", type=positive_int, default=20, help="STMR matrix size (default 20)")
+    ev.add_argument("--seed", type=int, default=0, help="seed of the random / sampling baselines")
+
+
+def _llm_options(ev: Any) -> None:
     ev.add_argument("--llm-url", metavar="URL", help="OpenAI-compatible base URL (with --planner llm)")
     ev.add_argument("--llm-model", metavar="NAME", help="the model to ask; default: the server's only one")
     ev.add_argument("--format", choices=["stmr", "topo", "metric"], default="stmr", help="LLM spatial format")
@@ -73,7 +85,9 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
         action="store_true",
         help="the LLM's latency costs flight time and battery (default: virtual time stands still for it)",
     )
-    ev.add_argument("--cells", type=positive_int, default=20, help="STMR matrix size (default 20)")
+
+
+def _run_options(ev: Any) -> None:
     ev.add_argument(
         "--vehicle",
         type=vehicle_kind,
@@ -87,7 +101,6 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
     ev.add_argument(
         "--px4-param", action="append", type=px4_param, metavar="NAME=VALUE", help="simulated PX4 parameter"
     )
-    ev.add_argument("--seed", type=int, default=0, help="seed of the random / sampling baselines")
     ev.add_argument("--workers", type=positive_int, default=2, help="worker processes (default 2)")
     ev.add_argument("--out", metavar="DIR", default="eval-out", help="results; rerun to resume (default eval-out)")
     ev.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -97,7 +110,6 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
         metavar=("A.json", "B.json"),
         help="compare two runs' results-*.json on their shared episodes (paired; McNemar) instead of flying",
     )
-    ev.set_defaults(handler=handle)
 
 
 def _compare(paths: list[str], as_json: bool) -> int:

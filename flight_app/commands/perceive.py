@@ -26,14 +26,9 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
 
 def handle(args: argparse.Namespace) -> int:
     """Run the configured models on pictures: what was found, and annotated copies with ``--out``."""
-    import cv2
-    import numpy as np
 
-    from flight_app.mapping.geometry import Intrinsics
-    from flight_app.perception.annotate import annotate
     from flight_app.perception.onnx_models import OnnxPerceptor
     from flight_app.perception.types import PerceptionError
-    from flight_app.sources.frames import Frame
 
     config = load(args.config, args)
     p = config.perception
@@ -57,27 +52,10 @@ def handle(args: argparse.Namespace) -> int:
     out_dir = Path(args.out) if args.out else None
     results = []
     for k, name in enumerate(args.images):
-        bgr = cv2.imread(name, cv2.IMREAD_COLOR)
-        if bgr is None:
+        entry = _perceive_one(perceptor, k, name, out_dir)
+        if entry is None:
             err(f"flight-app perceive: cannot read the picture {name}")
             return EXIT_USAGE
-        rgb = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8)
-        h, w = rgb.shape[:2]
-        no_depth = np.zeros((h, w), np.float32)  # perception needs none; the frame type carries it
-        result = perceptor.perceive(Frame(k, 0.0, rgb, no_depth, Intrinsics(w, h, w, w, w / 2, h / 2), None))
-        entry: dict[str, Any] = {
-            "image": name,
-            "found": [
-                {"phrase": i.phrase, "score": round(i.score, 3), "box_xyxy_px": [round(v, 1) for v in i.box_xyxy_px]}
-                for i in result.instances
-            ],
-            "timings_ms": result.timings_ms,
-        }
-        if out_dir is not None:
-            out_dir.mkdir(parents=True, exist_ok=True)
-            path = out_dir / f"{Path(name).stem}.perceived.png"
-            cv2.imwrite(str(path), cv2.cvtColor(annotate(rgb, result), cv2.COLOR_RGB2BGR))
-            entry["annotated"] = str(path)
         results.append(entry)
     if args.json:
         out(json.dumps({"manifest": str(perceptor.manifest_path), "phrases": phrases, "images": results}))
@@ -88,3 +66,36 @@ def handle(args: argparse.Namespace) -> int:
         ms = sum(entry["timings_ms"].values())
         out(f"{entry['image']}: {found} ({ms:.0f} ms)" + (f" -> {entry['annotated']}" if "annotated" in entry else ""))
     return EXIT_OK
+
+
+def _perceive_one(perceptor: Any, k: int, name: str, out_dir: Path | None) -> dict[str, Any] | None:
+    """What the models found in the picture ``name`` (None: not a picture), annotated into
+    ``out_dir`` when given."""
+    import cv2
+    import numpy as np
+
+    from flight_app.mapping.geometry import Intrinsics
+    from flight_app.perception.annotate import annotate
+    from flight_app.sources.frames import Frame
+
+    bgr = cv2.imread(name, cv2.IMREAD_COLOR)
+    if bgr is None:
+        return None
+    rgb = np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), np.uint8)
+    h, w = rgb.shape[:2]
+    no_depth = np.zeros((h, w), np.float32)  # perception needs none; the frame type carries it
+    result = perceptor.perceive(Frame(k, 0.0, rgb, no_depth, Intrinsics(w, h, w, w, w / 2, h / 2), None))
+    entry: dict[str, Any] = {
+        "image": name,
+        "found": [
+            {"phrase": i.phrase, "score": round(i.score, 3), "box_xyxy_px": [round(v, 1) for v in i.box_xyxy_px]}
+            for i in result.instances
+        ],
+        "timings_ms": result.timings_ms,
+    }
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        path = out_dir / f"{Path(name).stem}.perceived.png"
+        cv2.imwrite(str(path), cv2.cvtColor(annotate(rgb, result), cv2.COLOR_RGB2BGR))
+        entry["annotated"] = str(path)
+    return entry

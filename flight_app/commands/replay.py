@@ -71,18 +71,23 @@ def handle(args: argparse.Namespace) -> int:
     if args.json:
         out(json.dumps(report.as_dict()))
     else:
-        out(
-            f"{path}: {report.frames} frames ({report.frames_without_pose} without pose), "
-            f"{report.stmr_identical}/{report.stmr_compared} STMR windows identical"
-        )
-        for d in report.differences[:20]:
-            out(f"  step {d['step']}: {d['cells_differing']} cells differ")
-        if planner is not None:
-            out(f"  {report.decisions_identical}/{report.decisions_compared} decisions identical ({args.planner})")
-            for d in report.decision_differences[:20]:
-                out(f"  step {d['step']}: flown {d['flown']}, replayed {d['replayed']} ({d['reason']})")
-        for d in report.damage[:20]:
-            out(f"  damaged: {d['error']}")
-        if len(report.damage) > 20:
-            out(f"  ... {len(report.damage) - 20} more damaged messages")
+        _print_report(path, report, args.planner if planner is not None else None)
     return EXIT_OK if report.reproduced else EXIT_CHECK_FAILED
+
+
+def _print_report(path: Path, report: Any, planner: str | None) -> None:
+    """The replay report as lines: frames, STMR windows, decisions (with a planner), damage."""
+    out(
+        f"{path}: {report.frames} frames ({report.frames_without_pose} without pose), "
+        f"{report.stmr_identical}/{report.stmr_compared} STMR windows identical"
+    )
+    for d in report.differences[:20]:
+        out(f"  step {d['step']}: {d['cells_differing']} cells differ")
+    if planner is not None:
+        out(f"  {report.decisions_identical}/{report.decisions_compared} decisions identical ({planner})")
+        for d in report.decision_differences[:20]:
+            out(f"  step {d['step']}: flown {d['flown']}, replayed {d['replayed']} ({d['reason']})")
+    for d in report.damage[:20]:
+        out(f"  damaged: {d['error']}")
+    if len(report.damage) > 20:
+        out(f"  ... {len(report.damage) - 20} more damaged messages")

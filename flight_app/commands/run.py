@@ -5,9 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from typing import Any
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
 
 from flight_app.commands.base import EXIT_CHECK_FAILED, EXIT_OK, EXIT_USAGE, err, load, out, progress
+
+if TYPE_CHECKING:
+    from flight_app.flight.preflight import CheckReport
 
 
 def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
@@ -30,7 +34,6 @@ def handle(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.flight import bringup
-    from flight_app.flight.preflight import CheckReport
     from flight_app.mission.app import MissionParts, observe, run_mission
     from flight_app.mission.instruction import take_instruction
     from flight_app.outcomes import MissionOutcome
@@ -50,13 +53,7 @@ def handle(args: argparse.Namespace) -> int:
 
         world = generate_world(config.camera.sim_world_seed)
 
-    def authorize(report: CheckReport) -> bool:
-        for line in report.lines():
-            err(line)
-        if args.yes:
-            return True
-        err(f"fly '{instruction}'? type 'fly' to authorize: ")
-        return sys.stdin.readline().strip() == "fly"
+    authorize = _operator(instruction, args.yes)
 
     async def go() -> int:
         recorder = bringup.new_recorder(config)
@@ -89,3 +86,17 @@ def handle(args: argparse.Namespace) -> int:
     except (VehicleError, PerceptionError, LlmError) as exc:
         err(f"flight-app: {exc}")
         return EXIT_CHECK_FAILED
+
+
+def _operator(instruction: str | None, yes: bool) -> Callable[[CheckReport], bool]:
+    """The operator's authorization: the check report on stderr, then ``fly`` typed (or ``--yes``)."""
+
+    def authorize(report: CheckReport) -> bool:
+        for line in report.lines():
+            err(line)
+        if yes:
+            return True
+        err(f"fly '{instruction}'? type 'fly' to authorize: ")
+        return sys.stdin.readline().strip() == "fly"
+
+    return authorize

@@ -418,16 +418,22 @@ async def _fence_items(
     )
     home_clear = _clearance_in_px4_fence((0.0, 0.0), on_vehicle, home_ll)
     items.append(_inside_px4_item(fence, home_ne, worst, home_clear, float(params.get("GF_MAX_HOR_DIST", 0.0)), gf))
+    return items + _altitude_items(config, params)
+
+
+def _altitude_items(config: AppConfig, params: dict[str, int | float]) -> list[CheckItem]:
+    """The app's ceiling inside PX4's vertical fence, and PX4's return altitude under the ceiling."""
+    gf = config.safety.geofence
     vertical = float(params.get("GF_MAX_VER_DIST", 0.0))
     v_ok = vertical <= 0 or vertical >= gf.ceiling_m + min(gf.px4_fence_margin_m, 10.0)
-    items.append(
+    items = [
         CheckItem(
             "ceiling inside PX4 fence",
             "PASS" if v_ok and vertical > 0 else ("WARN" if v_ok else "FAIL"),
             f"app ceiling {gf.ceiling_m:g} m, GF_MAX_VER_DIST {vertical:g} m"
             + (" (PX4 vertical fence off)" if vertical <= 0 else ""),
         )
-    )
+    ]
     rtl = params.get("RTL_RETURN_ALT")
     if rtl is not None:
         # PX4's return climbs to RTL_RETURN_ALT and overshoots it a little (30.15 m for 30 m on SITL).

@@ -18,7 +18,7 @@ import numpy as np
 
 from flight_app.logs import redact
 from flight_app.mapping.semantic_map import SemanticMap
-from flight_app.mission.runtime import MissionResult
+from flight_app.mission.runtime import MissionResult, StepRecord
 from flight_app.safety.geofence import AppFence
 from flight_app.sim.scenario import Scenario
 
@@ -216,6 +216,23 @@ def write_report(
         title=redact(" | ".join(f"{k} {v}" for k, v in about.items())),
     )
     fig.savefig(png)
+    lines = _markdown(scenario, result, metrics, about, outcome, detail, png.name, shown[:4])
+    md.write_text(redact("\n".join(lines) + "\n"))
+    return md, png
+
+
+def _markdown(
+    scenario: Scenario | None,
+    result: MissionResult,
+    metrics: dict[str, Any],
+    about: dict[str, str],
+    outcome: str,
+    detail: str,
+    png_name: str,
+    shown: list[StepRecord],
+) -> list[str]:
+    """The report's Markdown lines: what flew, the scores, the sub-goals, every step, the failsafes
+    and the STMR of the ``shown`` steps."""
     lines = [
         f"# Mission report: {scenario.name if scenario else 'flight'}",
         "",
@@ -231,7 +248,7 @@ def write_report(
         f"| {metrics.get('ndtw', '-')} | {metrics.get('sdtw', '-')} | {len(result.steps)} "
         f"| {result.fence_violations} | {len(result.flight.failsafes)} |",
         "",
-        f"![top-down map]({png.name})",
+        f"![top-down map]({png_name})",
         "",
         "Left: the top-down map (axes in metres, legend in the picture; numbers along the flown path are"
         " the decision steps, dashed cyan squares the STMR windows of the steps shown below). Right:"
@@ -252,7 +269,6 @@ def write_report(
         lines.append(f"| {s.step} | {pos} | {s.heading_deg} | {s.action or '-'} | {s.verdict} | {why} |")
     if result.flight.failsafes:
         lines += ["", "## Failsafes", ""] + [f"- {f['action']}: {f['reason']}" for f in result.flight.failsafes]
-    for s in shown[:4]:
+    for s in shown:
         lines += ["", f"## STMR at step {s.step}", "", "```", s.stmr_text, "```"]
-    md.write_text(redact("\n".join(lines) + "\n"))
-    return md, png
+    return lines

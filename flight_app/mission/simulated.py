@@ -228,11 +228,8 @@ async def simulate_mission(
                 autopilot = kinematic
             else:
                 autopilot = await stack.enter_async_context(bringup.connected(config))
-            state = await settled_state(autopilot, timeout_s=config.vehicle.connect_timeout_s)
-            if (simulated or apply_to_external) and not (state.armed or state.in_air):
-                # On the ground: give it the approved profile and fence.
-                for line in await apply_profile(config, autopilot):
-                    log.info("sim.profile", applied=line)
+            if simulated or apply_to_external:
+                await _give_profile(config, autopilot)
             parts = MissionParts(
                 world=world,
                 planner=planner_obj,
@@ -246,16 +243,27 @@ async def simulate_mission(
     finally:
         recording = await bringup.close_recorder(recorder)
     assert run is not None  # run_mission returned (an exception would have left above)
-    outcome = SimOutcome(scenario, run.result, recording=recording, duration_s=clock.monotonic() - t0)
-    outcome.recorder = recorder.report if recorder is not None else None
-    outcome.setpoint_send_times = run.setpoint_times_s
-    outcome.checks = [{"name": i.name, "status": i.status, "detail": i.detail} for i in run.checks.items]
-    outcome.metrics = scenario.score(
-        run.result.path_ned_m, steps=len(run.result.steps), step_cap=config.planner.max_steps
+    outcome = SimOutcome(
+        scenario,
+        run.result,
+        metrics=scenario.score(run.result.path_ned_m, steps=len(run.result.steps), step_cap=config.planner.max_steps),
+        recording=recording,
+        recorder=recorder.report if recorder is not None else None,
+        checks=[{"name": i.name, "status": i.status, "detail": i.detail} for i in run.checks.items],
+        setpoint_send_times=run.setpoint_times_s,
+        duration_s=clock.monotonic() - t0,
     )
     if report:
         await _write_report(outcome, run, config, out_dir, started)
     return outcome
+
+
+async def _give_profile(config: AppConfig, autopilot: Vehicle) -> None:
+    """The approved profile and fence, to an autopilot on the ground (one already flying is left alone)."""
+    state = await settled_state(autopilot, timeout_s=config.vehicle.connect_timeout_s)
+    if not (state.armed or state.in_air):
+        for line in await apply_profile(config, autopilot):
+            log.info("sim.profile", applied=line)
 
 
 async def _write_report(

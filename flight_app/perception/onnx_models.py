@@ -170,25 +170,11 @@ class OnnxPerceptor:
             self.wordpiece = WordPiece.from_lines(self.files["tokenizer"].read_text().splitlines())
             self.max_text_len = d.inputs["input_ids"].shape[1]
         else:
-            try:
-                vocab = json.loads(self.files["tokenizer"].read_text())
-                self.clip = ClipBpe(vocab, self.files["merges"].read_text().splitlines())
-            except (ValueError, TypeError) as exc:
-                raise ManifestError(f"detector.tokenizer / merges: not a CLIP BPE vocabulary: {exc}") from None
-            self.text_enc = open_session(self.files["text_encoder"], providers, trt_cache_dir)
-            check_tensors(self.text_enc.get_inputs(), d.text_inputs, "text encoder input", all_listed=True)
-            check_tensors(self.text_enc.get_outputs(), d.text_outputs, "text encoder output")
-            self.max_text_len = d.text_inputs["input_ids"].shape[1]
-            self.max_queries = d.text_inputs["input_ids"].shape[0]  # -1: as many as the vocabulary
-        self.enc = self.dec = None
+            self._open_clip_text(providers, trt_cache_dir)
+        self.enc: Any = None
+        self.dec: Any = None
         if self.m.segmenter is not None:
-            s = self.m.segmenter
-            self.enc = open_session(self.files["encoder"], providers, trt_cache_dir)
-            self.dec = open_session(self.files["decoder"], providers, trt_cache_dir)
-            check_tensors(self.enc.get_inputs(), s.encoder_inputs, "segmenter encoder input", all_listed=True)
-            check_tensors(self.enc.get_outputs(), s.encoder_outputs, "segmenter encoder output")
-            check_tensors(self.dec.get_inputs(), s.decoder_inputs, "segmenter decoder input", all_listed=True)
-            check_tensors(self.dec.get_outputs(), s.decoder_outputs, "segmenter decoder output")
+            self._open_segmenter(providers, trt_cache_dir)
         img = d.inputs["image"].shape
         self.input_hw = (img[2], img[3])
         if min(self.input_hw) <= 0 or self.max_text_len <= 0:
@@ -216,6 +202,31 @@ class OnnxPerceptor:
             warmup_ms=self.warmup_ms,
             segmenter=self.m.segmenter is not None,
         )
+
+    def _open_clip_text(self, providers: Sequence[str], trt_cache_dir: Path | None) -> None:
+        """OWL-ViT's text side: CLIP's BPE and the text encoder session."""
+        d = self.m.detector
+        try:
+            vocab = json.loads(self.files["tokenizer"].read_text())
+            self.clip = ClipBpe(vocab, self.files["merges"].read_text().splitlines())
+        except (ValueError, TypeError) as exc:
+            raise ManifestError(f"detector.tokenizer / merges: not a CLIP BPE vocabulary: {exc}") from None
+        self.text_enc = open_session(self.files["text_encoder"], providers, trt_cache_dir)
+        check_tensors(self.text_enc.get_inputs(), d.text_inputs, "text encoder input", all_listed=True)
+        check_tensors(self.text_enc.get_outputs(), d.text_outputs, "text encoder output")
+        self.max_text_len = d.text_inputs["input_ids"].shape[1]
+        self.max_queries = d.text_inputs["input_ids"].shape[0]  # -1: as many as the vocabulary
+
+    def _open_segmenter(self, providers: Sequence[str], trt_cache_dir: Path | None) -> None:
+        """SAM's image encoder and prompt decoder sessions, their tensors checked against the manifest."""
+        s = self.m.segmenter
+        assert s is not None
+        self.enc = open_session(self.files["encoder"], providers, trt_cache_dir)
+        self.dec = open_session(self.files["decoder"], providers, trt_cache_dir)
+        check_tensors(self.enc.get_inputs(), s.encoder_inputs, "segmenter encoder input", all_listed=True)
+        check_tensors(self.enc.get_outputs(), s.encoder_outputs, "segmenter encoder output")
+        check_tensors(self.dec.get_inputs(), s.decoder_inputs, "segmenter decoder input", all_listed=True)
+        check_tensors(self.dec.get_outputs(), s.decoder_outputs, "segmenter decoder output")
 
     def _warm_up(self) -> float:
         """One inference on a grey frame: its time, and proof that the models give numbers (a bad

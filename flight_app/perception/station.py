@@ -106,22 +106,14 @@ def _kserve() -> Any:
     return kserve, FASTAPI_APP_IMPORT_STRING, InferOutput, InferResponse, RESTServer
 
 
-def serve(
-    load: Callable[[], StationCore],
-    *,
-    host: str,
-    port: int,
-    model: str = MODEL,
-    on_listening: Callable[[str, int], None] | None = None,
-) -> None:
-    """Serve ``load()``'s core as ``model`` over KServe v2 REST on ``host:port`` (port 0: a free one;
-    ``on_listening(host, port)`` is told which) until SIGINT / SIGTERM. ``load`` runs in a thread
-    after the socket is listening; the model is ready when it returns."""
-    kserve, app_import, InferOutput, InferResponse, RESTServer = _kserve()
-    Model = kserve.Model
+def _station_model(model: str) -> Any:
+    """A kserve.Model named ``model`` whose predict decodes IMAGE / TEXT, runs the station's core in
+    a worker thread and answers the tensors of OUTPUT_TYPES (binary when the request asks so); its
+    ``core`` is set once the models have loaded."""
+    kserve, _, InferOutput, InferResponse, _ = _kserve()
     from kserve.errors import InvalidInput
 
-    class StationModel(Model):  # type: ignore[misc,valid-type]
+    class StationModel(kserve.Model):  # type: ignore[misc,name-defined]
         def __init__(self) -> None:
             super().__init__(model)
             self.core: StationCore | None = None
@@ -158,7 +150,22 @@ def serve(
                 requested_outputs=payload.request_outputs,
             )
 
-    station = StationModel()
+    return StationModel()
+
+
+def serve(
+    load: Callable[[], StationCore],
+    *,
+    host: str,
+    port: int,
+    model: str = MODEL,
+    on_listening: Callable[[str, int], None] | None = None,
+) -> None:
+    """Serve ``load()``'s core as ``model`` over KServe v2 REST on ``host:port`` (port 0: a free one;
+    ``on_listening(host, port)`` is told which) until SIGINT / SIGTERM. ``load`` runs in a thread
+    after the socket is listening; the model is ready when it returns."""
+    kserve, app_import, _, _, RESTServer = _kserve()
+    station = _station_model(model)
     server = kserve.ModelServer(http_port=port, enable_grpc=False, workers=1)
     server.register_model(station)
     rest = RESTServer(app_import, server.dataplane, server.model_repository_extension, port)

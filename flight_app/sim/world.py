@@ -259,10 +259,37 @@ def render(
     noise: DepthNoise | None = None,
     rng: np.random.Generator | None = None,
 ) -> RenderedFrame:
+    """What the camera at ``pose`` on ``mount`` sees: each pixel's ray hits the flat ground or the
+    nearest object box (depth along the optical axis, instance, a shade per box face), then takes
+    the ground raster's or the object's class and colour; ``noise`` adds D435i-like depth error."""
     r, origin = camera_to_ned(pose, mount)
     h, w = intr.height, intr.width
     rays = pixel_rays(intr)  # (3, N), z = 1: the ray parameter t is the optical-axis depth
     dirs = (r.astype(np.float32) @ rays).reshape(3, h, w)  # NED directions per pixel
+    t_best, inst, shade = _cast(world, dirs, origin, r, intr, max_range_m)
+    t_flat, inst_flat = t_best.reshape(-1), inst.reshape(-1)
+    hit_any = np.isfinite(t_flat)
+    depth = np.where(hit_any, t_flat, 0.0).astype(np.float32)
+    rgb, class_id = _colour(world, dirs, origin, t_flat, inst_flat, shade.reshape(-1), hit_any)
+    if noise is not None:
+        n_pix = h * w
+        gen = rng or np.random.default_rng(0)
+        depth = depth + (gen.standard_normal(n_pix, dtype=np.float32) * np.float32(noise.k_per_m)) * depth * depth
+        depth[(gen.random(n_pix, dtype=np.float32) < noise.hole_rate) | (depth > noise.max_range_m) | (depth < 0)] = 0.0
+    return RenderedFrame(rgb.reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w))
+
+
+def _cast(
+    world: World,
+    dirs: npt.NDArray[np.float32],
+    origin: npt.NDArray[np.float64],
+    r: npt.NDArray[np.float64],
+    intr: Intrinsics,
+    max_range_m: float,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.float32]]:
+    """Per pixel: the nearest hit's ray parameter (inf: sky), its object instance (0: ground or
+    sky) and the shade of the box face hit (slab test, each box only over its own pixel box)."""
+    _, h, w = dirs.shape
     with np.errstate(divide="ignore"):
         inv = 1.0 / dirs
     t_best = np.full((h, w), np.inf, np.float32)
@@ -300,14 +327,24 @@ def render(
         best[hit] = t_near[hit]
         inst[v0:v1, u0:u1][hit] = obj.instance_id
         shade[v0:v1, u0:u1][hit] = np.array([0.85, 0.7, 1.0], np.float32)[face[hit]]
-    t_flat, inst_flat, shade_flat = t_best.reshape(-1), inst.reshape(-1), shade.reshape(-1)
-    hit_any = np.isfinite(t_flat)
-    depth = np.where(hit_any, t_flat, 0.0).astype(np.float32)
-    n_pix = h * w
+    return t_best, inst, shade
+
+
+def _colour(
+    world: World,
+    dirs: npt.NDArray[np.float32],
+    origin: npt.NDArray[np.float64],
+    t_flat: npt.NDArray[np.float32],
+    inst_flat: npt.NDArray[np.int32],
+    shade_flat: npt.NDArray[np.float32],
+    hit_any: npt.NDArray[np.bool_],
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
+    """RGB and class per pixel: the sky, the ground raster at the hit point (its instance written
+    into ``inst_flat``), or the object's colour times the face shade."""
+    n_pix = t_flat.shape[0]
     class_id = np.zeros(n_pix, np.uint8)
     rgb = np.empty((n_pix, 3), np.uint8)
     rgb[:] = _SKY
-    # Ground pixels: class, instance and colour from the ground raster at the hit point.
     g = hit_any & (inst_flat == 0)
     d_flat = dirs.reshape(3, -1)
     hit_n = origin[0] + d_flat[0, g] * t_flat[g]
@@ -324,11 +361,7 @@ def render(
         lut = np.array([by_id[int(i)].colour for i in lut_ids], np.float32)
         rgb[obj_px] = (lut[inverse] * shade_flat[obj_px, None]).astype(np.uint8)
         class_id[obj_px] = np.array([by_id[int(i)].class_id for i in lut_ids], np.uint8)[inverse]
-    if noise is not None:
-        gen = rng or np.random.default_rng(0)
-        depth = depth + (gen.standard_normal(n_pix, dtype=np.float32) * np.float32(noise.k_per_m)) * depth * depth
-        depth[(gen.random(n_pix, dtype=np.float32) < noise.hole_rate) | (depth > noise.max_range_m) | (depth < 0)] = 0.0
-    return RenderedFrame(rgb.reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w))
+    return rgb, class_id
 
 
 _NEAR_M = 0.05  # the camera plane boxes are clipped at
