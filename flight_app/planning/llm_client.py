@@ -35,7 +35,7 @@ from pydantic import SecretStr
 
 from flight_app.clock import RealTimeLoop, in_virtual_time, real_io
 from flight_app.config import LlmConfig
-from flight_app.errors import FlightAppError
+from flight_app.errors import PlanningError
 from flight_app.logs import get_logger, register_secret
 from flight_app.outcomes import LlmErrorKind
 
@@ -51,7 +51,7 @@ _RETRY_STATUS = {408, 425, 429, 500, 502, 503, 504}
 _FORMAT_WORDS = ("response_format", "json_schema", "schema", "structured output", "guided_json")
 
 
-class LlmError(FlightAppError):
+class LlmError(PlanningError):
     """A call that produced no usable reply, and why (``kind``)."""
 
     def __init__(self, kind: LlmErrorKind, message: str, *, attempts: int = 1, latency_s: float = 0.0) -> None:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from flight_app.errors import FlightAppError
+from flight_app.errors import PlanningError
 from flight_app.route import Climb, FollowRoad, GoTo, Move, Referent, Step, Stop, Turn
 
 _SPLIT = re.compile(r"[.;!?]|,?\s*\b(?:and then|then|after that|afterwards|finally|next(?!\s+to\b))\b\s*,?", re.I)
@@ -50,7 +50,7 @@ _SIDE = re.compile(r"\s+on\s+your\s+(left|right)\b")
 _ARTICLE = re.compile(r"^(?:the|a|an)\s+")
 
 
-class ClauseError(FlightAppError, ValueError):
+class ClauseError(PlanningError, ValueError):
     """A clause the parser cannot read; ``clause`` is its text."""
 
     def __init__(self, clause: str) -> None:
