@@ -39,7 +39,7 @@ def test_the_command_line_starts_without_the_heavy_libraries():
 #: composition (flight, mission) above those, the commands at the top.
 LAYERS = {
     "": 0, "errors": 0, "outcomes": 0, "clock": 0, "geo": 0, "logs": 0, "cells": 0,
-    "metrics": 0, "route": 0,
+    "metrics": 0, "route": 0, "px4_profile": 0,
     "config": 1, "threads": 1, "compute": 1,
     "mapping": 2, "vehicle": 2,
     "sources": 3, "safety": 3,

@@ -16,9 +16,10 @@ from pathlib import Path
 from typing import Literal
 
 from flight_app.compute import realtime_refused
-from flight_app.config import AppConfig, GeofenceConfig, px4_value_meaning
+from flight_app.config import AppConfig, GeofenceConfig
 from flight_app.geo import latlon_to_ne, ne_to_latlon, point_in_polygon, point_segment_distance
 from flight_app.outcomes import LlmErrorKind
+from flight_app.px4_profile import px4_value_meaning
 from flight_app.safety.geofence import AppFence, FenceError
 from flight_app.vehicle.base import FenceCircle, Px4Fence, Vehicle, VehicleError
 from flight_app.vehicle.state import VehicleState, px4_reasons

@@ -135,7 +135,7 @@ async def test_telemetry_freeze_stops_the_move_at_once_then_lands(sim):
     assert summary.landed and not summary.armed  # seen from the heartbeat while telemetry is frozen
 
 
-#: The approved profile's failsafe parameters (config.DEFAULT_PX4_PROFILE), with PX4's shortest
+#: The approved profile's failsafe parameters (px4_profile.DEFAULT_PX4_PROFILE), with PX4's shortest
 #: data-link timeout so that the scenario takes seconds.
 PROFILE_FAILSAFES = {"COM_OBL_RC_ACT": 5, "NAV_DLL_ACT": 2, "NAV_RCL_ACT": 2, "COM_DL_LOSS_T": 5}
 

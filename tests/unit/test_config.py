@@ -12,9 +12,9 @@ from flight_app.config import (
     config_to_toml_dict,
     find_config_file,
     load_config,
-    px4_value_meaning,
     unknown_env_variables,
 )
+from flight_app.px4_profile import px4_value_meaning
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "flight-app.example.toml"
 
