@@ -13,27 +13,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
 
 from flight_app.clock import Clock, RealClock
 from flight_app.geo import latlon_to_ne, ne_to_latlon
-from flight_app.sim.px4_model import FenceShapes, Motion, Px4Mode, Px4Model
+from flight_app.sim.px4_model import FenceShapes, Motion, OfTheModel, Px4Mode, Px4Model
 from flight_app.vehicle.base import CommandResult, Px4Fence, VehicleError
 from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
-
-
-class _OfTheModel:
-    """A vehicle attribute that is the model's own: a fault a test sets or an observation it reads."""
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.name = name
-
-    def __get__(self, vehicle: Any, owner: type | None = None) -> Any:
-        return getattr(vehicle.model, self.name)
-
-    def __set__(self, vehicle: Any, value: Any) -> None:
-        setattr(vehicle.model, self.name, value)
 
 
 def _quaternion_from_yaw(yaw_deg: float) -> tuple[float, float, float, float]:
@@ -59,18 +45,18 @@ class KinematicVehicle:
         "sent_status_text",
     )
 
-    armed = _OfTheModel()
-    landed = _OfTheModel()
-    mode = _OfTheModel()
-    params = _OfTheModel()
-    battery_pct = _OfTheModel()
-    gps_ok = _OfTheModel()
-    rc_present = _OfTheModel()
-    refuse_offboard = _OfTheModel()
-    denied_commands = _OfTheModel()
-    status_log = _OfTheModel()
-    setpoints_received = _OfTheModel()
-    times_armed = _OfTheModel()
+    armed = OfTheModel()
+    landed = OfTheModel()
+    mode = OfTheModel()
+    params = OfTheModel()
+    battery_pct = OfTheModel()
+    gps_ok = OfTheModel()
+    rc_present = OfTheModel()
+    refuse_offboard = OfTheModel()
+    denied_commands = OfTheModel()
+    status_log = OfTheModel()
+    setpoints_received = OfTheModel()
+    times_armed = OfTheModel()
 
     def __init__(
         self,

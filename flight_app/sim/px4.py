@@ -26,7 +26,16 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from flight_app.geo import latlon_to_ne, ne_to_latlon
-from flight_app.sim.px4_model import FenceShapes, LandedState, Motion, Px4Command, Px4Mode, Px4Model, Severity
+from flight_app.sim.px4_model import (
+    FenceShapes,
+    LandedState,
+    Motion,
+    OfTheModel,
+    Px4Command,
+    Px4Mode,
+    Px4Model,
+    Severity,
+)
 
 # PX4 custom modes: main << 16 | sub << 24.
 MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD = 1, 2, 3, 4, 5, 6
@@ -110,6 +119,18 @@ class SimPx4:
     heading it stands at on the ground when it starts (0 = north). The model is ``self.model``;
     touch it only under :meth:`locked` (the autopilot's thread runs it).
     """
+
+    # Faults and observations that are the model's (set them only while the model is quiet, or
+    # under locked(): the autopilot's thread runs it).
+    refuse_offboard = OfTheModel()
+    rc_present = OfTheModel()
+    wind_ne_mps = OfTheModel()
+    denied_commands = OfTheModel()
+    status_log = OfTheModel()
+    max_distance_m = OfTheModel()
+    max_altitude_m = OfTheModel()
+    times_armed = OfTheModel()
+    setpoints_received = OfTheModel()
 
     def __init__(
         self,
@@ -207,34 +228,6 @@ class SimPx4:
         with self._lock:
             self.model.start_in_air(time.monotonic(), altitude_m)
 
-    @property
-    def refuse_offboard(self) -> bool:
-        return self.model.refuse_offboard
-
-    @refuse_offboard.setter
-    def refuse_offboard(self, value: bool) -> None:
-        self.model.refuse_offboard = value
-
-    @property
-    def rc_present(self) -> bool:
-        return self.model.rc_present
-
-    @rc_present.setter
-    def rc_present(self, value: bool) -> None:
-        self.model.rc_present = value
-
-    @property
-    def wind_ne_mps(self) -> tuple[float, float]:
-        return self.model.wind_ne_mps
-
-    @wind_ne_mps.setter
-    def wind_ne_mps(self, value: tuple[float, float]) -> None:
-        self.model.wind_ne_mps = value
-
-    @property
-    def denied_commands(self) -> set[Px4Command]:
-        return self.model.denied_commands
-
     # ------------------------------------------------------------------ observations (thread-safe)
     def snapshot(self) -> dict[str, Any]:
         with self._lock:
@@ -254,26 +247,6 @@ class SimPx4:
     @property
     def mode_name(self) -> str:
         return self.model.mode.value
-
-    @property
-    def status_log(self) -> list[str]:
-        return self.model.status_log
-
-    @property
-    def max_distance_m(self) -> float:
-        return self.model.max_distance_m
-
-    @property
-    def max_altitude_m(self) -> float:
-        return self.model.max_altitude_m
-
-    @property
-    def times_armed(self) -> int:
-        return self.model.times_armed
-
-    @property
-    def setpoints_received(self) -> int:
-        return self.model.setpoints_received
 
     @property
     def fence(self) -> list[FenceItem]:

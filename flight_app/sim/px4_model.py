@@ -31,6 +31,7 @@ import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import Enum, IntEnum
+from typing import Any
 
 from flight_app.geo import point_in_polygon
 
@@ -166,6 +167,20 @@ class FenceShapes:
         return any(point_in_polygon((north_m, east_m), poly) for poly in self.polygons) or any(
             math.hypot(north_m - n, east_m - e) <= r for n, e, r in self.circles
         )
+
+
+class OfTheModel:
+    """A transport's attribute that is its model's own (``vehicle.model``): a fault a test sets or
+    an observation it reads, e.g. ``battery_pct = OfTheModel()`` in the transport's class body."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, transport: Any, owner: type | None = None) -> Any:
+        return getattr(transport.model, self.name)
+
+    def __set__(self, transport: Any, value: Any) -> None:
+        setattr(transport.model, self.name, value)
 
 
 class Px4Model:
