@@ -42,6 +42,15 @@ class FlightOutcome(Text):
     REFUSED = "refused"  # the pre-flight check said no
 
 
+class FlightEvent(Text):
+    """The runner's milestones in ``FlightSummary.events`` (beside command results and free-text
+    notes), the same words in the log, the recording's /log and the STATUSTEXT to the GCS."""
+
+    ARMED = "armed"
+    OFFBOARD_STARTED = "offboard control started"
+    LANDED = "landed and disarmed"
+
+
 class MissionOutcome(Text):
     """How a mission ended. The mission does not know the goal: ``DECLARED_DONE`` is the planner's
     claim; where the goal is known (sim, eval) it is judged into ``GOAL_REACHED`` (within the

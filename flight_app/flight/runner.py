@@ -24,7 +24,7 @@ import anyio
 from flight_app.clock import Clock, RealClock
 from flight_app.errors import FlightAppError
 from flight_app.logs import get_logger
-from flight_app.outcomes import FlightOutcome, Verdict
+from flight_app.outcomes import FlightEvent, FlightOutcome, Verdict
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateDecision, SafetyGate, SetpointRamp
 from flight_app.safety.geofence import AppFence
@@ -377,7 +377,7 @@ class FlightRunner:
             await self._wait_for("Hold", lambda s: s.flight_mode == "HOLD", 3.0)
         result = await self.vehicle.arm()
         self._require(result)
-        await self._say("armed")
+        await self._say(FlightEvent.ARMED)
         ground_down = state.position_ned_m[2] if state.position_ned_m is not None else 0.0
         result = await self.vehicle.takeoff(self.takeoff_altitude_m)
         self._require(result)
@@ -399,7 +399,7 @@ class FlightRunner:
         result = await self.vehicle.start_offboard(hold)
         self._require(result)
         self.monitor.start(self._now())
-        await self._say("offboard control started")
+        await self._say(FlightEvent.OFFBOARD_STARTED)
 
     def _require(self, result: CommandResult) -> None:
         self._event(str(result))
@@ -534,7 +534,7 @@ class FlightRunner:
         while self._now() < deadline:
             state = self._state()
             if state.landed_and_disarmed:
-                self._event("landed and disarmed")
+                self._event(FlightEvent.LANDED)
                 return
             told = self._progress("coming down", state, told)
             if state.position_ned_m is not None and state.position_ned_m[2] > lowest_down_m + 0.5:

@@ -16,6 +16,7 @@ from typing import Any
 from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.flight.runner import FlightRunner, FlightSummary
+from flight_app.outcomes import FlightEvent
 from flight_app.safety.actions import Action, parse_actions
 
 #: A quick airframe: climbs, lands and turns fast so that scenarios take seconds, not minutes.
@@ -85,7 +86,7 @@ async def until(predicate: Callable[[], bool], timeout_s: float = 30.0) -> None:
 
 def flying(runner: FlightRunner) -> Callable[[], bool]:
     """True once the runner has offboard control (the autopilot confirmed the mode)."""
-    return lambda: "offboard control started" in runner.summary.events
+    return lambda: FlightEvent.OFFBOARD_STARTED in runner.summary.events
 
 
 def run_app(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess[str]:

@@ -15,7 +15,7 @@ import pytest
 from flight_app.clock import current_clock, run_virtual
 from flight_app.flight import bringup
 from flight_app.flight.runner import FlightRunner, FlightSummary
-from flight_app.outcomes import FlightOutcome, Verdict
+from flight_app.outcomes import FlightEvent, FlightOutcome, Verdict
 from flight_app.safety.actions import parse_actions
 from flight_app.sim.kinematic import KinematicVehicle
 from flight_app.sim.px4_model import Px4Command
@@ -58,7 +58,7 @@ async def _until(vehicle: KinematicVehicle, predicate: Callable[[], bool], timeo
 
 
 def _flying(runner: FlightRunner) -> Callable[[], bool]:
-    return lambda: "offboard control started" in runner.summary.events
+    return lambda: FlightEvent.OFFBOARD_STARTED in runner.summary.events
 
 
 def _causes(summary: FlightSummary) -> list[tuple[str, str]]:

@@ -6,9 +6,17 @@ import json
 import pytest
 
 from flight_app.flight.runner import ActionOutcome, FlightSummary
-from flight_app.outcomes import FailsafeCause, FlightOutcome, LlmErrorKind, MissionOutcome, Text, Verdict
+from flight_app.outcomes import (
+    FailsafeCause,
+    FlightEvent,
+    FlightOutcome,
+    LlmErrorKind,
+    MissionOutcome,
+    Text,
+    Verdict,
+)
 
-ENUMS = (Verdict, FlightOutcome, MissionOutcome, FailsafeCause, LlmErrorKind)
+ENUMS = (Verdict, FlightOutcome, MissionOutcome, FailsafeCause, LlmErrorKind, FlightEvent)
 
 
 @pytest.mark.parametrize("enum", ENUMS)
@@ -23,7 +31,9 @@ def test_every_member_writes_and_reads_as_its_string(enum: type[Text]):
 def test_a_flight_summary_serialises_to_the_strings_it_always_had():
     s = FlightSummary(outcome=FlightOutcome.INCOMPLETE)
     s.actions.append(ActionOutcome("forward 5", Verdict.REJECTED, "outside the geofence"))
+    s.events += [FlightEvent.ARMED, "takeoff: ok", FlightEvent.LANDED]
     doc = json.loads(json.dumps(s.as_dict()))
+    assert doc["events"] == ["armed", "takeoff: ok", "landed and disarmed"]
     assert doc["outcome"] == FlightOutcome.INCOMPLETE and doc["actions"][0]["verdict"] == Verdict.REJECTED
     assert s.rejected == 1 and not s.ok
 

@@ -6,6 +6,7 @@ import math
 from typing import Any, cast
 
 from flight_app.flight.runner import FlightRunner
+from flight_app.outcomes import FlightEvent
 from flight_app.testing.clock import FakeClock
 from flight_app.vehicle.state import VehicleState
 
@@ -33,7 +34,7 @@ async def test_a_slow_landing_from_high_up_is_waited_for_past_the_timeout():
     clock = FakeClock()
     runner = _runner(_Descending(clock, start_down_m=-40.0, rate_mps=0.3), clock)  # 133 s to come down
     await runner._wait_landed(60.0)
-    assert runner.summary.events[-1] == "landed and disarmed"
+    assert runner.summary.events[-1] == FlightEvent.LANDED
     assert math.isclose(clock.monotonic() - 1000.0, 40.0 / 0.3, abs_tol=0.5)
 
 
