@@ -283,15 +283,11 @@ class Px4Model:
 
     def setpoint(self, now_s: float, north_m: float, east_m: float, down_m: float, yaw_deg: float | None) -> None:
         """A position setpoint (local NED) from the offboard stream."""
-        self.advance(now_s)
-        self.setpoints_received += 1
-        if now_s - self.setpoint_t_s > 0.5:
-            self.stream_start_s = now_s
-        self.setpoint_t_s = now_s
+        self.stream_tick(now_s)
         self.setpoint_ned = (north_m, east_m, down_m, yaw_deg)
 
     def stream_tick(self, now_s: float) -> None:
-        """A setpoint message without a position (it keeps the stream alive, moves nothing)."""
+        """A setpoint message: it keeps the stream alive (alone, without a position, it moves nothing)."""
         self.advance(now_s)
         self.setpoints_received += 1
         if now_s - self.setpoint_t_s > 0.5:
