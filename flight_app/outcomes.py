@@ -86,6 +86,16 @@ class FailsafeCause(Text):
     TRACKING = "tracking"  # off the commanded track
 
 
+class FailsafeAction(Text):
+    """What a failsafe makes the vehicle do, mildest first; ``observe``: send nothing more and
+    leave the vehicle to the pilot and PX4."""
+
+    HOVER = "hover"
+    RETURN = "return"
+    LAND = "land"
+    OBSERVE = "observe"
+
+
 class LlmErrorKind(Text):
     """Why an LLM call produced no usable reply."""
 

@@ -24,7 +24,7 @@ import anyio
 from flight_app.clock import Clock, RealClock
 from flight_app.errors import FlightAppError
 from flight_app.logs import get_logger
-from flight_app.outcomes import FlightEvent, FlightOutcome, Verdict
+from flight_app.outcomes import FailsafeAction, FlightEvent, FlightOutcome, Verdict
 from flight_app.safety.actions import Action
 from flight_app.safety.gate import GateDecision, SafetyGate, SetpointRamp
 from flight_app.safety.geofence import AppFence
@@ -229,7 +229,7 @@ class FlightRunner:
             if self._ramp is not None:
                 sp = self._ramp.at(now)
             decision = await self._monitor_now(now, state)
-            if decision is not None and decision.action == "observe":
+            if decision is not None and decision.action is FailsafeAction.OBSERVE:
                 return
             if sp is not None:
                 await self.vehicle.send(sp)
@@ -276,7 +276,7 @@ class FlightRunner:
             log.warning("flight.failsafe", action=f.action, cause=f.cause, reason=f.reason)
             self._record("/failsafe", {"action": f.action, "cause": f.cause, "reason": f.reason})
         self._failsafe = f
-        if f.action == "hover" and first_time:
+        if f.action is FailsafeAction.HOVER and first_time:
             self._hold_here(state)
         return first_time
 
@@ -507,7 +507,7 @@ class FlightRunner:
             outcome.verdict = Verdict.FAILSAFE
             outcome.reason = "did not arrive in time; hovering"
             self._hold_here(state)
-        if self._failsafe is not None and self._failsafe.action == "hover" and self._ramp is not ramp:
+        if self._failsafe is not None and self._failsafe.action is FailsafeAction.HOVER and self._ramp is not ramp:
             outcome.reason += f"; interrupted: {self._failsafe.reason}"
             self._failsafe = None
 
@@ -546,7 +546,7 @@ class FlightRunner:
     async def _end_safely(self, why: str) -> None:
         f = self._failsafe
         self._stop_pump()
-        if self.summary.outcome == FlightOutcome.OBSERVE_ONLY or (f is not None and f.action == "observe"):
+        if self.summary.outcome == FlightOutcome.OBSERVE_ONLY or (f is not None and f.action is FailsafeAction.OBSERVE):
             self.summary.outcome = (
                 self.summary.outcome if self.summary.outcome == FlightOutcome.OBSERVE_ONLY else FlightOutcome.FAILSAFE
             )

@@ -24,15 +24,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
-from flight_app.config import FailsafeConfig, StopAction
-from flight_app.outcomes import FailsafeCause
+from flight_app.config import FailsafeConfig
+from flight_app.outcomes import FailsafeAction, FailsafeCause
 from flight_app.safety.geofence import AppFence
 from flight_app.vehicle.state import VehicleState
 
-FailsafeAction = Literal[StopAction, "observe"]
-_SEVERITY = {"hover": 1, "return": 2, "land": 3, "observe": 4}
+_SEVERITY = {action: rank for rank, action in enumerate(FailsafeAction, start=1)}
 
 
 @dataclass(frozen=True)
@@ -43,7 +41,7 @@ class Failsafe:
 
     @property
     def ends_mission(self) -> bool:
-        return self.action != "hover"
+        return self.action is not FailsafeAction.HOVER
 
 
 @dataclass(frozen=True)
@@ -129,7 +127,7 @@ class Monitor:
         if not found:
             return None
         worst = max(found, key=lambda f: _SEVERITY[f.action])
-        if worst.action == "observe":
+        if worst.action is FailsafeAction.OBSERVE:
             self._latched = worst
         return worst
 
@@ -163,13 +161,15 @@ class Monitor:
     def _link(self, s: VehicleState) -> Failsafe | None:
         if s.connected:
             return None
-        return Failsafe("observe", FailsafeCause.LINK_LOST, "vehicle link lost: PX4's own failsafe is in charge")
+        return Failsafe(
+            FailsafeAction.OBSERVE, FailsafeCause.LINK_LOST, "vehicle link lost: PX4's own failsafe is in charge"
+        )
 
     def _left_offboard(self, now: float, s: VehicleState, expecting_offboard: bool) -> Failsafe | None:
         if not (expecting_offboard and s.flight_mode != "OFFBOARD" and s.age_s(now, "mode") < 2.0):
             return None
         return Failsafe(
-            "observe",
+            FailsafeAction.OBSERVE,
             FailsafeCause.PILOT_OVERRIDE,
             f"vehicle left OFFBOARD (now {s.flight_mode}): pilot or PX4 failsafe in control; "
             "sending nothing until re-authorized",
@@ -181,11 +181,13 @@ class Monitor:
             return None
         if s.battery_pct <= cfg.battery_land_pct:
             return Failsafe(
-                "land", FailsafeCause.BATTERY, f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %"
+                FailsafeAction.LAND,
+                FailsafeCause.BATTERY,
+                f"battery {s.battery_pct:.0f} % <= {cfg.battery_land_pct:g} %",
             )
         if s.battery_pct <= cfg.battery_return_pct:
             why = f"battery {s.battery_pct:.0f} % <= {cfg.battery_return_pct:g} %"
-            return Failsafe("return", FailsafeCause.BATTERY, why)
+            return Failsafe(FailsafeAction.RETURN, FailsafeCause.BATTERY, why)
         return None
 
     def _gps(self, now: float, s: VehicleState, telemetry: Failsafe | None) -> Failsafe | None:
@@ -197,7 +199,7 @@ class Monitor:
         if not ((not gps_stale and bad_fix) or (gps_stale and telemetry is None)):
             return None
         shown = "no GPS data" if math.isinf(gps_age) else f"fix {s.gps_fix_type}, {s.gps_satellites} satellites"
-        return Failsafe(self.cfg.gps_degraded_action, FailsafeCause.GPS, f"GPS degraded ({shown})")
+        return Failsafe(FailsafeAction(self.cfg.gps_degraded_action), FailsafeCause.GPS, f"GPS degraded ({shown})")
 
     def _camera(self, now: float) -> Failsafe | None:
         if not self.camera_required or self._last_frame_s is None:
@@ -214,19 +216,25 @@ class Monitor:
         failing_for = self._planner_failing_for_s
         if self._planner_failures >= cfg.planner_escalate_after_n or failing_for >= cfg.planner_escalate_after_s:
             why = f"planner failed {self._planner_failures} times over {failing_for:.0f} s"
-            return Failsafe(cfg.planner_escalate_action, FailsafeCause.PLANNER, why)
-        return Failsafe(cfg.planner_failure_action, FailsafeCause.PLANNER, "planner gave no valid action")
+            return Failsafe(FailsafeAction(cfg.planner_escalate_action), FailsafeCause.PLANNER, why)
+        return Failsafe(
+            FailsafeAction(cfg.planner_failure_action), FailsafeCause.PLANNER, "planner gave no valid action"
+        )
 
     def _rejected(self) -> Failsafe | None:
         if self._rejections < self.cfg.planner_escalate_after_rejections:
             return None
         why = f"the safety gate rejected {self._rejections} actions in a row"
-        return Failsafe(self.cfg.planner_escalate_action, FailsafeCause.REJECTIONS, why)
+        return Failsafe(FailsafeAction(self.cfg.planner_escalate_action), FailsafeCause.REJECTIONS, why)
 
     def _fence(self, s: VehicleState) -> Failsafe | None:
         assert s.position_ned_m is not None
         breach = self.fence.breach(s.position_ned_m)
-        return None if breach is None else Failsafe(self.cfg.geofence_breach_action, FailsafeCause.GEOFENCE, breach)
+        return (
+            None
+            if breach is None
+            else Failsafe(FailsafeAction(self.cfg.geofence_breach_action), FailsafeCause.GEOFENCE, breach)
+        )
 
     def _late(self, now: float, move: MoveProgress | None) -> Failsafe | None:
         if move is None:
@@ -234,7 +242,9 @@ class Monitor:
         late = now - move.started_s - move.expected_duration_s
         if late <= self.cfg.progress_timeout_s:
             return None
-        return Failsafe("hover", FailsafeCause.PROGRESS, f"move not finished {late:.0f} s after it should have")
+        return Failsafe(
+            FailsafeAction.HOVER, FailsafeCause.PROGRESS, f"move not finished {late:.0f} s after it should have"
+        )
 
     def _off_track(self, s: VehicleState, move: MoveProgress | None) -> Failsafe | None:
         if move is None or s.position_ned_m is None:
@@ -242,7 +252,7 @@ class Monitor:
         err = move.off_track_m(s.position_ned_m)
         if err <= self.cfg.tracking_error_m:
             return None
-        return Failsafe("hover", FailsafeCause.TRACKING, f"{err:.1f} m off the commanded track")
+        return Failsafe(FailsafeAction.HOVER, FailsafeCause.TRACKING, f"{err:.1f} m off the commanded track")
 
     def _stale(
         self, name: FailsafeCause, now: float, age: float, hover_after: float, land_after: float
@@ -253,5 +263,5 @@ class Monitor:
         since = self._stale_since.setdefault(name, now)
         shown = "never received" if math.isinf(age) else f"{age:.1f} s old"
         if now - since >= land_after:
-            return Failsafe("land", name, f"{name} stale for {now - since:.0f} s ({shown})")
-        return Failsafe("hover", name, f"{name} stale ({shown})")
+            return Failsafe(FailsafeAction.LAND, name, f"{name} stale for {now - since:.0f} s ({shown})")
+        return Failsafe(FailsafeAction.HOVER, name, f"{name} stale ({shown})")

@@ -3,7 +3,7 @@
 import pytest
 
 from flight_app.config import FailsafeConfig, GeofenceConfig
-from flight_app.outcomes import FailsafeCause
+from flight_app.outcomes import FailsafeAction, FailsafeCause
 from flight_app.safety.geofence import AppFence
 from flight_app.safety.monitor import Monitor, MoveProgress
 from flight_app.vehicle.state import VehicleState
@@ -46,7 +46,7 @@ def test_healthy_flight_has_no_failsafe():
 def test_link_lost_observes_and_latches():
     m = _monitor()
     f = m.evaluate(NOW, _ok_state(connected=False), expecting_offboard=True)
-    assert f.action == "observe" and f.cause == FailsafeCause.LINK_LOST
+    assert f.action == FailsafeAction.OBSERVE and f.cause == FailsafeCause.LINK_LOST
     assert m.evaluate(NOW + 1, _ok_state(NOW + 1), expecting_offboard=True) == f  # no automatic resume
     later = m.evaluate(NOW + 60, _ok_state(NOW + 60), expecting_offboard=True)
     assert later == f and m.latched == f  # latched for the rest of the flight: the next flight has its own monitor
@@ -55,7 +55,7 @@ def test_link_lost_observes_and_latches():
 def test_pilot_takeover_latches_observe():
     m = _monitor()
     f = m.evaluate(NOW, _ok_state(flight_mode="POSCTL"), expecting_offboard=True)
-    assert f.action == "observe" and f.cause == FailsafeCause.PILOT_OVERRIDE and "POSCTL" in f.reason
+    assert f.action == FailsafeAction.OBSERVE and f.cause == FailsafeCause.PILOT_OVERRIDE and "POSCTL" in f.reason
     assert m.evaluate(NOW, _ok_state(flight_mode="POSCTL"), expecting_offboard=False) == f
     assert _monitor().evaluate(NOW, _ok_state(flight_mode="HOLD"), expecting_offboard=False) is None
 
@@ -66,10 +66,10 @@ def test_telemetry_stale_hovers_then_lands():
     def stale(t):
         return _ok_state(t, position_t_s=NOW - 1.0)
 
-    assert m.evaluate(NOW, stale(NOW), expecting_offboard=True).action == "hover"
-    assert m.evaluate(NOW + 4.9, stale(NOW + 4.9), expecting_offboard=True).action == "hover"
+    assert m.evaluate(NOW, stale(NOW), expecting_offboard=True).action == FailsafeAction.HOVER
+    assert m.evaluate(NOW + 4.9, stale(NOW + 4.9), expecting_offboard=True).action == FailsafeAction.HOVER
     f = m.evaluate(NOW + 5.0, stale(NOW + 5.0), expecting_offboard=True)
-    assert f.action == "land" and f.cause == FailsafeCause.TELEMETRY
+    assert f.action == FailsafeAction.LAND and f.cause == FailsafeCause.TELEMETRY
     assert m.evaluate(NOW + 5.1, _ok_state(NOW + 5.1), expecting_offboard=True) is None
 
 
@@ -96,31 +96,31 @@ def test_camera_stale_hovers_then_lands():
     m = _monitor(camera_stale_s=1.0, camera_stale_land_after_s=10.0)
     m.camera_frame(NOW)
     assert m.evaluate(NOW + 0.5, _ok_state(NOW + 0.5), expecting_offboard=True) is None
-    assert m.evaluate(NOW + 2.0, _ok_state(NOW + 2.0), expecting_offboard=True).action == "hover"
+    assert m.evaluate(NOW + 2.0, _ok_state(NOW + 2.0), expecting_offboard=True).action == FailsafeAction.HOVER
     f = m.evaluate(NOW + 12.0, _ok_state(NOW + 12.0), expecting_offboard=True)
-    assert f.action == "land" and f.cause == FailsafeCause.CAMERA
+    assert f.action == FailsafeAction.LAND and f.cause == FailsafeCause.CAMERA
 
 
 def test_planner_failures_hover_then_escalate_by_count_or_time_at_answers():
     m = _monitor(planner_escalate_after_n=3, planner_escalate_after_s=60.0, planner_escalate_action="land")
     m.planner_failed(NOW)
-    assert m.evaluate(NOW, _ok_state(), expecting_offboard=True).action == "hover"
+    assert m.evaluate(NOW, _ok_state(), expecting_offboard=True).action == FailsafeAction.HOVER
     m.planner_failed(NOW + 1)
     m.planner_failed(NOW + 2)
-    assert m.evaluate(NOW + 2, _ok_state(NOW + 2), expecting_offboard=True).action == "land"
+    assert m.evaluate(NOW + 2, _ok_state(NOW + 2), expecting_offboard=True).action == FailsafeAction.LAND
     m.planner_ok()
     assert m.evaluate(NOW + 3, _ok_state(NOW + 3), expecting_offboard=True) is None
     m.planner_failed(NOW + 10)
     # A slow model: the next answer takes 130 s. Mid-call nothing escalates (wall time is not an answer).
-    assert m.evaluate(NOW + 100, _ok_state(NOW + 100), expecting_offboard=True).action == "hover"
+    assert m.evaluate(NOW + 100, _ok_state(NOW + 100), expecting_offboard=True).action == FailsafeAction.HOVER
     m.planner_failed(NOW + 140)  # the second failed answer, 130 s after the first: over the 60 s window
     f = m.evaluate(NOW + 141, _ok_state(NOW + 141), expecting_offboard=True)
-    assert f.action == "land" and "2 times over 130 s" in f.reason
+    assert f.action == FailsafeAction.LAND and "2 times over 130 s" in f.reason
 
 
 def test_geofence_breach_returns():
     f = _monitor().evaluate(NOW, _ok_state(position_ned_m=(0.0, 103.0, -10.0)), expecting_offboard=True)
-    assert f.action == "return" and f.cause == FailsafeCause.GEOFENCE and "3.0 m outside" in f.reason
+    assert f.action == FailsafeAction.RETURN and f.cause == FailsafeCause.GEOFENCE and "3.0 m outside" in f.reason
     above = _monitor().evaluate(NOW, _ok_state(position_ned_m=(0.0, 0.0, -32.0)), expecting_offboard=True)
     assert (
         above.cause == FailsafeCause.GEOFENCE and "2.0 m above" in above.reason
@@ -135,12 +135,12 @@ def test_progress_timeout_and_tracking_error_hover():
     assert m.evaluate(NOW, _ok_state(NOW), expecting_offboard=True, move=lagging) is None
     off_track = MoveProgress(NOW, 5.0, (0.0, 8.0, -10.0), (20.0, 8.0, -10.0))
     f = m.evaluate(NOW, _ok_state(), expecting_offboard=True, move=off_track)
-    assert f.action == "hover" and f.cause == FailsafeCause.TRACKING
+    assert f.action == FailsafeAction.HOVER and f.cause == FailsafeCause.TRACKING
 
 
 def test_most_severe_wins():
     f = _monitor().evaluate(NOW, _ok_state(battery_pct=10.0, flight_mode="POSCTL"), expecting_offboard=True)
-    assert f.action == "observe"
+    assert f.action == FailsafeAction.OBSERVE
 
 
 def test_all_telemetry_frozen_is_the_telemetry_rule_not_a_gps_fault():
