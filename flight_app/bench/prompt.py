@@ -96,6 +96,7 @@ def flown_requests(suite: str = "complex", index: int = 0) -> list[PlanRequest]:
     from flight_app.clock import run_virtual
     from flight_app.eval.evaluator import KINEMATIC_AIRFRAME, EvalOptions, eval_config
     from flight_app.eval.tasks import load_suite
+    from flight_app.mission.app import MissionParts
     from flight_app.mission.simulated import simulate_mission
     from flight_app.planning.executor import OraclePlanner
     from flight_app.route import step_from_dict
@@ -106,7 +107,7 @@ def flown_requests(suite: str = "complex", index: int = 0) -> list[PlanRequest]:
     with tempfile.TemporaryDirectory() as out:
         run_virtual(
             simulate_mission(
-                config, scenario=scenario, planner_obj=witness, vehicle="kinematic", out_dir=Path(out),
+                config, scenario=scenario, parts=MissionParts(planner=witness), vehicle="kinematic", out_dir=Path(out),
                 px4_params=KINEMATIC_AIRFRAME, report=False,
             )
         )  # fmt: skip

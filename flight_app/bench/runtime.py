@@ -143,6 +143,7 @@ def _in_fresh_process(layout: str, planner_delay_s: float, seed: int, camera_px:
 
 
 def _run(layout: str, planner_delay_s: float, seed: int, camera_px: tuple[int, int]) -> dict[str, Any]:
+    from flight_app.mission.app import MissionParts
     from flight_app.mission.simulated import simulate_mission
 
     base = AppConfig(
@@ -155,7 +156,7 @@ def _run(layout: str, planner_delay_s: float, seed: int, camera_px: tuple[int, i
             simulate_mission(
                 base,
                 seed=seed,
-                planner_obj=SlowPlanner(planner_delay_s),
+                parts=MissionParts(planner=SlowPlanner(planner_delay_s)),
                 out_dir=Path(tmp),
                 px4_params=_FAST,
                 camera_px=camera_px,

@@ -30,7 +30,7 @@ import numpy as np
 from flight_app.clock import Clock, current_clock, run_virtual
 from flight_app.config import AppConfig
 from flight_app.eval.evaluator import EVAL_CAMERA_FPS, KINEMATIC_AIRFRAME
-from flight_app.mission.app import mapping_pipeline
+from flight_app.mission.app import MissionParts, mapping_pipeline
 from flight_app.mission.simulated import SimOutcome, sim_config, simulate_mission
 from flight_app.outcomes import Verdict
 from flight_app.planning.subgoals import rule_based_plan
@@ -142,8 +142,7 @@ async def _soak(limit_s: float, out_dir: Path, samples: list[dict[str, float]]) 
     outcome = await simulate_mission(
         config,
         scenario=scenario,
-        planner_obj=Wander(clock, t0 + limit_s, on_step),
-        mapping=mapping,
+        parts=MissionParts(planner=Wander(clock, t0 + limit_s, on_step), mapping=mapping),
         vehicle="kinematic",
         out_dir=out_dir,
         px4_params=KINEMATIC_AIRFRAME,

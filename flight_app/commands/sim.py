@@ -51,6 +51,7 @@ def handle(args: argparse.Namespace) -> int:
     import asyncio
 
     from flight_app.clock import run_virtual
+    from flight_app.mission.app import MissionParts
     from flight_app.mission.simulated import simulate_mission
     from flight_app.planning.llm_client import LlmError
     from flight_app.vehicle.base import VehicleError
@@ -65,7 +66,7 @@ def handle(args: argparse.Namespace) -> int:
         vehicle=args.vehicle,
         out_dir=Path(args.out),
         px4_params=dict(args.px4_param or []),
-        on_state=say,
+        parts=MissionParts(on_state=say),
     )
     try:
         # The kinematic vehicle flies in virtual time: the same mission, as fast as the CPU allows.

@@ -32,6 +32,7 @@ import numpy as np
 from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
 from flight_app.metrics import SUCCESS_RADIUS_M, mcnemar_p, wilson_interval
+from flight_app.mission.app import MissionParts
 from flight_app.mission.simulated import SimOutcome, simulate_mission
 from flight_app.outcomes import MissionOutcome, Verdict
 from flight_app.route import TAGS
@@ -226,7 +227,7 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
     o = await simulate_mission(
         config,
         scenario=scenario,
-        planner_obj=planner,
+        parts=MissionParts(planner=planner),
         vehicle=opts.vehicle,
         out_dir=out_dir / opts.vehicle_dir / scenario.name,
         px4_params=params,

@@ -15,7 +15,7 @@ import functools
 import socket
 from collections.abc import AsyncIterator, Callable, Mapping
 from contextlib import AsyncExitStack, asynccontextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,18 +27,15 @@ from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.flight.preflight import apply_profile, settled_state
 from flight_app.logs import get_logger
-from flight_app.mapping.pipeline import MappingPipeline
 from flight_app.mission.app import MissionParts, MissionRun, run_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
 from flight_app.outcomes import MissionOutcome
-from flight_app.planning.types import Planner
 from flight_app.recording.writer import RecorderReport
 from flight_app.sim.kinematic import KinematicVehicle
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from flight_app.sim.scenario import Scenario, builtin_scenario, widen_fence
 from flight_app.sim.world import generate_world
-from flight_app.sources.frames import FrameSource
 from flight_app.threads import run_sync
 from flight_app.vehicle.base import Vehicle
 
@@ -185,26 +182,25 @@ async def simulate_mission(
     seed: int = 0,
     scenario: Scenario | None = None,
     planner: str | None = None,
-    planner_obj: Planner | None = None,
-    mapping: MappingPipeline | None = None,
+    parts: MissionParts | None = None,
     vehicle: str = "mavlink",
-    out_dir: Path = Path("sim-out"),
     px4_params: Mapping[str, float] | None = None,
-    on_state: Callable[[str], None] | None = None,
     on_simulator: Callable[[Any], None] | None = None,
-    wrap_source: Callable[[FrameSource], FrameSource] | None = None,
     apply_to_external: bool = False,
+    out_dir: Path = Path("sim-out"),
     report: bool = True,
     camera_px: tuple[int, int] = (320, 240),
 ) -> SimOutcome:
     """Fly the built-in scenario ``seed`` (or ``scenario``, e.g. an evaluation episode, in its
     world) with ``vehicle`` (see :func:`simulated_autopilot`; the kinematic vehicle flies under
-    :func:`flight_app.clock.run_virtual` in virtual time). ``px4_params`` go to the simulated
-    autopilot (tests use a fast airframe); ``on_simulator`` gets it for fault injection. A simulated
-    autopilot gets the approved profile and the (widened) fence; an external one gets ``base``'s own
-    profile and fence only with ``apply_to_external`` (an evaluation's episodes), and nothing widened
-    ever. ``report``: write the Markdown / PNG report; ``camera_px``: the simulated camera's width,
-    height."""
+    :func:`flight_app.clock.run_virtual` in virtual time). ``planner`` names the configured kind;
+    ``parts`` may hand in a planner object, a mapping pipeline, ``on_state`` and ``wrap_source``
+    (the world, the recorder and the seed are the simulation's own). ``px4_params`` go to the
+    simulated autopilot (tests use a fast airframe); ``on_simulator`` gets it for fault injection. A
+    simulated autopilot gets the approved profile and the (widened) fence; an external one gets
+    ``base``'s own profile and fence only with ``apply_to_external`` (an evaluation's episodes), and
+    nothing widened ever. ``report``: write the Markdown / PNG report; ``camera_px``: the simulated
+    camera's width, height."""
     if scenario is None:
         scenario = await run_sync(builtin_scenario, seed)
     world = await run_sync(generate_world, scenario.seed)
@@ -230,16 +226,9 @@ async def simulate_mission(
                 autopilot = await stack.enter_async_context(bringup.connected(config))
             if simulated or apply_to_external:
                 await _give_profile(config, autopilot)
-            parts = MissionParts(
-                world=world,
-                planner=planner_obj,
-                mapping=mapping,
-                recorder=recorder,
-                on_state=on_state,
-                seed=scenario.seed,
-                wrap_source=wrap_source,
-            )
-            run = await run_mission(config, autopilot, scenario.instruction, parts)
+            given = parts or MissionParts()
+            mission_parts = replace(given, world=world, recorder=recorder, seed=scenario.seed)
+            run = await run_mission(config, autopilot, scenario.instruction, mission_parts)
     finally:
         recording = await bringup.close_recorder(recorder)
     assert run is not None  # run_mission returned (an exception would have left above)

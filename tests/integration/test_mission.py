@@ -16,6 +16,7 @@ import anyio
 import pytest
 
 from flight_app.config import AppConfig
+from flight_app.mission.app import MissionParts
 from flight_app.mission.simulated import simulate_mission
 from flight_app.outcomes import FailsafeCause, MissionOutcome, Verdict
 from flight_app.planning.heuristic import HeuristicPlanner
@@ -49,7 +50,13 @@ def _base(**failsafe) -> AppConfig:
 
 
 async def _fly(tmp_path: Path, **kw):
+    """simulate_mission with the fast airframe; planner_obj / on_state / wrap_source go into its parts."""
     base = kw.pop("base", _base())
+    given = {k: kw.pop(k) for k in ("planner_obj", "on_state", "wrap_source") if k in kw}
+    if given:
+        kw["parts"] = MissionParts(
+            planner=given.get("planner_obj"), on_state=given.get("on_state"), wrap_source=given.get("wrap_source")
+        )
     if "llm_url" in kw:  # what `flight-app sim --llm-url` does to the loaded config
         data = base.model_dump()
         data["planner"]["llm"]["base_url"] = kw.pop("llm_url")

@@ -152,6 +152,7 @@ class _StopStationAt(SourceWrapper):
 
 @pytest.mark.timeout(400)
 async def test_a_mission_offloads_perception_and_survives_the_station_going_away(models, tmp_path):
+    from flight_app.mission.app import MissionParts
     from flight_app.mission.simulated import simulate_mission
 
     station = StationProcess.cli(models)
@@ -174,7 +175,7 @@ async def test_a_mission_offloads_perception_and_survives_the_station_going_away
         planner={"max_steps": 12},
     )
     try:
-        out = await simulate_mission(base, out_dir=tmp_path, px4_params=FAST_PX4, wrap_source=wrap)
+        out = await simulate_mission(base, out_dir=tmp_path, px4_params=FAST_PX4, parts=MissionParts(wrap_source=wrap))
     finally:
         wrapped[0].station.stop() if wrapped else station.stop()
     r = out.as_dict()

@@ -20,6 +20,7 @@ from flight_app.eval.evaluator import (
     markdown_table,
 )
 from flight_app.eval.tasks import SCHEMA, generate_suite, load_suite, parse_suite, suite_document
+from flight_app.mission.app import MissionParts
 from flight_app.mission.simulated import simulate_mission
 from flight_app.outcomes import MissionOutcome
 from flight_app.planning.baselines import ScriptedPlanner
@@ -84,7 +85,9 @@ def test_gate_rejections_and_the_step_cap_are_counted(tmp_path):
     script = ScriptedPlanner(parse_actions("forward 30; " + "; ".join(["turn_left 90"] * 4)))
     config = eval_config(EvalOptions(max_steps=5))
     o = run_virtual(
-        simulate_mission(config, scenario=ep, planner_obj=script, vehicle="kinematic", out_dir=tmp_path, report=False)
+        simulate_mission(
+            config, scenario=ep, parts=MissionParts(planner=script), vehicle="kinematic", out_dir=tmp_path, report=False
+        )
     )
     r = episode_result(o, "scripted", 1.0)
     assert r["gate_rejections"] == 1 and r["metrics"]["sr"] == 0 and r["outcome"] == MissionOutcome.STEP_LIMIT

@@ -15,6 +15,7 @@ from flight_app.clock import run_virtual
 from flight_app.eval.evaluator import KINEMATIC_AIRFRAME, EvalOptions, compare, episode_result, eval_config
 from flight_app.eval.tasks import load_suite
 from flight_app.flight.bringup import actions_to_origin
+from flight_app.mission.app import MissionParts
 from flight_app.mission.simulated import simulate_mission
 from flight_app.outcomes import MissionOutcome, Verdict
 from flight_app.planning.executor import OraclePlanner, RulesPlanner
@@ -28,7 +29,7 @@ def _fly(scenario, planner, tmp_path: Path):
         simulate_mission(
             config,
             scenario=scenario,
-            planner_obj=planner,
+            parts=MissionParts(planner=planner),
             vehicle="kinematic",
             out_dir=tmp_path,
             px4_params=KINEMATIC_AIRFRAME,
