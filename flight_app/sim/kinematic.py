@@ -11,6 +11,7 @@ Faults for tests: ``freeze_telemetry`` and ``link_down`` here; ``battery_pct``, 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 
@@ -20,6 +21,13 @@ from flight_app.sim.px4_model import FenceShapes, Motion, OfTheModel, Px4Mode, P
 from flight_app.vehicle.base import CommandResult, Px4Fence, VehicleError
 from flight_app.vehicle.setpoint import ApprovedSetpoint
 from flight_app.vehicle.state import VehicleState
+
+
+@functools.lru_cache(maxsize=8)
+def _home_latlon(north_m: float, east_m: float, lat0_deg: float, lon0_deg: float) -> tuple[float, float]:
+    """Home's latitude and longitude: home moves only at arming and landing, telemetry is read
+    every few milliseconds."""
+    return ne_to_latlon(north_m, east_m, lat0_deg, lon0_deg)
 
 
 def _quaternion_from_yaw(yaw_deg: float) -> tuple[float, float, float, float]:
@@ -112,7 +120,7 @@ class KinematicVehicle:
         m = self.model
         n, e, d = m.pos_ned_m
         lat, lon = ne_to_latlon(n, e, self.origin[0], self.origin[1])
-        home_lat, home_lon = ne_to_latlon(m.home_ned_m[0], m.home_ned_m[1], self.origin[0], self.origin[1])
+        home_lat, home_lon = _home_latlon(m.home_ned_m[0], m.home_ned_m[1], self.origin[0], self.origin[1])
         return VehicleState(
             connected=True,
             connected_t_s=t,
