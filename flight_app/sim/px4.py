@@ -116,12 +116,11 @@ class SimPx4:
     ``target`` is where MAVLink goes: ``udpout://HOST:PORT`` (like PX4 SITL, the default, sends to
     the app listening on ``udpin://0.0.0.0:14540``) or ``udpin://HOST:PORT`` (listen; reply to the
     first sender). ``params`` overrides PX4's defaults (values keep PX4's types). ``yaw_deg``: the
-    heading it stands at on the ground when it starts (0 = north). The model is ``self.model``;
-    touch it only under :meth:`locked` (the autopilot's thread runs it).
+    heading it stands at on the ground when it starts (0 = north). The model is ``self.model``,
+    run by the autopilot's thread: the fault methods below change it under the thread's lock.
     """
 
-    # Faults and observations that are the model's (set them only while the model is quiet, or
-    # under locked(): the autopilot's thread runs it).
+    # Faults and observations that are the model's (plain attribute reads and writes).
     refuse_offboard = OfTheModel()
     rc_present = OfTheModel()
     wind_ne_mps = OfTheModel()
@@ -204,10 +203,6 @@ class SimPx4:
     @property
     def port(self) -> int:
         return int(self._sock.getsockname()[1])
-
-    def locked(self) -> threading.RLock:
-        """Hold it to read or change ``self.model`` from another thread."""
-        return self._lock
 
     # ------------------------------------------------------------------ faults (thread-safe)
     def set_battery(self, pct: float) -> None:

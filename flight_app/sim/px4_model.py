@@ -67,6 +67,8 @@ PX4_PARAMS: dict[str, int | float] = {
 
 #: The breach Hold PX4 1.18 keeps before a fence's ``GF_ACTION`` (s).
 FENCE_HOLD_S = 5.0
+#: The longest integration step (s): a mode change happens within one.
+MAX_STEP_S = 0.05
 #: The battery (%) at or below which PX4 refuses to arm ("Battery unhealthy").
 ARM_MIN_BATTERY_PCT = 10.0
 
@@ -198,14 +200,12 @@ class Px4Model:
         motion: Motion = Motion.IDEAL,
         refill_battery_on_disarm: bool = False,
         on_status: Callable[[str, Severity], None] | None = None,
-        max_step_s: float = 0.05,
     ) -> None:
         self.params = typed_params(params)
         self.motion = motion
         self.drain_pct_s = battery_drain_pct_s
         self.refill_battery_on_disarm = refill_battery_on_disarm
         self.on_status = on_status
-        self.max_step_s = max_step_s
         self.t_s = now_s
         # Vehicle state (local NED, m; the ground is down = 0)
         self.mode = Px4Mode.HOLD
@@ -402,9 +402,9 @@ class Px4Model:
 
     # ------------------------------------------------------------------ time
     def advance(self, now_s: float) -> None:
-        """Integrate up to ``now_s`` in steps of at most ``max_step_s``."""
+        """Integrate up to ``now_s`` in steps of at most :data:`MAX_STEP_S`."""
         while self.t_s < now_s:
-            dt = min(self.max_step_s, now_s - self.t_s)
+            dt = min(MAX_STEP_S, now_s - self.t_s)
             self.t_s += dt
             self._step(dt)
 
