@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime
 import functools
+import random
 import socket
 from collections.abc import AsyncIterator, Callable, Mapping
 from contextlib import AsyncExitStack, asynccontextmanager
@@ -98,7 +99,36 @@ class SimOutcome:
         }
 
 
+_PORT_PICKER = random.Random()  # seeded from the OS, not from tests' seeds: two runs pick apart
+_LOWEST_PORT = 15000  # above MAVLink's well-known ports (14540, 14550, 14280, 14580)
+
+
+def _ephemeral_ports() -> range:
+    """The kernel's ephemeral range (where every bind to port 0 lands); Linux's default if unknown."""
+    try:
+        low, high = (int(v) for v in Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split())
+    except (OSError, ValueError):
+        low, high = 32768, 60999
+    return range(low, high + 1)
+
+
 def free_udp_port() -> int:
+    """A loopback UDP port that is free now, for a listener to bind a moment later.
+
+    It is chosen below the kernel's ephemeral range: a port handed out by ``bind(port 0)`` and
+    released at once can be handed to the next socket bound to port 0 (the simulated PX4's own
+    sending socket, the ground station's, any other program's) before the listener binds it.
+    """
+    ephemeral = _ephemeral_ports()
+    outside = range(_LOWEST_PORT, ephemeral.start) if ephemeral.start > _LOWEST_PORT + 1000 else range(0)
+    for _ in range(64 if outside else 0):
+        port = _PORT_PICKER.choice(outside)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
