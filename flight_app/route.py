@@ -24,6 +24,8 @@ RoadArm = Literal["ahead", "left", "right", "behind"]
 StopKind = Literal["land", "hover"]
 #: The road arms' angles from the heading, degrees (positive right).
 ARM_DEG: dict[str, float] = {"ahead": 0.0, "right": 90.0, "behind": 180.0, "left": -90.0}
+#: The eight compass points, every 45 degrees clockwise from north.
+COMPASS_POINTS = ("north", "northeast", "east", "southeast", "south", "southwest", "west", "northwest")
 #: Tags an episode can carry: which kinds of language its instruction uses.
 TAGS = ("direction", "distance", "road", "count", "ordinal", "side", "relation", "heading", "stop", "altitude")
 
@@ -50,6 +52,14 @@ class Turn:
 
     angle_deg: float
     kind: str = field(default="turn", init=False)
+
+
+@dataclass(frozen=True)
+class Face:
+    """Turn in place to the compass heading ``heading_deg`` (clockwise from north): "head north"."""
+
+    heading_deg: float
+    kind: str = field(default="face", init=False)
 
 
 @dataclass(frozen=True)
@@ -94,12 +104,12 @@ class Stop:
     kind: str = field(default="stop", init=False)
 
 
-Step = Turn | Move | Climb | FollowRoad | GoTo | Stop
+Step = Turn | Face | Move | Climb | FollowRoad | GoTo | Stop
 
 
 def step_tags(step: Step) -> set[str]:
     """The language tags one step uses."""
-    if isinstance(step, Turn):
+    if isinstance(step, (Turn, Face)):
         return {"direction"}
     if isinstance(step, Move):
         return {"distance"}
@@ -129,6 +139,7 @@ def program_tags(steps: Sequence[Step], start_yaw_deg: float) -> tuple[str, ...]
 # ---------------------------------------------------------------- (de)serialisation
 _KINDS: dict[str, type[Any]] = {
     "turn": Turn,
+    "face": Face,
     "move": Move,
     "climb": Climb,
     "road": FollowRoad,

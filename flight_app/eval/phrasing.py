@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from flight_app.route import Climb, FollowRoad, GoTo, Move, Referent, Step, Stop, Turn
+from flight_app.route import COMPASS_POINTS, Climb, Face, FollowRoad, GoTo, Move, Referent, Step, Stop, Turn
 
 TEMPLATE_SETS = ("dev", "heldout")
 _ORDINAL_WORDS = {1: "first", 2: "second", 3: "third", 4: "fourth"}
@@ -151,6 +151,8 @@ class Phraser:
             return self._pick("road").format(arm=arm, k=_ORDINAL_WORDS[step.intersections])
         if isinstance(step, GoTo):
             return self._pick("goto-first" if first else "goto").format(ref=self.referent(step.target))
+        if isinstance(step, Face):  # the generator draws no compass headings; one wording in every set
+            return f"turn to face {COMPASS_POINTS[round(step.heading_deg / 45.0) % 8]}"
         return self._pick(step.how)
 
     def instruction(self, steps: Sequence[Step]) -> str:

@@ -37,6 +37,7 @@ from flight_app.route import (
     RELATION_MAX_M,
     Candidate,
     Climb,
+    Face,
     FollowRoad,
     GoTo,
     Move,
@@ -214,6 +215,8 @@ class RouteExecutor:
         """The next action of ``step``, or None when it is done."""
         if isinstance(step, Turn):
             return self._face((self.p.start_heading_deg + step.angle_deg) % 360.0, req, "turn")
+        if isinstance(step, Face):
+            return self._face(step.heading_deg % 360.0, req, f"face {step.heading_deg:g} degrees")
         if isinstance(step, Move):
             h = math.radians(self.p.start_heading_deg)
             n0, e0 = self.p.start_ne

@@ -84,6 +84,18 @@ def test_an_unreadable_instruction_names_its_clause_and_never_leaves_the_start(t
     assert max(math.hypot(p[0], p[1]) for p in o.mission.path_ned_m) < 2.0  # the telemetry: it stayed put
 
 
+def test_a_compass_heading_is_flown_from_any_start_heading(tmp_path):
+    """English the templates never use: the telemetry ends about 40 m east of the start whatever
+    way the episode began facing, and on the ground."""
+    ep = _episode("directional", "heading")
+    assert abs((ep.start_yaw_deg + 180.0) % 360.0 - 180.0) > 10.0  # not already facing north or east
+    ep = dataclasses.replace(ep, instruction="Take off, head due east and fly forty metres, then touch down.")
+    o = _fly(ep, RulesPlanner(), tmp_path)
+    north_m, east_m = o.mission.path_ned_m[-1][:2]
+    assert o.mission.flight.landed and o.mission.fence_violations == 0
+    assert abs(east_m - 40.0) < 3.0 and abs(north_m) < 3.0, (north_m, east_m)
+
+
 @pytest.mark.parametrize("name", ["referential-0029", "referential-0013"])  # "on your left", "the second"
 def test_a_heuristic_reading_of_a_referential_episode_goes_to_the_distractor(name, tmp_path):
     """Why the split needs language: "fly to the nearest <caption>" ends at a distractor, where the

@@ -1,0 +1,203 @@
+"""The rules parser on English as people write directions, not as the generator's templates do.
+
+Every instruction here was written by hand, in the words a pilot, a passer-by or a mission brief
+would use, and none comes from ``flight_app/eval/phrasing.py``; the expected program is what a
+person would fly. The last group is what the parser must refuse (and name) rather than guess.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from flight_app.planning.rules import ClauseError, clauses, normalise, parse_instruction
+from flight_app.route import Climb, Face, FollowRoad, GoTo, Move, Referent, Stop, Turn
+
+
+def R(caption, ordinal=None, side=None, anchor=None):
+    return Referent(caption, ordinal=ordinal, side=side, anchor=anchor)
+
+
+_ENGLISH = [
+    # distances and turns
+    ("Take off, fly forward 30 meters and land.", [Move(30.0), Stop("land")]),
+    (
+        "Go straight for roughly forty metres, then turn right and fly another thirty metres before stopping.",
+        [Move(40.0), Turn(90.0), Move(30.0), Stop("hover")],
+    ),
+    ("Turn to your left and go about 25 m.", [Turn(-90.0), Move(25.0)]),
+    ("Rotate 45° to the right, then proceed 60 m.", [Turn(45.0), Move(60.0)]),
+    ("Veer slightly left and continue for 35 metres.", [Turn(-45.0), Move(35.0)]),
+    ("Turn right by 90 degrees.", [Turn(90.0)]),
+    ("Turn 45 degrees clockwise, then 45 degrees anticlockwise.", [Turn(45.0), Turn(-45.0)]),
+    ("Do a U-turn and fly fifty meters, then land.", [Turn(180.0), Move(50.0), Stop("land")]),
+    ("Turn around.", [Turn(180.0)]),
+    ("Make a sharp right and keep going for 20 m.", [Turn(90.0), Move(20.0)]),
+    ("Hang a left, then fly 15 meters.", [Turn(-90.0), Move(15.0)]),
+    ("Fly 40 meters to your left.", [Turn(-90.0), Move(40.0)]),
+    ("Go left 30 m.", [Turn(-90.0), Move(30.0)]),
+    ("Move ahead about a hundred meters and then set down.", [Move(100.0), Stop("land")]),
+    ("Travel approximately 35 m straight ahead, bear right and go on for 45 m.", [Move(35.0), Turn(45.0), Move(45.0)]),
+    ("Continue straight on for about fifty-five meters.", [Move(55.0)]),
+    ("Keep going for another 20 m and then hover.", [Move(20.0), Stop("hover")]),
+    ("Fly ~25m forward.", [Move(25.0)]),
+    ("Go forward one hundred and twenty metres.", [Move(120.0)]),
+    ("Fly 100 feet forward.", [Move(30.5)]),
+    ("After 30 m, turn left.", [Move(30.0), Turn(-90.0)]),
+    ("Now, please fly forward 20 meters.", [Move(20.0)]),
+    # altitude
+    ("Ascend 10 meters, then move forward 20 meters and hover.", [Climb(10.0), Move(20.0), Stop("hover")]),
+    ("Drop down by 5 m and land.", [Climb(-5.0), Stop("land")]),
+    ("Gain about fifteen meters of altitude.", [Climb(15.0)]),
+    ("Lose 5 metres of height, then hold position.", [Climb(-5.0), Stop("hover")]),
+    ("Climb 20 m higher, then fly 80 m forward.", [Climb(20.0), Move(80.0)]),
+    ("Rise 8 m.", [Climb(8.0)]),
+    ("Bank right, fly 30 m, then descend 5 m and land.", [Turn(90.0), Move(30.0), Climb(-5.0), Stop("land")]),
+    ("Fly forward 40 m, come down and land.", [Move(40.0), Stop("land")]),
+    # roads and intersections
+    (
+        "Follow the road ahead until you reach the second intersection, then land.",
+        [FollowRoad("ahead", 2), Stop("land")],
+    ),
+    (
+        "Fly down the street on your right to the next junction and hover there.",
+        [FollowRoad("right", 1), Stop("hover")],
+    ),
+    ("Take the road to your left as far as the first crossroads.", [FollowRoad("left", 1)]),
+    (
+        "Fly along the road in front of you and turn left at the second intersection.",
+        [FollowRoad("ahead", 2), Turn(-90.0)],
+    ),
+    ("At the first intersection, turn right.", [FollowRoad("ahead", 1), Turn(90.0)]),
+    ("Hang a left at the next intersection and land.", [FollowRoad("ahead", 1), Turn(-90.0), Stop("land")]),
+    ("Turn left onto the road and follow it to the 2nd junction.", [FollowRoad("left", 2)]),
+    ("Take the road behind you and stop at the third intersection.", [FollowRoad("behind", 3)]),
+    (
+        "Follow the road. At the second junction turn right and fly 40 m.",
+        [FollowRoad("ahead", 2), Turn(90.0), Move(40.0)],
+    ),
+    ("Follow the road on your right for 80 metres.", [Turn(90.0), Move(80.0)]),
+    ("Fly down the road, turning right at the first intersection.", [FollowRoad("ahead", 1), Turn(90.0)]),
+    # referents
+    ("Fly to the red brick building.", [GoTo(R("red brick building"))]),
+    ("Head over to the blue warehouse and land next to it.", [GoTo(R("blue warehouse")), Stop("land")]),
+    (
+        "Go to the second yellow house on your left and land in front of it.",
+        [GoTo(R("yellow house", 2, "left")), Stop("land")],
+    ),
+    (
+        "Make your way towards the white car parked next to the pond, then hover above it.",
+        [GoTo(R("white car", anchor="pond")), Stop("hover")],
+    ),
+    (
+        "Approach the grey office building that is closest to the parking lot and touch down.",
+        [GoTo(R("grey office building", anchor="parking lot")), Stop("land")],
+    ),
+    ("Fly towards the radio tower.", [GoTo(R("radio tower"))]),
+    ("Land on the parking lot.", [GoTo(R("parking lot")), Stop("land")]),
+    ("Hover over the pond.", [GoTo(R("pond")), Stop("hover")]),
+    ("Stop by the third red car.", [GoTo(R("red car", 3)), Stop("hover")]),
+    (
+        "Fly to the first white building on the right-hand side and stop.",
+        [GoTo(R("white building", 1, "right")), Stop("hover")],
+    ),
+    ("Please take off and head toward the black car to your right.", [GoTo(R("black car", side="right"))]),
+    ("Turn around and fly to the yellow house.", [Turn(180.0), GoTo(R("yellow house"))]),
+    ("Fly to the house next to the pond and land there.", [GoTo(R("house", anchor="pond")), Stop("land")]),
+    ("Find the radio tower and hover next to it.", [GoTo(R("radio tower")), Stop("hover")]),
+    (
+        "Fly over to the white building beside the parking lot, then land.",
+        [GoTo(R("white building", anchor="parking lot")), Stop("land")],
+    ),
+    (
+        "Head for the grey office building, then the yellow house, and land.",
+        [GoTo(R("grey office building")), GoTo(R("yellow house")), Stop("land")],
+    ),
+    (
+        "Fly to the blue warehouse, then to the red car next to it.",
+        [GoTo(R("blue warehouse")), GoTo(R("red car", anchor="blue warehouse"))],
+    ),
+    (
+        "Fly forward until you reach the red brick building and land in front of it.",
+        [GoTo(R("red brick building")), Stop("land")],
+    ),
+    (
+        "Go to the yellow house on your left, the one next to the parking lot.",
+        [GoTo(R("yellow house", side="left", anchor="parking lot"))],
+    ),
+    ("Fly to the second one on your left.", None),  # nothing named before: refused (below)
+    ("Go to the red car, then the second one on your right.", [GoTo(R("red car")), GoTo(R("red car", 2, "right"))]),
+    ("Land behind the yellow house.", [GoTo(R("yellow house")), Stop("land")]),
+    ("Hold position by the white car to your left.", [GoTo(R("white car", side="left")), Stop("hover")]),
+    ("Stop at the red brick building and land.", [GoTo(R("red brick building")), Stop("land")]),
+    ("Fly to the next black car.", [GoTo(R("black car", 1))]),
+    # stops
+    ("Land.", [Stop("land")]),
+    ("Touch down here.", [Stop("land")]),
+    ("Hover in place.", [Stop("hover")]),
+    ("Wait there.", [Stop("hover")]),
+    # compass headings
+    ("Fly 50 m north.", [Face(0.0), Move(50.0)]),
+    ("Head east.", [Face(90.0)]),
+    ("Turn to face south-west and fly 30 m.", [Face(225.0), Move(30.0)]),
+    ("Follow the road west to the second intersection.", [Face(270.0), FollowRoad("ahead", 2)]),
+    # the issue's realistic instructions (#23), each read as a person means it
+    (
+        "Fly straight ahead for about 40 meters, then turn right and fly 30 meters and stop",
+        [Move(40.0), Turn(90.0), Move(30.0), Stop("hover")],
+    ),
+    ("fly north along the road for about 80 meters and land on the road", [Face(0.0), Move(80.0), Stop("land")]),
+    ("fly past the first red brick building and stop at the second", [GoTo(R("red brick building", 2)), Stop("hover")]),
+    ("fly to the yellow house next to the parking lot", [GoTo(R("yellow house", anchor="parking lot"))]),
+    # the lot, as one brief
+    (
+        "Take off. Fly along the road on your right until the 2nd intersection. Turn left. Fly about sixty "
+        "meters. Land near the red car.",
+        [FollowRoad("right", 2), Turn(-90.0), Move(60.0), GoTo(R("red car")), Stop("land")],
+    ),
+    (
+        "Climb ten metres and turn half left; after that head for the tall white building on your right, "
+        "and finally set down next to it.",
+        [Climb(10.0), Turn(-45.0), GoTo(R("tall white building", side="right")), Stop("land")],
+    ),
+]
+
+
+@pytest.mark.parametrize(("text", "steps"), [c for c in _ENGLISH if c[1] is not None])
+def test_the_parser_reads_english_as_people_write_it(text, steps):
+    assert [s for c in parse_instruction(text) for s in c.steps] == steps
+
+
+_REFUSED = [
+    ("Fly to the house north of the pond.", "Fly to the house north of the pond"),
+    ("Fly past the red car.", "Fly past the red car"),
+    ("Turn left. Then circle the radio tower twice.", "circle the radio tower twice"),
+    ("Fly past the blue warehouse and land.", "Fly past the blue warehouse"),
+    ("Climb to an altitude of 30 meters.", "Climb to an altitude of 30 meters"),
+    ("Follow the road.", "Follow the road"),
+    ("Fly to the second one on your left.", "Fly to the second one on your left"),
+    ("Fly straight ahead.", "Fly straight ahead"),
+    ("Do a barrel roll.", "Do a barrel roll"),
+]
+
+
+@pytest.mark.parametrize(("text", "clause"), _REFUSED)
+def test_what_it_cannot_fly_it_names_and_never_guesses(text, clause):
+    with pytest.raises(ClauseError) as exc:
+        parse_instruction(text)
+    assert exc.value.clause == clause
+
+
+def test_numbers_units_and_hedges_are_normalised():
+    assert normalise("Fly about forty-five metres") == "fly 45 m"
+    assert normalise("go a hundred and twenty meters") == "go 120 m"
+    assert normalise("Climb 30 ft") == "climb 9.1 m"
+    assert normalise("rotate 90° right") == "rotate 90 degrees right"
+    assert normalise("the second one") == "the second one"  # "one" is a number only before a unit
+
+
+def test_clauses_are_cut_before_verbs_but_not_inside_a_referent():
+    assert clauses("Turn left and fly 30 m, then land next to the white car by the pond.") == [
+        "Turn left",
+        "fly 30 m",
+        "land next to the white car by the pond",
+    ]
