@@ -27,7 +27,9 @@ ARM_DEG: dict[str, float] = {"ahead": 0.0, "right": 90.0, "behind": 180.0, "left
 #: The eight compass points, every 45 degrees clockwise from north.
 COMPASS_POINTS = ("north", "northeast", "east", "southeast", "south", "southwest", "west", "northwest")
 #: Tags an episode can carry: which kinds of language its instruction uses.
-TAGS = ("direction", "distance", "road", "count", "ordinal", "side", "relation", "heading", "stop", "altitude")
+TAGS = (
+    "direction", "distance", "road", "count", "ordinal", "side", "relation", "pass", "heading", "stop", "altitude",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -97,6 +99,17 @@ class GoTo:
 
 
 @dataclass(frozen=True)
+class Pass:
+    """Fly past ``target`` with it on your ``side`` ("pass the pond on your left"): beside it
+    (``PASS_CLEAR_M`` clear of its footprint), then on to ``PASS_BEYOND_M`` beyond its far edge,
+    along the line from where the clause starts to the target (:func:`pass_points`)."""
+
+    target: Referent
+    side: Side
+    kind: str = field(default="pass", init=False)
+
+
+@dataclass(frozen=True)
 class Stop:
     """End the mission: land or hover where the UAV is."""
 
@@ -104,7 +117,7 @@ class Stop:
     kind: str = field(default="stop", init=False)
 
 
-Step = Turn | Face | Move | Climb | FollowRoad | GoTo | Stop
+Step = Turn | Face | Move | Climb | FollowRoad | GoTo | Pass | Stop
 
 
 def step_tags(step: Step) -> set[str]:
@@ -119,6 +132,8 @@ def step_tags(step: Step) -> set[str]:
         return {"road", "direction"} | ({"count"} if step.intersections > 1 else set())
     if isinstance(step, Stop):
         return {"stop"}
+    if isinstance(step, Pass):
+        return {"pass"}
     t = step.target
     return {k for k, on in (("ordinal", t.ordinal), ("side", t.side), ("relation", t.anchor)) if on}
 
@@ -130,7 +145,7 @@ def program_tags(steps: Sequence[Step], start_yaw_deg: float) -> tuple[str, ...]
     for s in steps:
         tags |= step_tags(s)
     first = steps[0] if steps else None
-    relative = isinstance(first, (Turn, Move, FollowRoad)) or (isinstance(first, GoTo) and first.target.side)
+    relative = isinstance(first, (Turn, Move, FollowRoad, Pass)) or (isinstance(first, GoTo) and first.target.side)
     if relative and abs((start_yaw_deg + 180.0) % 360.0 - 180.0) > 10.0:
         tags.add("heading")
     return tuple(t for t in TAGS if t in tags)
@@ -144,6 +159,7 @@ _KINDS: dict[str, type[Any]] = {
     "climb": Climb,
     "road": FollowRoad,
     "goto": GoTo,
+    "pass": Pass,
     "stop": Stop,
 }
 
@@ -157,10 +173,10 @@ def step_from_dict(d: Any) -> Step:
     if not isinstance(d, dict) or d.get("kind") not in _KINDS:
         raise ValueError(f"step kind must be one of {sorted(_KINDS)}, got {d!r:.60}")
     args = {k: v for k, v in d.items() if k != "kind"}
-    if d["kind"] == "goto":
+    if d["kind"] in ("goto", "pass"):
         target = args.get("target")
         if not isinstance(target, dict) or not isinstance(target.get("caption"), str):
-            raise ValueError("goto.target must be an object with a caption")
+            raise ValueError(f"{d['kind']}.target must be an object with a caption")
         args["target"] = Referent(**target)
     try:
         step: Step = _KINDS[d["kind"]](**args)
@@ -202,6 +218,34 @@ SIDE_MIN_M = 2.0
 #: footprint: the generator chooses anchors that near, and the executor keeps looking round the
 #: anchor while what it has mapped is farther.
 RELATION_MAX_M = 45.0
+
+
+#: How far clear of a passed object's footprint the UAV flies beside it, and how far beyond its far
+#: edge a "pass" ends.
+PASS_CLEAR_M = 8.0
+PASS_BEYOND_M = 10.0
+
+
+def pass_points(
+    frm: tuple[float, float], footprint_ne_m: Sequence[tuple[float, float]], side: Side
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Where "pass it on your ``side``" goes from ``frm``: the point beside the footprint (its
+    points, NE metres) and the point beyond it, both on the far side from ``side`` of the line
+    from ``frm`` to the footprint's centre, facing along that line."""
+    cn = sum(p[0] for p in footprint_ne_m) / len(footprint_ne_m)
+    ce = sum(p[1] for p in footprint_ne_m) / len(footprint_ne_m)
+    heading = math.degrees(math.atan2(ce - frm[1], cn - frm[0]))
+    offsets = [relative((cn, ce), heading, p) for p in footprint_ne_m]
+    lateral = (
+        max(lat for _, lat in offsets) + PASS_CLEAR_M
+        if side == "left"
+        else min(lat for _, lat in offsets) - PASS_CLEAR_M
+    )
+    beyond = max(a for a, _ in offsets) + PASS_BEYOND_M
+    h = math.radians(heading)
+    fwd, right = (math.cos(h), math.sin(h)), (-math.sin(h), math.cos(h))
+    beside = (cn + right[0] * lateral, ce + right[1] * lateral)
+    return beside, (beside[0] + fwd[0] * beyond, beside[1] + fwd[1] * beyond)
 
 
 def names(words: str, caption: str) -> bool:

@@ -16,7 +16,11 @@ altitude); each step is kept only if a person could follow it there:
   ``MIN_PIXELS`` in at least two frames the camera took before the clause (along the leg that came
   here, and 45 degrees left and right where it starts; the simulated camera at 160 x 120, pixels
   within ``SEEN_DEPTH_M``);
+* a passed referent is plain (its caption alone singles it out), 35-110 m ahead, with no object of
+  its caption within ``PASS_SEPARATION_M``, and beside and beyond it inside the reach;
 * distances are said "about" a round number within 15 % of the truth;
+* the episode starts on a road (at an intersection in half of them) within ``START_WITHIN_M`` of
+  the origin, at a heading drawn over the full circle;
 * the path stays within ``REACH_M`` of the origin, the goal is at least 40 m from the start and the
   path length is within the split's range.
 
@@ -44,12 +48,15 @@ from flight_app.route import (
     FollowRoad,
     GoTo,
     Move,
+    Pass,
     Referent,
+    Side,
     Step,
     Stop,
     Turn,
     margin_m,
     names,
+    pass_points,
     program_tags,
     ranked,
     relative,
@@ -62,10 +69,12 @@ from flight_app.sim.scenario import Scenario, approach_point
 from flight_app.sim.world import CLASS_IDS, SceneObject, World, generate_world, render
 
 REACH_M = 180.0
+START_WITHIN_M = 100.0  # episodes start on a road this near the origin
 MIN_PIXELS = 12  # at 160 x 120: 48 at the evaluation camera's 320 x 240
 SEEN_DEPTH_M = 55.0  # pixels farther than this do not count (the simulated depth ends at 60 m)
 STANDOFF_M = 5.0
 MARGIN_M = 10.0
+PASS_SEPARATION_M = 25.0  # a passed object's nearest one of its caption stands this far off at least
 SEPARATION_M = 10.0  # objects of one caption this far apart at least (5 m cells keep them apart)
 DISTRACTOR_M = 80.0  # same-caption objects this near the clause start are its distractors
 #: Ordinals and sides need every object of the caption clearly ahead / behind or left / right: a
@@ -118,18 +127,26 @@ class _Builder:
     """One program under construction over ``world``; each ``add_*`` returns False (and sets
     ``reason``) when the step would not be followable from where the UAV is."""
 
-    def __init__(self, world: World, rng: np.random.Generator, start_yaw_deg: float, altitude_m: float) -> None:
+    def __init__(
+        self,
+        world: World,
+        rng: np.random.Generator,
+        start_yaw_deg: float,
+        altitude_m: float,
+        start_ne_m: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
         self.world = world
         self.rng = rng
         self.objects = referent_objects(world)
         self.by_id = {o.instance_id: o for o in self.objects}
         self.candidates = [Candidate(o.instance_id, o.caption, o.centre, ((*o.north, *o.east),)) for o in self.objects]
         self.candidate = {c.key: c for c in self.candidates}
-        self.pose = _Pose((0.0, 0.0), start_yaw_deg % 360.0, altitude_m)
-        self.path: list[tuple[float, float, float]] = [(0.0, 0.0, 0.0), (0.0, 0.0, -altitude_m)]
+        n0, e0 = start_ne_m
+        self.pose = _Pose((n0, e0), start_yaw_deg % 360.0, altitude_m)
+        self.path: list[tuple[float, float, float]] = [(n0, e0, 0.0), (n0, e0, -altitude_m)]
         # Where the camera looked on the way here (north, east, down, yaw): the take-off first.
         self.looked: list[tuple[float, float, float, float]] = [
-            (0.0, 0.0, -a, self.pose.heading_deg) for a in (altitude_m / 2, altitude_m)
+            (n0, e0, -a, self.pose.heading_deg) for a in (altitude_m / 2, altitude_m)
         ]
         self.steps: list[Step] = []
         self.used: list[int] = []
@@ -277,6 +294,48 @@ class _Builder:
             return True
         return self._fail(f"no followable {qualifier} referent ahead")
 
+    def add_pass(self) -> bool:
+        """Add "fly past the <caption> on your left": a plain referent ahead (its words alone single
+        it out), passed on the side it already stands on, beside and beyond it inside the reach."""
+        here, heading = self.pose.ne, self.pose.heading_deg
+        options = []
+        for o in self.objects:
+            along, lateral = relative(here, heading, o.centre)
+            if o.instance_id not in self.used and 35.0 <= along <= 110.0 and abs(lateral) <= 0.6 * along:
+                options.append(o)
+        self.rng.shuffle(options)
+        for o in options[:12]:
+            ref = self._describe(o, "none", False)
+            if ref is None or not self._seen([o.instance_id]):
+                continue
+            if any(
+                names(o.caption, c.caption) and c is not o and _gap_m(c, o) < PASS_SEPARATION_M for c in self.objects
+            ):
+                continue  # mapped, the two could join into one blob, and "past it" would end past both
+            lateral = relative(here, heading, o.centre)[1]
+            on_left = lateral < 0 if abs(lateral) > 3.0 else self.rng.random() < 0.5
+            side: Side = "left" if on_left else "right"
+            beside, beyond = pass_points(here, self._footprint(o), side)
+            if not (self._inside(beside) and self._inside(beyond)):
+                continue
+            self.steps.append(Pass(ref, side))
+            self.used.append(o.instance_id)
+            self._go(beside)
+            self._go(beyond)
+            return True
+        return self._fail("no followable referent to pass ahead")
+
+    def _footprint(self, o: SceneObject) -> list[tuple[float, float]]:
+        """Points of ``o``'s footprint (NE, m): a building's corners; a ground region's raster cells
+        (a pond is round: its box's corners stand off it)."""
+        if o.class_id not in (CLASS_IDS["parking lot"], CLASS_IDS["water"]):
+            return [(n, e) for n in o.north for e in o.east]
+        rows, cols = np.nonzero(self.world.ground_instance == o.instance_id)
+        half = self.world.half_size_m
+        return [
+            (float(r) + 0.5 - half, float(c) + 0.5 - half) for r, c in zip(rows.tolist(), cols.tolist(), strict=True)
+        ]
+
     def _describe(self, o: SceneObject, qualifier: str, distractors: bool) -> Referent | None:
         here, heading = self.pose.ne, self.pose.heading_deg
         if self.used and names(o.caption, self.by_id[self.used[-1]].caption):
@@ -401,12 +460,15 @@ def _directional(b: _Builder, rng: np.random.Generator, index: int) -> bool:
 
 
 def _referential(b: _Builder, rng: np.random.Generator, index: int) -> bool:
-    """One qualified referent, then stop; the qualifier tried first turns with the index (ordinal,
-    side, relation), then the others. In a fifth of the episodes a plain referent comes first, and
-    then only a relation follows: "the second" and "on your left" count from the way the UAV
-    faces, which after arriving at a landmark depends on the side it came from."""
+    """One qualified referent, then stop; every fourth episode a referent passed on one side
+    instead. The qualifier tried first turns with the index (ordinal, side, relation), then the
+    others. In a fifth of the episodes a plain referent comes first, and then only a relation
+    follows: "the second" and "on your left" count from the way the UAV faces, which after
+    arriving at a landmark depends on the side it came from."""
     if rng.random() < 0.2:
         return b.add_goto("none") and b.add_goto("relation") and b.add_stop()
+    if index % 4 == 3:  # only in its turn: a pass is followable in nearly every world
+        return b.add_pass() and b.add_stop()
     quals = ["ordinal", "side", "relation"]
     for k in range(3):
         if b.add_goto(quals[(index + k) % 3]):
@@ -426,9 +488,11 @@ def _complex(b: _Builder, rng: np.random.Generator, index: int) -> bool:
             return False
         r = rng.random()
         after_referent = isinstance(b.steps[-1], GoTo)
-        if r < 0.3:
+        if r < 0.25:
             quals = ["none", "relation"] if after_referent else ["none", "ordinal", "side", "relation"]
             ok = b.add_goto(str(rng.choice(quals)))
+        elif r < 0.35 and not after_referent:
+            ok = b.add_pass()
         elif r < 0.5 and b._intersection() is not None:
             ok = b.add_road()
         elif r < 0.8 and not after_referent:
@@ -449,13 +513,27 @@ SPLITS: dict[str, SplitSpec] = {
     "simple": SplitSpec(_simple, (40.0, 130.0)),
     "directional": SplitSpec(_directional, (60.0, 200.0)),
     "referential": SplitSpec(_referential, (50.0, 200.0)),
-    "complex": SplitSpec(_complex, (200.0, 450.0), (35, 90)),
+    "complex": SplitSpec(_complex, (200.0, 450.0), (50, 90)),
 }
 #: The paraphrase split: the test programs of these splits, said with the held-out templates.
 PARAPHRASE_OF = ("directional", "referential")
 #: World seeds: dev episodes come from seeds below TEST_FIRST_SEED, test episodes from above it.
 TEST_FIRST_SEED = 100_000
 ATTEMPTS_PER_WORLD = 8  # draws (start heading, program) per world before the next world
+
+
+def start_position(world: World, rng: np.random.Generator) -> tuple[float, float]:
+    """Where an episode starts (local NED, m): in half the episodes an intersection, else a point
+    along a road, within ``START_WITHIN_M`` of the origin (the fence's centre)."""
+    lines = [float(v) for v in world.road_lines_m if abs(v) <= START_WITHIN_M]
+    if rng.random() < 0.5:
+        crossings = [(n, e) for n in lines for e in lines if math.hypot(n, e) <= START_WITHIN_M]
+        n, e = crossings[int(rng.integers(len(crossings)))]
+        return n, e
+    road = lines[int(rng.integers(len(lines)))]
+    half = math.sqrt(START_WITHIN_M**2 - road**2)
+    along = round(float(rng.uniform(-half, half)), 1)
+    return (road, along) if rng.random() < 0.5 else (along, road)
 
 
 def build_episode(
@@ -473,14 +551,16 @@ def build_episode(
     spec = SPLITS[split]
     rng = np.random.default_rng([seed, index, list(SPLITS).index(split), attempt])
     start_yaw = float(rng.uniform(0.0, 360.0))
-    b = _Builder(world if world is not None else generate_world(seed), rng, start_yaw, altitude_m)
+    world = world if world is not None else generate_world(seed)
+    start = start_position(world, rng)
+    b = _Builder(world, rng, start_yaw, altitude_m, start)
     if not spec.recipe(b, rng, index):
         return b.reason or "recipe"
     length = b.path_length_m()
     if not spec.length_m[0] <= length <= spec.length_m[1]:
         return "path length out of range"
     goal = b.path[-1]
-    if math.hypot(goal[0], goal[1]) < 40.0:
+    if math.dist(goal[:2], start) < 40.0:
         return "goal within 40 m of the start"
     text = Phraser(templates, np.random.default_rng([seed, index, 7])).instruction(b.steps)
     if not spec.words[0] <= len(text.split()) <= spec.words[1]:
@@ -491,7 +571,7 @@ def build_episode(
         seed=seed,
         instruction=text,
         altitude_m=altitude_m,
-        start_ned_m=(0.0, 0.0, 0.0),
+        start_ned_m=(*start, 0.0),
         start_yaw_deg=round(start_yaw, 1),
         reference_path_ned_m=tuple(b.path),
         goal_ned_m=goal,

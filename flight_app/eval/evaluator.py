@@ -209,11 +209,12 @@ async def _episode(scenario: Scenario, opts: EvalOptions, out_dir: Path) -> dict
     if opts.vehicle == "kinematic":
         params = {**KINEMATIC_AIRFRAME, **params}
     elif opts.external:
-        # Every episode starts at the local origin, at its own heading: bring the vehicle there first.
+        # Every episode has its own start position and heading: bring the vehicle there first.
         from flight_app.flight.bringup import back_to_start
 
         await back_to_start(
             config.model_copy(update={"vehicle": config.vehicle.model_copy(update={"url": opts.vehicle})}),
+            start_ne_m=(scenario.start_ned_m[0], scenario.start_ned_m[1]),
             yaw_deg=scenario.start_yaw_deg,
         )
     planner = None

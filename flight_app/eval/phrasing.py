@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from flight_app.route import COMPASS_POINTS, Climb, Face, FollowRoad, GoTo, Move, Referent, Step, Stop, Turn
+from flight_app.route import COMPASS_POINTS, Climb, Face, FollowRoad, GoTo, Move, Pass, Referent, Step, Stop, Turn
 
 TEMPLATE_SETS = ("dev", "heldout")
 _ORDINAL_WORDS = {1: "first", 2: "second", 3: "third", 4: "fourth"}
@@ -67,6 +67,11 @@ _T: dict[str, dict[str, tuple[str, ...]]] = {
         "hover": ("stop there", "hover there"),
         "land-at": ("land next to the {ref}", "land in front of the {ref}"),
         "hover-at": ("stop at the {ref}", "stop in front of the {ref}"),
+        "pass": (
+            "fly past the {ref} on your {side}",
+            "pass the {ref}, keeping it on your {side}",
+            "go past the {ref} with it on your {side}",
+        ),
         "join": (", then ", ". Then ", ", and then ", ". After that, "),
     },
     "heldout": {
@@ -95,6 +100,7 @@ _T: dict[str, dict[str, tuple[str, ...]]] = {
         "hover": ("hold position there", "wait there"),
         "land-at": ("touch down beside the {ref}", "set down by the {ref}"),
         "hover-at": ("hold position by the {ref}", "wait beside the {ref}"),
+        "pass": ("skirt the {ref}, leaving it to your {side}", "keep the {ref} on your {side} as you go by it"),
         "join": ("; next, ", ". Once there, ", ", and after that ", ". Afterwards, "),
     },
 }
@@ -151,6 +157,8 @@ class Phraser:
             return self._pick("road").format(arm=arm, k=_ORDINAL_WORDS[step.intersections])
         if isinstance(step, GoTo):
             return self._pick("goto-first" if first else "goto").format(ref=self.referent(step.target))
+        if isinstance(step, Pass):
+            return self._pick("pass").format(ref=self.referent(step.target), side=step.side)
         if isinstance(step, Face):  # the generator draws no compass headings; one wording in every set
             return f"turn to face {COMPASS_POINTS[round(step.heading_deg / 45.0) % 8]}"
         return self._pick(step.how)

@@ -207,23 +207,24 @@ async def safety_check(
         await vehicle.close()
 
 
-def actions_to_origin(
+def actions_to_start(
     position_ne_m: tuple[float, float],
     yaw_deg: float,
     max_step_m: float,
     *,
+    start_ne_m: tuple[float, float] = (0.0, 0.0),
     tolerance_m: float = 2.0,
     final_yaw_deg: float = 0.0,
 ) -> list[Action]:
-    """Turn toward the local origin, fly there in legal steps, turn to ``final_yaw_deg``, land: how
-    an evaluation brings an external autopilot back to where an episode starts (the gate checks each
-    step)."""
-    n, e = position_ne_m
-    dist = math.hypot(n, e)
+    """Turn toward ``start_ne_m`` (local NED), fly there in legal steps, turn to ``final_yaw_deg``,
+    land: how an evaluation brings an external autopilot to where an episode starts (the gate
+    checks each step)."""
+    dn, de = start_ne_m[0] - position_ne_m[0], start_ne_m[1] - position_ne_m[1]
+    dist = math.hypot(dn, de)
     actions: list[Action] = []
     heading = yaw_deg
     if dist > tolerance_m:
-        bearing = math.degrees(math.atan2(-e, -n)) % 360.0
+        bearing = math.degrees(math.atan2(de, dn)) % 360.0
         actions += _turn(bearing - heading)
         heading = bearing
         steps = math.ceil(dist / max_step_m)
@@ -239,18 +240,22 @@ def _turn(delta_deg: float) -> list[Action]:
     return [Action(kind="turn_right" if delta > 0 else "turn_left", value=round(abs(delta), 1))]
 
 
-async def back_to_start(config: AppConfig, *, yaw_deg: float = 0.0) -> FlightSummary | None:
-    """Fly an external autopilot back to the local origin and turn it to ``yaw_deg`` (an episode's
-    start heading) when it is more than a few metres or degrees off (e.g. where the last evaluation
-    episode landed); None when it is already there."""
+async def back_to_start(
+    config: AppConfig, *, start_ne_m: tuple[float, float] = (0.0, 0.0), yaw_deg: float = 0.0
+) -> FlightSummary | None:
+    """Fly an external autopilot to ``start_ne_m`` (local NED) and turn it to ``yaw_deg`` (an
+    episode's start) when it is more than a few metres or degrees off (e.g. where the last
+    evaluation episode landed); None when it is already there."""
     async with connected(config) as vehicle:
         state = await settled_state(vehicle, timeout_s=config.vehicle.connect_timeout_s)
         if state.position_ned_m is None or state.yaw_deg is None:
             raise VehicleError("no position from the vehicle: cannot bring it back to the start")
         n, e, _ = state.position_ned_m
         facing = abs((state.yaw_deg - yaw_deg + 180.0) % 360.0 - 180.0) < 5.0
-        if math.hypot(n, e) <= 2.0 and facing:
+        if math.dist((n, e), start_ne_m) <= 2.0 and facing:
             return None
         await apply_profile(config, vehicle)
-    steps = actions_to_origin((n, e), state.yaw_deg, config.safety.limits.max_step_m, final_yaw_deg=yaw_deg)
+    steps = actions_to_start(
+        (n, e), state.yaw_deg, config.safety.limits.max_step_m, start_ne_m=start_ne_m, final_yaw_deg=yaw_deg
+    )
     return await fly_actions(config, steps)

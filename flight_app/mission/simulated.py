@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import datetime
 import functools
+import math
 import random
 import socket
 from collections.abc import AsyncIterator, Callable, Mapping
@@ -158,10 +159,13 @@ def sim_config(
     gf = data["safety"]["geofence"]
     if widen:
         widen_fence(gf, scenario)
-        # PX4's own cylinder stays outside the app fence by the configured margin (the profile says so).
+        # PX4's own cylinder (round home, which arming sets at the start) stays outside the app
+        # fence (round the local origin) by the configured margin (the profile says so).
         params = data["px4_profile"]["params"]
+        off_origin_m = math.hypot(scenario.start_ned_m[0], scenario.start_ned_m[1])
         params["GF_MAX_HOR_DIST"] = max(
-            float(params.get("GF_MAX_HOR_DIST", 0.0)), gf["max_distance_from_home_m"] + gf["px4_fence_margin_m"] + 10.0
+            float(params.get("GF_MAX_HOR_DIST", 0.0)),
+            gf["max_distance_from_home_m"] + gf["px4_fence_margin_m"] + 10.0 + off_origin_m,
         )
         params["GF_MAX_VER_DIST"] = max(float(params.get("GF_MAX_VER_DIST", 0.0)), gf["ceiling_m"] + 10.0)
     data["recorder"].update(directory=out_dir)
@@ -179,13 +183,17 @@ async def simulated_autopilot(
     px4_params: Mapping[str, float] | None = None,
     on_simulator: Callable[[Any], None] | None = None,
 ) -> AsyncIterator[tuple[KinematicVehicle | None, str]]:
-    """Start the autopilot ``vehicle`` names, standing at the scenario's start heading: ``"kinematic"``
-    (in process, on the running loop's clock), ``"mavlink"`` (the simulated PX4 on a loopback UDP
-    port, with a simulated ground station's heartbeat) or anything else (an autopilot's URL, started
-    by someone else). Yields the in-process vehicle (or None) and the URL to connect to; stops what
-    it started. ``on_simulator`` gets the simulator (for fault injection) once it runs."""
+    """Start the autopilot ``vehicle`` names, standing at the scenario's start position and heading:
+    ``"kinematic"`` (in process, on the running loop's clock), ``"mavlink"`` (the simulated PX4 on a
+    loopback UDP port, with a simulated ground station's heartbeat) or anything else (an autopilot's
+    URL, started by someone else, and brought to the start by the caller). Yields the in-process
+    vehicle (or None) and the URL to connect to; stops what it started. ``on_simulator`` gets the
+    simulator (for fault injection) once it runs."""
+    start_ne = (scenario.start_ned_m[0], scenario.start_ned_m[1])
     if vehicle == "kinematic":
-        kinematic = KinematicVehicle(current_clock(), params=dict(px4_params or {}), yaw_deg=scenario.start_yaw_deg)
+        kinematic = KinematicVehicle(
+            current_clock(), params=dict(px4_params or {}), yaw_deg=scenario.start_yaw_deg, start_ne_m=start_ne
+        )
         if on_simulator is not None:
             on_simulator(kinematic)
         yield kinematic, base.vehicle.url
@@ -194,7 +202,9 @@ async def simulated_autopilot(
         yield None, vehicle
         return
     port = free_udp_port()
-    px4 = SimPx4(f"udpout://127.0.0.1:{port}", params=px4_params, yaw_deg=scenario.start_yaw_deg).start()
+    px4 = SimPx4(
+        f"udpout://127.0.0.1:{port}", params=px4_params, yaw_deg=scenario.start_yaw_deg, start_ne_m=start_ne
+    ).start()
     # The simulated ground station: with the approved profile (NAV_DLL_ACT) PX4 arms only with one.
     gcs = GcsHeartbeat(px4.port).start()
     try:

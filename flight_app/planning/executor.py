@@ -41,9 +41,11 @@ from flight_app.route import (
     FollowRoad,
     GoTo,
     Move,
+    Pass,
     Step,
     Stop,
     Turn,
+    pass_points,
     ranked,
     relative,
 )
@@ -169,8 +171,14 @@ class _Progress:
     heading_deg: float = 0.0  # a road's direction, once known
     searched_m: float = 0.0
     target_ne: tuple[float, float] | None = None
+    route: list[tuple[float, float]] = field(default_factory=list)  # the points to fly to the target
+    leg: int = 0  # the one of them it flies to now
     scan: list[float] = field(default_factory=list)
     look: list[tuple[float, float]] | None = None  # the points round an anchor still to visit
+
+
+#: How far a pass turns to look at its target when beside it.
+PASS_LOOK_DEG = 75.0
 
 
 class RouteExecutor:
@@ -233,7 +241,7 @@ class RouteExecutor:
             return Action(kind="up" if diff > 0 else "down", value=v), f"climb {step.delta_m:+g} m", False
         if isinstance(step, FollowRoad):
             return self._road(step, req)
-        if isinstance(step, GoTo):
+        if isinstance(step, (GoTo, Pass)):
             return self._goto(step, req)
         if isinstance(step, Stop):
             if step.how == "land":
@@ -390,7 +398,9 @@ class RouteExecutor:
             p.look.pop(0)  # there, or the gate refuses the way (the fence): the next one
         return None
 
-    def _goto(self, step: GoTo, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
+    def _goto(self, step: GoTo | Pass, req: PlanRequest) -> tuple[Action | None, str, bool] | None:
+        """Find the target (looking round, round an anchor, searching ahead) and fly to it: to the
+        stand-off point of a GoTo, beside and then beyond the target of a Pass."""
         p = self.p
         ref = step.target
         label = self.labels.get(ref.caption)
@@ -422,19 +432,12 @@ class RouteExecutor:
         # Committed once close enough that the answer will not change; an ordinal never, since
         # the object that comes first may show up late (beyond the map window) and reorder them.
         commit_m = 0.0 if ref.ordinal is not None else 25.0
-        if p.target_ne is not None and (hit is None or math.dist(p.target_ne, here) < commit_m):
-            to = p.target_ne
-        elif hit is not None:
-            # The stand-off point on the side facing where the clause began (the way a person
-            # heading there would arrive, wherever looking round took the UAV since).
-            frm = p.start_ne
-            cells = objects[hit.key][1]
-            near = min(cells, key=lambda c: math.dist(c, frm))
-            d = math.dist(near, frm)
-            f = max(0.0, d - self.standoff_m - GRID_M / 2) / max(d, 1e-6)
-            to = (frm[0] + (near[0] - frm[0]) * f, frm[1] + (near[1] - frm[1]) * f)
-            p.target_ne = to
-        else:
+        committed = p.target_ne is not None and (hit is None or math.dist(p.target_ne, here) < commit_m)
+        # A pass follows the newest map of its target all the way (its far end shows up late).
+        if hit is not None and (isinstance(step, Pass) or not committed):
+            p.route = self._arrival(step, objects[hit.key][1])
+            p.target_ne = p.route[0]
+        elif not committed:
             if p.searched_m >= self.search_m:
                 return None, f"the {ref.caption} is not in sight after {self.search_m:g} m", False
             turned = self._face(p.start_heading_deg, req, f"search for the {ref.caption}")
@@ -442,7 +445,31 @@ class RouteExecutor:
                 return turned
             p.searched_m += 10.0
             return Action(kind="forward", value=10.0), f"search ahead for the {ref.caption}", False
-        return self._fly_to(to, req, 2.0, f"to the {ref.caption}")
+        while p.leg < len(p.route):
+            why = f"past the {ref.caption}" if isinstance(step, Pass) else f"to the {ref.caption}"
+            flying = self._fly_to(p.route[p.leg], req, 2.0, why)
+            if flying is not None:
+                return flying
+            p.leg += 1
+            if isinstance(step, Pass) and p.leg == 1 and hit is not None:
+                # Beside it: look at it (its far end and far side were out of view), then on.
+                look = _wrap(_bearing(req.position_ned_m[:2], hit.centre_ne_m) - req.heading_deg)
+                look = max(-PASS_LOOK_DEG, min(PASS_LOOK_DEG, look))
+                p.scan = [look, -look]
+                return self._goto(step, req)
+        return None
+
+    def _arrival(self, step: GoTo | Pass, cells: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        """The points to fly to the mapped ``cells`` of the target: for a GoTo the stand-off point
+        on the side facing where the clause began (the way a person heading there would arrive,
+        wherever looking round took the UAV since); for a Pass the two of :func:`pass_points`."""
+        frm = self.p.start_ne
+        if isinstance(step, Pass):
+            return list(pass_points(frm, cells, step.side))
+        near = min(cells, key=lambda c: math.dist(c, frm))
+        d = math.dist(near, frm)
+        f = max(0.0, d - self.standoff_m - GRID_M / 2) / max(d, 1e-6)
+        return [(frm[0] + (near[0] - frm[0]) * f, frm[1] + (near[1] - frm[1]) * f)]
 
 
 # ---------------------------------------------------------------- the planners
@@ -453,7 +480,7 @@ def plan_of(instruction: str, parsed: Sequence[ParsedClause]) -> tuple[MissionPl
     for clause in parsed:
         for s in clause.steps:
             words: tuple[str, ...] = ()
-            if isinstance(s, GoTo):
+            if isinstance(s, (GoTo, Pass)):
                 words = tuple(w for w in (s.target.caption, s.target.anchor) if w)
             elif isinstance(s, FollowRoad):
                 words = (ROAD,)

@@ -21,6 +21,8 @@ templates. It reads:
   <ref>" after "then"; a <ref> is "[first ... fifth | next] <caption> [on your left | to the right
   | on the right-hand side] [(that is) next to | beside | by | near | closest to | in front of |
   behind the <anchor>]"; "it" / "the one" stand for the last object named;
+* passing: "fly past / pass / go past the <ref> on your left / keeping it on your right"; "fly
+  past the first <caption> and stop at the second" is the second one;
 * stops: "land / touch down / set down", "hover / stop / hold position / wait / stay", alone or
   "on / at / next to / by / above / in front of the <ref>".
 
@@ -42,6 +44,7 @@ from flight_app.route import (
     FollowRoad,
     GoTo,
     Move,
+    Pass,
     Referent,
     RoadArm,
     Step,
@@ -129,6 +132,10 @@ _FACE_VERB = re.compile(r"\b(?:head|face|turn|fly|go|point|steer|yaw|rotate|trav
 _PASS = re.compile(
     r"^(?:(?:fly|go|head|continue|keep\s+(?:going|flying)|move|carry\s+on)\s+(?:straight\s+|right\s+)?)?"
     r"(?:past|beyond|pass(?:\s+by)?)\s+(.+)$"
+)
+_PASS_SIDE = re.compile(
+    r"^(.+?)(?:,?\s+(?:keeping|leaving|with)\s+(?:it|them)|,?\s+so\s+(?:that\s+)?it\s+(?:is|stays))?\s+"
+    r"(?:on|to|at)\s+(?:your|the)\s+(left|right)(?:[- ]hand)?(?:\s+side)?$"
 )
 _NOT_A_PRIMITIVE = re.compile(r"\b(?:circle|orbit|loop|around\s+the|zig-?zag|spiral|survey|scan|search)\b")
 _ABS_ALTITUDE = re.compile(
@@ -381,6 +388,9 @@ class _Reader:
         if _TAKEOFF_ONLY.match(c):
             return ()
         if (m := _PASS.match(c)) and self.passed is None:
+            if side := _PASS_SIDE.match(m.group(1)):  # "fly past the pond, keeping it on your left"
+                self.last = self._ref(clause, side.group(1))
+                return (Pass(self.last, "left" if side.group(2) == "left" else "right"),)
             self.last = self._ref(clause, m.group(1))
             self.passed = (clause, self.last)
             return ()

@@ -37,8 +37,8 @@ def _quaternion_from_yaw(yaw_deg: float) -> tuple[float, float, float, float]:
 
 class KinematicVehicle:
     """See the module docstring. ``home_latlon_alt``: where the local origin is on the Earth;
-    ``yaw_deg``: the heading it stands at before take-off (0 = north); ``params`` override PX4's
-    defaults."""
+    ``yaw_deg`` and ``start_ne_m``: the heading (0 = north) and local position it stands at before
+    take-off; ``params`` override PX4's defaults."""
 
     # A misspelt fault (``vehicle.batery_pct = 5``) raises instead of silently doing nothing.
     __slots__ = (
@@ -74,6 +74,7 @@ class KinematicVehicle:
         battery_drain_pct_s: float = 0.02,
         params: dict[str, int | float] | None = None,
         yaw_deg: float = 0.0,
+        start_ne_m: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         self.clock = clock or RealClock()
         self.origin = home_latlon_alt
@@ -81,6 +82,7 @@ class KinematicVehicle:
             self.clock.monotonic(),
             params=params,
             yaw_deg=yaw_deg,
+            start_ne_m=start_ne_m,
             battery_drain_pct_s=battery_drain_pct_s,
             motion=Motion.IDEAL,
         )

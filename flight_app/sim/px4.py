@@ -115,8 +115,8 @@ class SimPx4:
 
     ``target`` is where MAVLink goes: ``udpout://HOST:PORT`` (like PX4 SITL, the default, sends to
     the app listening on ``udpin://0.0.0.0:14540``) or ``udpin://HOST:PORT`` (listen; reply to the
-    first sender). ``params`` overrides PX4's defaults (values keep PX4's types). ``yaw_deg``: the
-    heading it stands at on the ground when it starts (0 = north). The model is ``self.model``,
+    first sender). ``params`` overrides PX4's defaults (values keep PX4's types). ``yaw_deg`` and
+    ``start_ne_m``: the heading (0 = north) and local position it stands at when it starts. The model is ``self.model``,
     run by the autopilot's thread: the fault methods below change it under the thread's lock.
     """
 
@@ -142,6 +142,7 @@ class SimPx4:
         battery_drain_pct_s: float = 0.02,
         sysid: int = 1,
         yaw_deg: float = 0.0,
+        start_ne_m: tuple[float, float] = (0.0, 0.0),
     ) -> None:
         scheme, _, hostport = target.partition("://")
         host, _, port = hostport.rpartition(":")
@@ -162,6 +163,7 @@ class SimPx4:
             self._t0,
             params=params,
             yaw_deg=yaw_deg,
+            start_ne_m=start_ne_m,
             battery_drain_pct_s=battery_drain_pct_s,
             motion=Motion.ACCELERATED,
             refill_battery_on_disarm=True,  # PX4 SITL's battery simulator starts full again

@@ -186,9 +186,11 @@ class OfTheModel:
 
 
 class Px4Model:
-    """See the module docstring. ``on_status(text, severity)`` hears what PX4 would say as
-    STATUSTEXT; every text also lands in ``status_log``. ``refill_battery_on_disarm``: PX4 SITL's
-    battery simulator starts full again at each disarm (a real battery does not)."""
+    """See the module docstring. ``yaw_deg`` and ``start_ne_m``: where the vehicle stands when PX4
+    starts (local NED; home is there until the first arming moves it). ``on_status(text, severity)``
+    hears what PX4 would say as STATUSTEXT; every text also lands in ``status_log``.
+    ``refill_battery_on_disarm``: PX4 SITL's battery simulator starts full again at each disarm (a
+    real battery does not)."""
 
     def __init__(
         self,
@@ -196,6 +198,7 @@ class Px4Model:
         *,
         params: Mapping[str, float] | None = None,
         yaw_deg: float = 0.0,
+        start_ne_m: tuple[float, float] = (0.0, 0.0),
         battery_drain_pct_s: float = 0.02,
         motion: Motion = Motion.IDEAL,
         refill_battery_on_disarm: bool = False,
@@ -214,11 +217,11 @@ class Px4Model:
         self.landed = True
         self.taking_off = False
         self.took_off = False  # since the last arming
-        self.pos_ned_m = [0.0, 0.0, 0.0]
+        self.pos_ned_m = [start_ne_m[0], start_ne_m[1], 0.0]
         self.vel_ned_mps = [0.0, 0.0, 0.0]
         self.yaw_deg = yaw_deg % 360.0
-        self.hold_pos_ned_m = [0.0, 0.0, 0.0]
-        self.home_ned_m = (0.0, 0.0, 0.0)
+        self.hold_pos_ned_m = list(self.pos_ned_m)
+        self.home_ned_m = (start_ne_m[0], start_ne_m[1], 0.0)
         self.rtl_phase = ""
         self.armed_at_s = self.landed_at_s = now_s
         self.fence = FenceShapes()

@@ -15,11 +15,15 @@ from tests.integration.helpers import FAST_PX4
 def sim_factory() -> Iterator[Callable[..., tuple[SimPx4, int]]]:
     running: list[SimPx4 | GcsHeartbeat] = []
 
-    def make(*, gcs: bool = True, yaw_deg: float = 0.0, **params: float) -> tuple[SimPx4, int]:
-        """A simulated PX4 (fast airframe + ``params``, standing at ``yaw_deg``) and, unless
-        ``gcs=False``, a ground station."""
+    def make(
+        *, gcs: bool = True, yaw_deg: float = 0.0, start_ne_m: tuple[float, float] = (0.0, 0.0), **params: float
+    ) -> tuple[SimPx4, int]:
+        """A simulated PX4 (fast airframe + ``params``, standing at ``start_ne_m`` facing ``yaw_deg``)
+        and, unless ``gcs=False``, a ground station."""
         port = free_udp_port()
-        sim = SimPx4(f"udpout://127.0.0.1:{port}", params={**FAST_PX4, **params}, yaw_deg=yaw_deg).start()
+        sim = SimPx4(
+            f"udpout://127.0.0.1:{port}", params={**FAST_PX4, **params}, yaw_deg=yaw_deg, start_ne_m=start_ne_m
+        ).start()
         running.append(sim)
         if gcs:
             running.append(GcsHeartbeat(sim.port).start())

@@ -27,12 +27,16 @@ async def test_telemetry_arrives_with_ages_and_home(sim):
         assert s.armable and s.local_position_ok and s.global_position_ok
 
 
-async def test_it_starts_at_the_heading_it_is_given(sim_factory):
-    """An episode's start heading reaches the app through MAVLink, as PX4 reports its yaw."""
-    _px4, port = sim_factory(yaw_deg=212.0)
+async def test_it_starts_at_the_position_and_heading_it_is_given(sim_factory):
+    """An episode's start pose reaches the app through MAVLink, as PX4 reports its local position,
+    home and yaw."""
+    _px4, port = sim_factory(yaw_deg=212.0, start_ne_m=(-40.0, 80.0))
     async with MavsdkVehicle(f"udpin://127.0.0.1:{port}") as v:
-        await until(lambda: v.state().yaw_deg is not None, 10)
-        assert v.state().yaw_deg == pytest.approx(212.0, abs=0.5)
+        await until(lambda: v.state().yaw_deg is not None and v.state().home_ned_m is not None, 10)
+        s = v.state()
+        assert s.yaw_deg == pytest.approx(212.0, abs=0.5)
+        assert s.position_ned_m is not None and s.position_ned_m[:2] == pytest.approx((-40.0, 80.0), abs=0.1)
+        assert s.home_ned_m == pytest.approx((-40.0, 80.0, 0.0), abs=0.1)
 
 
 async def test_auto_disarm_without_takeoff_and_no_arming_without_gps(sim_factory):

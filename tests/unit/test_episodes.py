@@ -14,6 +14,7 @@ from flight_app.cli import main
 from flight_app.eval.episodes import (
     REACH_M,
     SPLITS,
+    START_WITHIN_M,
     TEST_FIRST_SEED,
     build_episode,
     generate_split,
@@ -21,12 +22,12 @@ from flight_app.eval.episodes import (
 from flight_app.eval.phrasing import spoken
 from flight_app.eval.tasks import V2_SPLITS, load_suite, parse_suite, suite_document
 from flight_app.planning.rules import parse_instruction
-from flight_app.route import GoTo, program_tags, step_from_dict
+from flight_app.route import GoTo, Pass, program_tags, step_from_dict
 from flight_app.sim.world import generate_world
 
 
 def _spoken(step):
-    if isinstance(step, GoTo):
+    if isinstance(step, (GoTo, Pass)):
         t = step.target
         anchor = spoken(t.anchor) if t.anchor else None
         return dataclasses.replace(step, target=dataclasses.replace(t, caption=spoken(t.caption), anchor=anchor))
@@ -45,14 +46,17 @@ def test_every_kept_episode_follows_the_rules_over_many_worlds(split):
         assert got.seed < TEST_FIRST_SEED
         path = got.reference_path_ned_m
         assert all(math.hypot(p[0], p[1]) <= REACH_M + 1e-6 for p in path)
-        assert math.hypot(*got.goal_ned_m[:2]) >= 40.0 and got.goal_ned_m == path[-1]
+        start = got.start_ned_m
+        assert path[0] == start and math.hypot(*start[:2]) <= START_WITHIN_M + 1e-6
+        assert any(min(abs(start[0] - r), abs(start[1] - r)) < 1e-6 for r in generate_world(got.seed).road_lines_m)
+        assert math.dist(got.goal_ned_m[:2], start[:2]) >= 40.0 and got.goal_ned_m == path[-1]
         lo, hi = SPLITS[split].length_m
         assert lo <= _length(path) <= hi
         steps = [step_from_dict(d) for d in got.program]
         assert got.tags == program_tags(steps, got.start_yaw_deg)
         # The text says the program: the dev parser reads it back step for step.
         assert [s for c in parse_instruction(got.instruction) for s in c.steps] == [_spoken(s) for s in steps]
-        refs = [s.target for s in steps if isinstance(s, GoTo)]
+        refs = [s.target for s in steps if isinstance(s, (GoTo, Pass))]
         assert len(got.landmark_ids) == len(refs)
         if any(r.ordinal or r.side or r.anchor for r in refs):
             assert got.distractor_ids  # qualified references always come with distractors
@@ -66,10 +70,14 @@ def test_the_same_arguments_give_the_same_episode():
     )
 
 
-def test_start_headings_cover_the_circle():
+def test_start_poses_cover_the_circle_and_the_town():
     suite = generate_split("directional", 24, test=False).episodes
     headings = sorted(e.start_yaw_deg for e in suite)
     assert {int(h // 90) for h in headings} == {0, 1, 2, 3}
+    starts = {e.start_ned_m[:2] for e in suite}
+    assert len(starts) > 12 and {(n > 0, e > 0) for n, e in starts if n and e} == {
+        (a, b) for a in (0, 1) for b in (0, 1)
+    }
 
 
 @pytest.mark.parametrize("split", V2_SPLITS)
@@ -84,7 +92,8 @@ def test_the_shipped_suites_are_what_the_generator_makes(split):
 
 def test_splits_test_what_they_say():
     tags = {s: [set(e.tags) for e in load_suite(s)[1]] for s in V2_SPLITS}
-    assert all(t & {"ordinal", "side", "relation"} for t in tags["referential"])
+    assert all(t & {"ordinal", "side", "relation", "pass"} for t in tags["referential"])
+    assert sum("pass" in t for t in tags["referential"]) >= 10
     assert all(t & {"direction", "distance", "road", "altitude"} for t in tags["directional"])
     assert not any(t & {"ordinal", "side", "relation"} for t in tags["directional"])
     paraphrase = load_suite("paraphrase")[1]
@@ -92,7 +101,7 @@ def test_splits_test_what_they_say():
     assert sorted(json.dumps(e.program) for e in paraphrase) == sorted(json.dumps(e.program) for e in sources)
     assert not {e.instruction for e in paraphrase} & {e.instruction for e in sources}
     words = [len(e.instruction.split()) for e in load_suite("complex")[1]]
-    assert sum(words) / len(words) > 40
+    assert all(50 <= w <= 90 for w in words)
 
 
 def test_tasks_writes_the_same_bytes_twice_and_counts_what_it_dropped(tmp_path, capsys):

@@ -13,15 +13,20 @@ from flight_app.metrics import mcnemar_p, wilson_interval
 from flight_app.planning.executor import MapMemory
 from flight_app.planning.rules import ClauseError, parse_clause, parse_instruction, parse_referent
 from flight_app.route import (
+    PASS_BEYOND_M,
+    PASS_CLEAR_M,
     Candidate,
     Climb,
+    Face,
     FollowRoad,
     GoTo,
     Move,
+    Pass,
     Referent,
     Stop,
     Turn,
     margin_m,
+    pass_points,
     program_tags,
     resolve,
     step_from_dict,
@@ -92,6 +97,8 @@ def test_steps_round_trip_and_bad_ones_name_the_problem():
         Climb(10.0),
         FollowRoad("left", 2),
         GoTo(Referent("house", 2, "left", "pond")),
+        Face(225.0),
+        Pass(Referent("pond"), "right"),
         Stop("land"),
     ]
     assert [step_from_dict(step_to_dict(s)) for s in steps] == steps
@@ -101,6 +108,20 @@ def test_steps_round_trip_and_bad_ones_name_the_problem():
         step_from_dict({"kind": "move", "metres": 3})
     with pytest.raises(ValueError, match="caption"):
         step_from_dict({"kind": "goto", "target": "the house"})
+    with pytest.raises(ValueError, match="pass"):
+        step_from_dict({"kind": "pass", "target": {"caption": "pond"}})  # on which side?
+
+
+def test_a_pass_goes_beside_the_footprint_on_the_far_side_from_the_one_named_and_on_beyond_it():
+    box = [(40.0, -5.0), (40.0, 5.0), (60.0, -5.0), (60.0, 5.0)]  # 20 m deep, 10 m wide, due north
+    beside, beyond = pass_points((0.0, 0.0), box, "left")  # the box on your left: you fly east of it
+    assert beside == pytest.approx((50.0, 5.0 + PASS_CLEAR_M))
+    assert beyond == pytest.approx((60.0 + PASS_BEYOND_M, 5.0 + PASS_CLEAR_M))
+    beside, beyond = pass_points((0.0, 0.0), box, "right")
+    assert beside[1] == pytest.approx(-5.0 - PASS_CLEAR_M) and beyond[0] == pytest.approx(60.0 + PASS_BEYOND_M)
+    # Flying west at it, the box on your left (south) puts you north of it.
+    beside, _ = pass_points((50.0, 100.0), box, "left")
+    assert beside == pytest.approx((60.0 + PASS_CLEAR_M, 0.0))
 
 
 def test_tags_say_which_language_a_program_uses():

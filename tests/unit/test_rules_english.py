@@ -10,7 +10,7 @@ from __future__ import annotations
 import pytest
 
 from flight_app.planning.rules import ClauseError, clauses, normalise, parse_instruction
-from flight_app.route import Climb, Face, FollowRoad, GoTo, Move, Referent, Stop, Turn
+from flight_app.route import Climb, Face, FollowRoad, GoTo, Move, Pass, Referent, Stop, Turn
 
 
 def R(caption, ordinal=None, side=None, anchor=None):
@@ -135,6 +135,13 @@ _ENGLISH = [
     ("Touch down here.", [Stop("land")]),
     ("Hover in place.", [Stop("hover")]),
     ("Wait there.", [Stop("hover")]),
+    # passing
+    ("Fly past the pond on your left and land.", [Pass(R("pond"), "left"), Stop("land")]),
+    (
+        "Go past the white building, keeping it on your right, then turn left.",
+        [Pass(R("white building"), "right"), Turn(-90.0)],
+    ),
+    ("Pass the second red car so that it is on your left.", [Pass(R("red car", 2), "left")]),
     # compass headings
     ("Fly 50 m north.", [Face(0.0), Move(50.0)]),
     ("Head east.", [Face(90.0)]),

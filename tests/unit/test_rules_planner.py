@@ -14,7 +14,7 @@ from flight_app.cli import main
 from flight_app.clock import run_virtual
 from flight_app.eval.evaluator import KINEMATIC_AIRFRAME, EvalOptions, compare, episode_result, eval_config
 from flight_app.eval.tasks import load_suite
-from flight_app.flight.bringup import actions_to_origin
+from flight_app.flight.bringup import actions_to_start
 from flight_app.mission.app import MissionParts
 from flight_app.mission.simulated import simulate_mission
 from flight_app.outcomes import MissionOutcome, Verdict
@@ -54,6 +54,7 @@ _BY_TAG = [
     ("referential", "ordinal"),
     ("referential", "side"),
     ("referential", "relation"),
+    ("referential", "pass"),
     ("simple", "stop"),
 ]
 
@@ -108,13 +109,15 @@ def test_a_heuristic_reading_of_a_referential_episode_goes_to_the_distractor(nam
     assert _fly(ep, RulesPlanner(), tmp_path / "r").metrics["sr"] == 1
 
 
-def test_every_vehicle_honours_the_start_heading():
-    v = KinematicVehicle(yaw_deg=212.0)
-    assert v.state().yaw_deg == pytest.approx(212.0)
-    # An external autopilot is flown back to the origin and turned to the next episode's heading.
-    steps = actions_to_origin((30.0, 40.0), 10.0, 20.0, final_yaw_deg=212.0)
+def test_every_vehicle_honours_the_start_pose():
+    v = KinematicVehicle(yaw_deg=212.0, start_ne_m=(-40.0, 80.0))
+    s = v.state()
+    assert s.yaw_deg == pytest.approx(212.0)
+    assert s.position_ned_m == pytest.approx((-40.0, 80.0, 0.0)) and s.home_ned_m == pytest.approx((-40.0, 80.0, 0.0))
+    # An external autopilot is flown to the next episode's start and turned to its heading.
+    steps = actions_to_start((50.0, 60.0), 10.0, 20.0, start_ne_m=(20.0, 20.0), final_yaw_deg=212.0)
     assert [a.kind for a in steps] == ["turn_left", "forward", "forward", "forward", "turn_left", "land"]
-    heading = 10.0 - steps[0].value  # turn to face the origin, 50 m away
+    heading = 10.0 - steps[0].value  # turn to face the start, 50 m away
     assert heading % 360.0 == pytest.approx(math.degrees(math.atan2(-40.0, -30.0)) % 360.0, abs=0.1)
     assert sum(a.value for a in steps[1:4]) == pytest.approx(50.0, abs=0.05)  # steps rounded to 1 cm
     assert (heading - steps[4].value) % 360.0 == pytest.approx(212.0, abs=0.1)
