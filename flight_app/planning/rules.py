@@ -10,7 +10,8 @@ templates. It reads:
   hedges ("about", "roughly", "another") are dropped;
 * turns: "turn / veer / bank / swing / rotate / hang / make a / take a ... left / right", "45
   degrees to the right", "clockwise", "slight / half / bear" left (45), "turn around", "u-turn",
-  "do a 180", "the way you came"; "fly 40 m to your left" is a turn and a distance;
+  "do a 180", "the way you came"; "fly 40 m to your left" is a turn and a distance; compass
+  headings ("head north", "fly 50 m south-east", "follow the road west to ...");
 * distances: "fly / go / continue / proceed / travel / keep going ... (forward / ahead) 40 m";
 * altitude: "climb / ascend / rise / go up / gain ... 10 m", "descend / drop / go down / lose ... 5 m";
 * roads: "follow / take / fly along / down the road (ahead / on your left / to the right /
@@ -27,8 +28,9 @@ templates. It reads:
   "on / at / next to / by / above / in front of the <ref>".
 
 A clause it cannot read is reported by name (the planner then does not fly; see
-:class:`flight_app.planning.executor.RulesPlanner`): compass headings, absolute altitudes, "pass
-X", "circle X" and a road with no end are refused, never guessed. Pure; no I/O.
+:class:`flight_app.planning.executor.RulesPlanner`): absolute altitudes, "circle X", a relation by
+compass ("the house north of the pond"), "fly past X" with no side and nothing after it, and a
+road with no end are refused, never guessed. Pure; no I/O.
 """
 
 from __future__ import annotations

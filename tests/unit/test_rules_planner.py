@@ -51,7 +51,7 @@ _BY_TAG = [
     ("directional", "count"),
     ("directional", "altitude"),
     ("directional", "heading"),
-    ("referential", "ordinal"),
+    ("simple", "ordinal"),
     ("referential", "side"),
     ("referential", "relation"),
     ("referential", "pass"),
@@ -82,22 +82,23 @@ def test_an_unreadable_instruction_names_its_clause_and_never_leaves_the_start(t
     assert o.mission.outcome == MissionOutcome.FAILSAFE, o.mission.detail
     assert any("circle the stadium twice" in s.reason for s in o.mission.steps if s.verdict == Verdict.NO_ACTION)
     assert o.mission.flight.landed
-    assert max(math.hypot(p[0], p[1]) for p in o.mission.path_ned_m) < 2.0  # the telemetry: it stayed put
+    start = ep.start_ned_m[:2]
+    assert max(math.dist(p[:2], start) for p in o.mission.path_ned_m) < 2.0  # the telemetry: it stayed put
 
 
 def test_a_compass_heading_is_flown_from_any_start_heading(tmp_path):
-    """English the templates never use: the telemetry ends about 40 m east of the start whatever
+    """English the templates never use: the telemetry ends about 40 m east of the start, whatever
     way the episode began facing, and on the ground."""
     ep = _episode("directional", "heading")
     assert abs((ep.start_yaw_deg + 180.0) % 360.0 - 180.0) > 10.0  # not already facing north or east
     ep = dataclasses.replace(ep, instruction="Take off, head due east and fly forty metres, then touch down.")
     o = _fly(ep, RulesPlanner(), tmp_path)
-    north_m, east_m = o.mission.path_ned_m[-1][:2]
+    north_m, east_m = (a - b for a, b in zip(o.mission.path_ned_m[-1][:2], ep.start_ned_m[:2], strict=True))
     assert o.mission.flight.landed and o.mission.fence_violations == 0
     assert abs(east_m - 40.0) < 3.0 and abs(north_m) < 3.0, (north_m, east_m)
 
 
-@pytest.mark.parametrize("name", ["referential-0029", "referential-0013"])  # "on your left", "the second"
+@pytest.mark.parametrize("name", ["referential-0020", "referential-0004"])  # "on your left", "next to"
 def test_a_heuristic_reading_of_a_referential_episode_goes_to_the_distractor(name, tmp_path):
     """Why the split needs language: "fly to the nearest <caption>" ends at a distractor, where the
     rules planner reads the qualifier and reaches the goal."""
