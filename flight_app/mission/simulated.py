@@ -120,9 +120,8 @@ def free_udp_port() -> int:
     released at once can be handed to the next socket bound to port 0 (the simulated PX4's own
     sending socket, the ground station's, any other program's) before the listener binds it.
     """
-    ephemeral = _ephemeral_ports()
-    outside = range(_LOWEST_PORT, ephemeral.start) if ephemeral.start > _LOWEST_PORT + 1000 else range(0)
-    for _ in range(64 if outside else 0):
+    outside = range(_LOWEST_PORT, _ephemeral_ports().start)
+    for _ in range(64 if len(outside) > 1000 else 0):  # else the kernel's port 0 (a rare setup)
         port = _PORT_PICKER.choice(outside)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:
