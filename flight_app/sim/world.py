@@ -266,11 +266,11 @@ def render(
     h, w = intr.height, intr.width
     rays = pixel_rays(intr)  # (3, N), z = 1: the ray parameter t is the optical-axis depth
     dirs = (r.astype(np.float32) @ rays).reshape(3, h, w)  # NED directions per pixel
-    t_best, inst, shade = _cast(world, dirs, origin, r, intr, max_range_m)
+    t_best, inst, face, seen = _cast(world, dirs, origin, r, intr, max_range_m)
     t_flat, inst_flat = t_best.reshape(-1), inst.reshape(-1)
     hit_any = np.isfinite(t_flat)
-    depth = np.where(hit_any, t_flat, 0.0).astype(np.float32)
-    rgb, class_id = _colour(world, dirs, origin, t_flat, inst_flat, shade.reshape(-1), hit_any)
+    depth = np.where(hit_any, t_flat, np.float32(0.0))
+    rgb, class_id = _colour(world, dirs, origin, t_flat, inst_flat, face.reshape(-1), hit_any, seen)
     if noise is not None:
         n_pix = h * w
         gen = rng or np.random.default_rng(0)
@@ -286,48 +286,61 @@ def _cast(
     r: npt.NDArray[np.float64],
     intr: Intrinsics,
     max_range_m: float,
-) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.float32]]:
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.int8], list[SceneObject]]:
     """Per pixel: the nearest hit's ray parameter (inf: sky), its object instance (0: ground or
-    sky) and the shade of the box face hit (slab test, each box only over its own pixel box)."""
+    sky) and the axis of the box face hit (0 north, 1 east, 2 down; slab test, each box only over
+    its own pixel box); and the objects that won a pixel at some point (a superset of those in the
+    image)."""
     _, h, w = dirs.shape
     with np.errstate(divide="ignore"):
         inv = 1.0 / dirs
-    t_best = np.full((h, w), np.inf, np.float32)
     inst = np.zeros((h, w), np.int32)
-    shade = np.ones((h, w), np.float32)
+    face_hit = np.zeros((h, w), np.int8)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_ground = np.where(dirs[2] > 1e-6, np.float32(-origin[2]) * inv[2], np.inf)
-    ground = (t_ground > 0) & (t_ground < max_range_m)
-    t_best[ground] = t_ground[ground]
+        t_ground = np.where(dirs[2] > 1e-6, np.float32(-origin[2]) * inv[2], np.float32(np.inf))
+    t_best = np.where((t_ground > 0) & (t_ground < max_range_m), t_ground, np.float32(np.inf))
     o32 = origin.astype(np.float32)
-    for obj in _candidates(world, origin, max_range_m):
-        box = _pixel_box(obj, r, origin, intr)
+    seen = []
+    candidates = _candidates(world, origin, max_range_m)
+    for obj, box in zip(candidates, _pixel_boxes(candidates, r, origin, intr), strict=True):
         if box is None:
             continue
         v0, v1, u0, u1 = box
-        lo = (obj.north[0], obj.east[0], -obj.height[1])
-        hi = (obj.north[1], obj.east[1], -obj.height[0])
-        t_near = np.full((v1 - v0, u1 - u0), -np.inf, np.float32)
-        t_far = np.full((v1 - v0, u1 - u0), np.inf, np.float32)
-        face = np.zeros((v1 - v0, u1 - u0), np.int8)
+        lo = np.array((obj.north[0], obj.east[0], -obj.height[1]), np.float32)
+        hi = np.array((obj.north[1], obj.east[1], -obj.height[0]), np.float32)
+        iv = inv[:, v0:v1, u0:u1]
         with np.errstate(invalid="ignore"):
-            for axis in range(3):
-                iv = inv[axis, v0:v1, u0:u1]
-                t0 = (np.float32(lo[axis]) - o32[axis]) * iv
-                t1 = (np.float32(hi[axis]) - o32[axis]) * iv
-                tmin = np.fmin(t0, t1)
-                entering = tmin > t_near
-                face[entering] = axis
-                np.fmax(t_near, tmin, out=t_near)
-                np.fmin(t_far, np.fmax(t0, t1), out=t_far)
+            t0 = (lo - o32)[:, None, None] * iv  # (axis, v, u): where the ray crosses each slab's planes
+            t1 = (hi - o32)[:, None, None] * iv
+        t_in = np.fmin(t0, t1)  # never NaN: one of the two planes is off the ray's origin
+        t_out = np.fmax(t0, t1)
+        t_near = np.fmax(t_in[0], t_in[1])
+        face = (t_in[1] > t_in[0]).view(np.int8)  # the slab entered last is the face hit
+        np.copyto(face, np.int8(2), where=t_in[2] > t_near)
+        np.fmax(t_near, t_in[2], out=t_near)
+        t_far = np.fmin(np.fmin(t_out[0], t_out[1]), t_out[2])
         best = t_best[v0:v1, u0:u1]
         hit = (t_near <= t_far) & (t_near > 0) & (t_near < best)
         if not hit.any():
             continue
-        best[hit] = t_near[hit]
-        inst[v0:v1, u0:u1][hit] = obj.instance_id
-        shade[v0:v1, u0:u1][hit] = np.array([0.85, 0.7, 1.0], np.float32)[face[hit]]
-    return t_best, inst, shade
+        np.copyto(best, t_near, where=hit)
+        np.copyto(inst[v0:v1, u0:u1], obj.instance_id, where=hit)
+        np.copyto(face_hit[v0:v1, u0:u1], face, where=hit)
+        seen.append(obj)
+    return t_best, inst, face_hit, seen
+
+
+_FACE_SHADE = np.array([0.85, 0.7, 1.0], np.float32)  # by the axis of the face hit: north, east, down
+
+
+def _packed(rgb: npt.ArrayLike) -> npt.NDArray[np.uint32]:
+    """RGB triples (..., 3) as little-endian uint32 (R in the lowest byte): a palette one gather reads."""
+    c = np.asarray(rgb, np.uint32)
+    return (c[..., 0] | (c[..., 1] << 8) | (c[..., 2] << 16)).astype("<u4")
+
+
+_SKY_PACKED = _packed(_SKY)
+_GROUND_PACKED = _packed(_GROUND_PALETTE)
 
 
 def _colour(
@@ -336,31 +349,37 @@ def _colour(
     origin: npt.NDArray[np.float64],
     t_flat: npt.NDArray[np.float32],
     inst_flat: npt.NDArray[np.int32],
-    shade_flat: npt.NDArray[np.float32],
+    face_flat: npt.NDArray[np.int8],
     hit_any: npt.NDArray[np.bool_],
+    seen: list[SceneObject],
 ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
     """RGB and class per pixel: the sky, the ground raster at the hit point (its instance written
-    into ``inst_flat``), or the object's colour times the face shade."""
+    into ``inst_flat``), or the colour of the object ``_cast`` put there (one of ``seen``) times the
+    shade of the face hit."""
     n_pix = t_flat.shape[0]
     class_id = np.zeros(n_pix, np.uint8)
-    rgb = np.empty((n_pix, 3), np.uint8)
-    rgb[:] = _SKY
-    g = hit_any & (inst_flat == 0)
+    packed = np.full(n_pix, _SKY_PACKED, "<u4")
+    obj_px = np.flatnonzero(inst_flat)
+    g = np.flatnonzero(hit_any & (inst_flat == 0))
     d_flat = dirs.reshape(3, -1)
-    hit_n = origin[0] + d_flat[0, g] * t_flat[g]
-    hit_e = origin[1] + d_flat[1, g] * t_flat[g]
+    t_g = t_flat[g]
+    hit_n = origin[0] + d_flat[0, g] * t_g
+    hit_e = origin[1] + d_flat[1, g] * t_g
     gcls, ginst = world.ground_at(hit_n, hit_e)
     class_id[g] = gcls
     inst_flat[g] = ginst
-    rgb[g] = _GROUND_PALETTE[gcls]
-    obj_px = hit_any & (class_id == 0)
-    if obj_px.any():
+    packed[g] = _GROUND_PACKED[gcls]
+    if obj_px.size:
+        size = max(o.instance_id for o in seen) + 1
+        colour_lut = np.zeros((size, 3, 3), np.uint8)  # [instance, face axis] -> shaded RGB
+        class_lut = np.zeros(size, np.uint8)
+        for o in seen:
+            colour_lut[o.instance_id] = (np.array(o.colour, np.float32) * _FACE_SHADE[:, None]).astype(np.uint8)
+            class_lut[o.instance_id] = o.class_id
         ids = inst_flat[obj_px]
-        lut_ids, inverse = np.unique(ids, return_inverse=True)
-        by_id = {o.instance_id: o for o in world.objects}
-        lut = np.array([by_id[int(i)].colour for i in lut_ids], np.float32)
-        rgb[obj_px] = (lut[inverse] * shade_flat[obj_px, None]).astype(np.uint8)
-        class_id[obj_px] = np.array([by_id[int(i)].class_id for i in lut_ids], np.uint8)[inverse]
+        packed[obj_px] = _packed(colour_lut).reshape(-1)[ids * 3 + face_flat[obj_px]]
+        class_id[obj_px] = class_lut[ids]
+    rgb = np.ascontiguousarray(packed.view(np.uint8).reshape(n_pix, 4)[:, :3])
     return rgb, class_id
 
 
@@ -379,32 +398,48 @@ def _candidates(world: World, origin: npt.NDArray[np.float64], max_range_m: floa
     return out
 
 
-def _pixel_box(
-    obj: SceneObject, r: npt.NDArray[np.float64], origin: npt.NDArray[np.float64], intr: Intrinsics
-) -> tuple[int, int, int, int] | None:
-    """(v0, v1, u0, u1) image rectangle holding the object's projection; None when not in view. A box
-    that straddles the camera plane is clipped there first (its clipped vertices are the corners in
-    front and where its edges cross the plane), so an object beside or behind the camera does not
-    cost a test of every pixel."""
-    corners = np.array([[n, e, -z] for n in obj.north for e in obj.east for z in obj.height], np.float64)
-    cam = (corners - origin) @ r  # rows: corners in camera optical
+def _pixel_boxes(
+    objects: list[SceneObject], r: npt.NDArray[np.float64], origin: npt.NDArray[np.float64], intr: Intrinsics
+) -> list[tuple[int, int, int, int] | None]:
+    """Per object, the (v0, v1, u0, u1) image rectangle holding its projection; None when not in
+    view. A box that straddles the camera plane is clipped there first (its clipped vertices are the
+    corners in front and where its edges cross the plane), so an object beside or behind the camera
+    does not cost a test of every pixel."""
+    if not objects:
+        return []
+    corners = np.array(
+        [[[n, e, -z] for n in o.north for e in o.east for z in o.height] for o in objects], np.float64
+    )  # (objects, 8, 3) NED
+    cam = (corners - origin) @ r  # corners in camera optical
+    front = cam[..., 2] > _NEAR_M
+    all_front = front.all(axis=1)
+    lo_u, hi_u, lo_v, hi_v = (np.zeros(len(objects)) for _ in range(4))
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        u = intr.fx * cam[..., 0] / cam[..., 2] + intr.cx
+        v = intr.fy * cam[..., 1] / cam[..., 2] + intr.cy
+    lo_u[all_front], hi_u[all_front] = u[all_front].min(axis=1), u[all_front].max(axis=1)
+    lo_v[all_front], hi_v[all_front] = v[all_front].min(axis=1), v[all_front].max(axis=1)
+    for k in np.flatnonzero(front.any(axis=1) & ~all_front):
+        clipped = _clip_to_camera_plane(cam[k], front[k])
+        with np.errstate(over="ignore"):
+            uk = intr.fx * clipped[:, 0] / clipped[:, 2] + intr.cx
+            vk = intr.fy * clipped[:, 1] / clipped[:, 2] + intr.cy
+        lo_u[k], hi_u[k], lo_v[k], hi_v[k] = uk.min(), uk.max(), vk.min(), vk.max()
+    u0 = np.maximum(0.0, np.floor(np.maximum(lo_u, -1.0)))
+    u1 = np.minimum(intr.width, np.ceil(np.minimum(hi_u, intr.width)) + 1)
+    v0 = np.maximum(0.0, np.floor(np.maximum(lo_v, -1.0)))
+    v1 = np.minimum(intr.height, np.ceil(np.minimum(hi_v, intr.height)) + 1)
+    visible = front.any(axis=1) & (u0 < u1) & (v0 < v1)
+    return [(int(v0[k]), int(v1[k]), int(u0[k]), int(u1[k])) if visible[k] else None for k in range(len(objects))]
+
+
+def _clip_to_camera_plane(cam: npt.NDArray[np.float64], front: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
+    """A box's corners in camera optical (8, 3), clipped at the plane z = ``_NEAR_M``: the corners
+    in front and the points where its edges cross the plane."""
     z = cam[:, 2]
-    front = z > _NEAR_M
-    if not front.any():
-        return None
-    if not front.all():
-        points = [cam[front]]
-        for i, j in _BOX_EDGES:
-            if front[i] != front[j]:
-                t = (_NEAR_M - z[i]) / (z[j] - z[i])
-                points.append((cam[i] + t * (cam[j] - cam[i]))[None, :])
-        cam = np.concatenate(points)
-        z = cam[:, 2]
-    with np.errstate(over="ignore"):
-        u = intr.fx * cam[:, 0] / z + intr.cx
-        v = intr.fy * cam[:, 1] / z + intr.cy
-    u0, u1 = max(0, int(np.floor(max(u.min(), -1.0)))), min(intr.width, int(np.ceil(min(u.max(), intr.width))) + 1)
-    v0, v1 = max(0, int(np.floor(max(v.min(), -1.0)))), min(intr.height, int(np.ceil(min(v.max(), intr.height))) + 1)
-    if u0 >= u1 or v0 >= v1:
-        return None
-    return (v0, v1, u0, u1)
+    points = [cam[front]]
+    for i, j in _BOX_EDGES:
+        if front[i] != front[j]:
+            t = (_NEAR_M - z[i]) / (z[j] - z[i])
+            points.append((cam[i] + t * (cam[j] - cam[i]))[None, :])
+    return np.concatenate(points)
