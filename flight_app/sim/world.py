@@ -84,10 +84,13 @@ class World:
         i = np.floor((north + self.half_size_m) / _GROUND_RES_M).astype(np.int64)
         j = np.floor((east + self.half_size_m) / _GROUND_RES_M).astype(np.int64)
         inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+        flat = i * n + j
+        if inside.all():
+            return self.ground_class.reshape(-1)[flat], self.ground_instance.reshape(-1)[flat]
         cls = np.full(north.shape, CLASS_IDS["grass"], np.uint8)
         inst = np.zeros(north.shape, np.int32)
-        cls[inside] = self.ground_class[i[inside], j[inside]]
-        inst[inside] = self.ground_instance[i[inside], j[inside]]
+        cls[inside] = self.ground_class.reshape(-1)[flat[inside]]
+        inst[inside] = self.ground_instance.reshape(-1)[flat[inside]]
         return cls, inst
 
     def find(self, caption: str) -> list[int]:
@@ -333,14 +336,9 @@ def _cast(
 _FACE_SHADE = np.array([0.85, 0.7, 1.0], np.float32)  # by the axis of the face hit: north, east, down
 
 
-def _packed(rgb: npt.ArrayLike) -> npt.NDArray[np.uint32]:
-    """RGB triples (..., 3) as little-endian uint32 (R in the lowest byte): a palette one gather reads."""
-    c = np.asarray(rgb, np.uint32)
-    return (c[..., 0] | (c[..., 1] << 8) | (c[..., 2] << 16)).astype("<u4")
-
-
-_SKY_PACKED = _packed(_SKY)
-_GROUND_PACKED = _packed(_GROUND_PALETTE)
+#: The palette rows every frame shares: the sky (row 0), then each ground class c at row 1 + c.
+_BASE_RGB = np.concatenate((np.array([_SKY], np.uint8), _GROUND_PALETTE))
+_BASE_CLASS = np.concatenate(([0], np.arange(256))).astype(np.uint8)
 
 
 def _colour(
@@ -355,32 +353,25 @@ def _colour(
 ) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
     """RGB and class per pixel: the sky, the ground raster at the hit point (its instance written
     into ``inst_flat``), or the colour of the object ``_cast`` put there (one of ``seen``) times the
-    shade of the face hit."""
-    n_pix = t_flat.shape[0]
-    class_id = np.zeros(n_pix, np.uint8)
-    packed = np.full(n_pix, _SKY_PACKED, "<u4")
+    shade of the face hit. Each pixel gets a row of one palette (sky, ground classes, then three
+    shaded rows per object), read by one gather."""
+    row = np.zeros(t_flat.shape[0], np.intp)
     obj_px = np.flatnonzero(inst_flat)
     g = np.flatnonzero(hit_any & (inst_flat == 0))
     d_flat = dirs.reshape(3, -1)
     t_g = t_flat[g]
-    hit_n = origin[0] + d_flat[0, g] * t_g
-    hit_e = origin[1] + d_flat[1, g] * t_g
-    gcls, ginst = world.ground_at(hit_n, hit_e)
-    class_id[g] = gcls
+    gcls, ginst = world.ground_at(origin[0] + d_flat[0, g] * t_g, origin[1] + d_flat[1, g] * t_g)
     inst_flat[g] = ginst
-    packed[g] = _GROUND_PACKED[gcls]
+    row[g] = gcls.astype(np.intp) + 1
+    palette, classes = _BASE_RGB, _BASE_CLASS
     if obj_px.size:
-        size = max(o.instance_id for o in seen) + 1
-        colour_lut = np.zeros((size, 3, 3), np.uint8)  # [instance, face axis] -> shaded RGB
-        class_lut = np.zeros(size, np.uint8)
-        for o in seen:
-            colour_lut[o.instance_id] = (np.array(o.colour, np.float32) * _FACE_SHADE[:, None]).astype(np.uint8)
-            class_lut[o.instance_id] = o.class_id
-        ids = inst_flat[obj_px]
-        packed[obj_px] = _packed(colour_lut).reshape(-1)[ids * 3 + face_flat[obj_px]]
-        class_id[obj_px] = class_lut[ids]
-    rgb = np.ascontiguousarray(packed.view(np.uint8).reshape(n_pix, 4)[:, :3])
-    return rgb, class_id
+        local = np.zeros(max(o.instance_id for o in seen) + 1, np.intp)
+        local[[o.instance_id for o in seen]] = np.arange(len(seen))
+        row[obj_px] = len(_BASE_RGB) + 3 * local[inst_flat[obj_px]] + face_flat[obj_px]
+        shaded = np.array([o.colour for o in seen], np.float32)[:, None, :] * _FACE_SHADE[None, :, None]
+        palette = np.concatenate((palette, shaded.astype(np.uint8).reshape(-1, 3)))
+        classes = np.concatenate((classes, np.repeat(np.array([o.class_id for o in seen], np.uint8), 3)))
+    return np.take(palette, row, axis=0), np.take(classes, row)
 
 
 _NEAR_M = 0.05  # the camera plane boxes are clipped at
