@@ -5,7 +5,9 @@ pilots and passers-by give them (``tests/unit/test_rules_english.py``); it never
 templates. It reads:
 
 * clauses cut at sentence ends, at "then / and then / after that / afterwards / finally / next /
-  once there / from there", and at "and" or a comma before a verb ("turn left and fly 30 m");
+  once there / from there / , where you should (land)", and at "and" or a comma before a verb
+  ("turn left and fly 30 m"); "take off", "once you're in the air", "climb to a safe height" say
+  nothing to fly, and "go straight ahead" is ended by the next clause;
 * numbers in digits or words ("forty-five", "a hundred and twenty"), metres, meters, m, feet;
   hedges ("about", "roughly", "another") are dropped;
 * turns: "turn / veer / bank / swing / rotate / hang / make a / take a ... left / right", "45
@@ -17,20 +19,26 @@ templates. It reads:
 * roads: "follow / take / fly along / down the road (ahead / on your left / to the right /
   behind you) to / until the second intersection (junction, crossroads)", a road clause ended by
   the next one ("... and stop at the 2nd junction", "... and turn left at the next intersection"),
-  "at the first intersection, turn right";
+  "at the first intersection, turn right", "take the first right / the next left", "... past the
+  first intersection and land at the second" (counted on from the first), "until you come to a
+  junction", "stop when you reach the first intersection";
 * referents: "fly to / head for / make your way to / approach / reach the <ref>", a bare "the
   <ref>" after "then"; a <ref> is "[first ... fifth | next] <caption> [on your left | to the right
   | on the right-hand side] [(that is) next to | beside | by | near | closest to | in front of |
-  behind the <anchor>]"; "it" / "the one" stand for the last object named;
-* passing: "fly past / pass / go past the <ref> on your left / keeping it on your right"; "fly
+  behind the <anchor>]"; "it" / "the one" stand for the last object named; a part ("its roof",
+  "the far side of the lot", "the road next to the parking lot") is the object; "behind you" and
+  "across the road" only say where to look; "until you see / reach the <ref>" is going to it;
+* passing: "fly past / pass / go past the <ref> on your left / keeping it on your right", "keep it
+  on your right as you pass it" (after "fly towards the <ref>": the pass is the way there); "fly
   past the first <caption> and stop at the second" is the second one;
-* stops: "land / touch down / set down", "hover / stop / hold position / wait / stay", alone or
-  "on / at / next to / by / above / in front of the <ref>".
+* stops: "land / touch down / set down", "hover / stop / hold position / wait / stay", alone,
+  "on / at / next to / by / above / in front of the <ref>" or "after 30 m".
 
 A clause it cannot read is reported by name (the planner then does not fly; see
 :class:`flight_app.planning.executor.RulesPlanner`): absolute altitudes, "circle X", a relation by
-compass ("the house north of the pond"), "fly past X" with no side and nothing after it, and a
-road with no end are refused, never guessed. Pure; no I/O.
+compass ("the house north of the pond"), "fly past X" with no side and nothing after it, a road
+or a "go straight" with no end, going back to the start, and superlatives the map cannot rank
+("the tallest building") are refused, never guessed. Pure; no I/O.
 """
 
 from __future__ import annotations
@@ -85,6 +93,10 @@ _CONNECTOR = re.compile(
 )
 _AND_VERB = re.compile(r"(?:\s*,\s*(?:and\s+)?|\s+and\s+)(?=(?:please\s+)?(?:" + _VERBS + r")\b)", re.I)
 _BEFORE = re.compile(r"\s+before\s+(land|stopp|hover|turn)ing\b", re.I)
+_WHERE = re.compile(
+    r",?\s+where\s+(?:you\s+(?:should|must|will|can|need\s+to|are\s+to)\s+|to\s+)?(?=(?:land|hover|stop|wait|touch)\b)",
+    re.I,
+)
 _DESCEND_AND_LAND = re.compile(
     r"\b(?:come|go|fly|head|drop)\s+down\s+(?:and\s+)?(?=land\b)|\bdescend\s+and\s+(?=land\b)", re.I
 )
@@ -95,7 +107,10 @@ _PREFIX = re.compile(
     r"i\s+would\s+like\s+you\s+to|can\s+you|could\s+you|let's|go\s+ahead\s+and|try\s+to|proceed\s+to)|"
     r"(?:carefully|slowly|gently|quickly|immediately)|take\s+off(?:\s+and)?|lift\s+off(?:\s+and)?)\b[\s,]*"
 )
-_TAKEOFF_ONLY = re.compile(r"^(?:take\s*-?\s*off|lift\s*-?\s*off|launch|get\s+airborne)?$")
+_TAKEOFF_ONLY = re.compile(
+    r"^(?:take\s*-?\s*off|lift\s*-?\s*off|launch|get\s+airborne|"
+    r"(?:once|when|after)\s+(?:you'?re|you\s+are)\s+(?:in\s+the\s+air|airborne|up))?$"
+)
 
 _SMALL = {
     "zero": 0, "one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7, "eight": 8,
@@ -139,7 +154,29 @@ _PASS_SIDE = re.compile(
     r"^(.+?)(?:,?\s+(?:keeping|leaving|with)\s+(?:it|them)|,?\s+so\s+(?:that\s+)?it\s+(?:is|stays))?\s+"
     r"(?:on|to|at)\s+(?:your|the)\s+(left|right)(?:[- ]hand)?(?:\s+side)?$"
 )
-_NOT_A_PRIMITIVE = re.compile(r"\b(?:circle|orbit|loop|around\s+the|zig-?zag|spiral|survey|scan|search)\b")
+_KEEP_SIDE = re.compile(
+    r"^keep(?:ing)?\s+(.+?)\s+(?:on|to|at)\s+(?:your|the)\s+(left|right)(?:[- ]hand)?(?:\s+side)?"
+    r"(?:\s+(?:as|while|when)\s+you\s+(?:pass|go\s+(?:by|past)|fly\s+(?:by|past))(?:\s+(?:it|them))?)?$"
+)
+#: "go straight ahead", "keep going": a direction with no end, which the next clause gives.
+_BARE_ON = re.compile(
+    r"^(?:(?:fly|go|head|continue|move|proceed|travel|keep\s+(?:going|flying)|carry\s+on|press\s+on)"
+    r"(?:\s+(?:straight|ahead|forward|forwards|on|onward|onwards|straight\s+ahead|straight\s+on))*|straight\s+ahead)$"
+)
+#: "climb to a safe height": the altitude the mission flies at anyway.
+_SAFE_ALTITUDE = re.compile(
+    r"^(?:climb|ascend|rise|go\s+up|fly\s+up)\s+to\s+(?:an?\s+)?"
+    r"(?:safe|cruising|comfortable|good|normal|reasonable)\s+(?:height|altitude)$"
+)
+#: "... past two intersections and stop at the third (one)": the ordinal counts crossings.
+_BARE_ORDINAL = re.compile(r"\bthe\s+" + _ORD + r"(?:\s+one)?$")
+#: "turn around and come back 30 m": the way back is the turn already made.
+_BACK = re.compile(r"\b(?:come|go|fly|head|move)\s+back\b|\breturn\b")
+_NOT_A_PRIMITIVE = re.compile(
+    r"\b(?:circle|orbit|loop|around\s+(?:the|it)|zig-?zag|spiral|survey|scan|search|where\s+you\s+(?:started|took\s+off)|"
+    r"(?:the\s+)?(?:start(?:ing)?\s+point|take-?off\s+point|launch\s+point|home)$|"
+    r"tallest|highest|biggest|largest|smallest|shortest|lowest|widest|longest)\b"
+)
 _ABS_ALTITUDE = re.compile(
     r"\b(?:to|at)\s+(?:an?\s+)?(?:altitude|height)\b|\b(?:to|at)\s+\d+(?:\.\d+)? m\s*(?:altitude|high|agl|above)"
 )
@@ -152,8 +189,9 @@ _HERE = re.compile(
     r"(?:on|on\s+top\s+of|next\s+to|beside|by|near|in\s+front\s+of|above|over|at)\s+(?:it|that|them|this))\s*)*$"
 )
 _AT = re.compile(
-    r"^(?:right\s+|just\s+|directly\s+)?(?:on\s+top\s+of|on|onto|at|next\s+to|beside|by|near|nearby|close\s+to|"
-    r"in\s+front\s+of|behind|above|over|in|alongside|opposite)\s+(.+)$"
+    r"^(?:(?:when|once|as\s+soon\s+as)\s+you\s+(?:reach|get\s+to|arrive\s+at|come\s+to|are\s+at)\s+|"
+    r"(?:right\s+|just\s+|directly\s+)?(?:on\s+top\s+of|on|onto|at|next\s+to|beside|by|near|nearby|close\s+to|"
+    r"in\s+front\s+of|behind|above|over|in|alongside|opposite)\s+)(.+)$"
 )
 _GOTO = re.compile(
     r"^(?:(?:fly|head|go|continue|move|proceed|travel|navigate|advance|cruise|come|get|return|make\s+your\s+way|"
@@ -163,7 +201,9 @@ _GOTO = re.compile(
 )
 _NOT_A_PLACE = re.compile(r"^(?:(?:your|the)\s+)?(?:left|right)\b|^\d")
 _BARE_REF = re.compile(r"^(?:the|a|an)\s+(.+)$")
-_UNTIL_REF = re.compile(r"\buntil\s+you\s+(?:reach|get\s+to|arrive\s+at|are\s+over)\s+(.+)$")
+_UNTIL_REF = re.compile(
+    r"\b(?:until|till)\s+you\s+(?:reach|get\s+to|arrive\s+at|are\s+over|come\s+to|see|spot|notice|hit)\s+(.+)$"
+)
 _TURN_VERB = r"(?:turn(?:ing)?|veer|bear|bank|swing|rotate|yaw|pivot|hang|steer|spin|make|take|do|go|head|fly|move)"
 _TURN_AROUND = re.compile(
     r"\b(?:turn|spin|swing|come|go)\s+(?:yourself\s+)?(?:around|round|back)\b|\bu-?\s?turn\b|\babout[- ]face\b|"
@@ -201,7 +241,9 @@ _DOWN = re.compile(
 # ---------------------------------------------------------------- referents
 _FILLER_END = re.compile(
     r"(?:\s+(?:there|here|please|now|ahead|up\s+ahead|in\s+the\s+distance|over\s+there|ahead\s+of\s+you|"
-    r"in\s+front\s+of\s+you|straight\s+ahead|(?:that\s+)?you\s+(?:can\s+)?see|below(?:\s+you)?))+$"
+    r"in\s+front\s+of\s+you|straight\s+ahead|(?:that\s+)?you\s+(?:can\s+)?see|below(?:\s+you)?|behind\s+you|"
+    r"across\s+(?:the\s+)?(?:road|street)|on\s+the\s+(?:other|far)\s+side\s+of\s+the\s+(?:road|street)|"
+    r"(?:on|at)\s+the\s+corner))+$"
 )
 _RELATION = re.compile(
     r",?\s+(?:(?:that|which)\s+(?:is|sits|stands)\s+|that's\s+|(?:located|standing|sitting|situated|parked|placed)\s+)?"
@@ -211,9 +253,15 @@ _RELATION = re.compile(
 _SIDE = re.compile(r",?\s+(?:(?:that|which)\s+is\s+|located\s+)?" + _SIDE_WORDS + r"\b")
 _SIDE_ADJ = re.compile(r"\b(left|right)[- ]hand\s+")
 _ONE = re.compile(r",\s*the\s+one\b")  # "the yellow house on your left, the one next to the pond"
+_PART = (
+    r"(?:roof|rooftop|top|side|far\s+side|near\s+side|other\s+side|front|back|edge|end|corner|middle|centre|center|"
+    r"driveway|yard|garden|lawn|entrance|door|front\s+door|doorstep|porch)"
+)
+#: "the far side of the parking lot", "the roof of the warehouse": the object itself.
+_PART_OF = re.compile(r"^(?:the\s+)?(?:(?:far|near|other|front|back)\s+)?" + _PART + r"\s+of\s+(.+)$")
 _ARTICLE = re.compile(r"^(?:the|a|an|that|this)\s+")
 _ROAD_OR_CROSSING = re.compile(r"\b(?:" + _CROSSING + "|" + _ROAD_NOUN + r"s?)\b")
-_PRONOUN = re.compile(r"^(?:it|that|that\s+one|this\s+one|them|the\s+same\s+one|one)$")
+_PRONOUN = re.compile(r"^(?:it|that|that\s+one|this\s+one|them|the\s+same\s+one|one|its\s+" + _PART + r")$")
 
 
 def _digits(words: re.Match[str]) -> str:
@@ -263,6 +311,7 @@ def clauses(instruction: str) -> list[str]:
     text = " ".join(instruction.split())
     text = _BEFORE.sub(lambda m: f", then {m.group(1).replace('stopp', 'stop')}", text)
     text = _DESCEND_AND_LAND.sub("", text)
+    text = _WHERE.sub(", then ", text)
     out: list[str] = []
     for sentence in re.split(r"[.;!?]+(?:\s+|$)|[.;!?]+(?=[A-Za-z])", text):
         for part in _CONNECTOR.split(sentence):
@@ -284,6 +333,8 @@ def parse_referent(text: str, last: Referent | None = None) -> Referent:
         return last
 
     t = _name(_ONE.sub("", normalise(text)))
+    while m := _PART_OF.match(t):
+        t = _name(m.group(1))
     if _PRONOUN.match(t):
         return named_before()
     anchor = None
@@ -300,6 +351,8 @@ def parse_referent(text: str, last: Referent | None = None) -> Referent:
         w = words.pop(0)
         ordinal = _ORDINAL.get(w, ordinal)
     caption = " ".join(words).strip()
+    if anchor is not None and re.fullmatch(_ROAD_NOUN + r"|(?:\w+\s+)?" + _CROSSING, caption):
+        return parse_referent(anchor, last)  # "land on the road next to the parking lot"
     if caption == "one":  # "the second one on your right"
         caption = named_before().caption
     if not caption and ordinal is not None:  # "fly past the first red car and stop at the second"
@@ -324,14 +377,18 @@ _ROAD_ARM = re.compile(
 _ROAD_CLAUSE = re.compile(
     r"\b(?:follow|take|along|down|up|onto|via|on)\s+(?:the\s+|this\s+|that\s+)?(?:\w+\s+){0,2}" + _ROAD_NOUN + r"s?\b"
 )
-_COUNT = re.compile(r"\b" + _ORD + r"\s+" + _CROSSING + r"|\b(?:the|an?)\s+" + _CROSSING)
+_COUNT = re.compile(
+    r"\b" + _ORD + r"\s+" + _CROSSING + r"|\bpast\s+(\d)\s+" + _CROSSING + r"|\b(?:the|an?)\s+" + _CROSSING
+)
+#: "past the first intersection", "past two junctions": a count a later ordinal may go on from.
+_PAST_CROSSINGS = re.compile(r"\bpast\s+(?:the\s+" + _ORD + r"|(\d))\s+" + _CROSSING)
 
 
 def _count(c: str) -> int | None:
     m = _COUNT.search(c)
     if m is None:
         return None
-    return _ORDINAL[m.group(1)] if m.group(1) else 1
+    return _ORDINAL[m.group(1)] if m.group(1) else int(m.group(2)) if m.group(2) else 1
 
 
 def _turn(c: str) -> tuple[float, int] | None:
@@ -347,9 +404,15 @@ def _turn(c: str) -> tuple[float, int] | None:
     return None
 
 
+_TAKE_THE_TURN = re.compile(r"\b(?:take|make|turn\s+into)\s+the\s+" + _ORD + r"\s+(left|right)\b(?:\s+turn)?")
+
+
 def _road(c: str, turn: tuple[float, int] | None) -> tuple[Step, ...] | None:
     """A road clause: "follow the road on your left to the second intersection", "turn left onto
-    the road ...", "turn left at the next junction" (the road ahead, then the turn)."""
+    the road ...", "turn left at the next junction" (the road ahead, then the turn), "take the
+    first right"."""
+    if m := _TAKE_THE_TURN.search(c):
+        return (FollowRoad("ahead", _ORDINAL[m.group(1)]), Turn(90.0 if m.group(2) == "right" else -90.0))
     count = _count(c)
     on_road = _ROAD_CLAUSE.search(c)
     if (on_road is None and count is None) or (count is None and _UNTIL_REF.search(c)):
@@ -384,11 +447,42 @@ class _Reader:
 
     last: Referent | None = None
     passed: tuple[str, Referent] | None = None
+    #: A "go straight ahead" the next clause must end.
+    heading_on: str | None = None
+    #: Whether the last clause counted crossings ("the third one" is then the third intersection).
+    counting_crossings: bool = False
+    #: Crossings the last clause flew past: "... past the first intersection and land at the
+    #: second" counts on from there (the second is one more), "... at the next one" too.
+    past_crossings: int = 0
+    previous: Step | None = None
 
     def read(self, clause: str) -> tuple[Step, ...]:
         c = normalise(clause)
-        if _TAKEOFF_ONLY.match(c):
+        if _TAKEOFF_ONLY.match(c) or _SAFE_ALTITUDE.match(c):
             return ()
+        if _BARE_ON.match(c):
+            self.heading_on = clause
+            return ()
+        self.heading_on = None
+        if self.counting_crossings:
+            c = _BARE_ORDINAL.sub(r"the \1 intersection", c)
+        steps = self._read(clause, c)
+        first = steps[0] if steps else None
+        if isinstance(first, FollowRoad) and first.arm == "ahead" and 0 < self.past_crossings < first.intersections:
+            steps = (replace(first, intersections=first.intersections - self.past_crossings), *steps[1:])
+        past = _PAST_CROSSINGS.search(c)
+        last_road = steps[-1] if steps and isinstance(steps[-1], FollowRoad) else None
+        self.past_crossings = last_road.intersections if past and last_road else 0
+        self.counting_crossings = bool(re.search(_CROSSING, c)) or any(isinstance(s, FollowRoad) for s in steps)
+        if steps and steps[0] == Turn(180.0) and self.previous == Turn(180.0) and _BACK.search(c):
+            steps = steps[1:]
+        self.previous = steps[-1] if steps else self.previous
+        return steps
+
+    def _read(self, clause: str, c: str) -> tuple[Step, ...]:
+        if m := _KEEP_SIDE.match(c):  # "keep it on your right as you pass it"
+            self.last = self._ref(clause, m.group(1))
+            return (Pass(self.last, "left" if m.group(2) == "left" else "right"),)
         if (m := _PASS.match(c)) and self.passed is None:
             if side := _PASS_SIDE.match(m.group(1)):  # "fly past the pond, keeping it on your left"
                 self.last = self._ref(clause, side.group(1))
@@ -413,9 +507,11 @@ class _Reader:
         return steps
 
     def finish(self) -> None:
-        """Raise for a clause left waiting (a "fly past X" nothing followed)."""
+        """Raise for a clause left waiting (a "fly past X" or "go straight ahead" nothing ended)."""
         if self.passed is not None:
             raise ClauseError(self.passed[0])
+        if self.heading_on is not None:
+            raise ClauseError(self.heading_on)
 
     def _ref(self, clause: str, words: str) -> Referent:
         try:
@@ -429,6 +525,8 @@ class _Reader:
             rest = m.group(3).strip()
             if _HERE.match(rest):
                 return (Stop(how),)
+            if m := re.fullmatch(r"(?:after|in|within)\s+(?:another\s+)?(\d+(?:\.\d+)?) m", rest):
+                return (Move(float(m.group(1))), Stop(how))  # "land after 30 m"
             if (at := _AT.match(rest)) and (count := _count(rest)) is not None and not _ROAD_CLAUSE.search(rest):
                 return (FollowRoad("ahead", count), Stop(how))  # "stop at the second intersection"
             if at and re.fullmatch(r"(?:the\s+)?(?:\w+\s+)?" + _ROAD_NOUN, at.group(1)):
@@ -521,11 +619,23 @@ def parse_instruction(instruction: str) -> list[ParsedClause]:
     reader = _Reader()
     read = [ParsedClause(c, reader.read(c)) for c in clauses(instruction)]
     reader.finish()
-    out = _close_roads(read)
+    out = _close_roads(_pass_instead_of_goto(read))
     out = [c for c in out if c.steps]
     if not out:
         raise ValueError("the instruction says nothing to do")
     return _one_stop(out)
+
+
+def _pass_instead_of_goto(parsed: list[ParsedClause]) -> list[ParsedClause]:
+    """ "Fly towards the pond, keep it on your right as you pass it": the pass replaces the goto."""
+    out: list[ParsedClause] = []
+    for clause in parsed:
+        first = clause.steps[0] if clause.steps else None
+        prev = out[-1].steps if out else ()
+        if isinstance(first, Pass) and prev and isinstance(prev[-1], GoTo) and prev[-1].target == first.target:
+            out[-1] = replace(out[-1], steps=prev[:-1])
+        out.append(clause)
+    return out
 
 
 def _one_stop(parsed: list[ParsedClause]) -> list[ParsedClause]:

@@ -166,6 +166,84 @@ _ENGLISH = [
         "and finally set down next to it.",
         [Climb(10.0), Turn(-45.0), GoTo(R("tall white building", side="right")), Stop("land")],
     ),
+    # a second hand-written set: roads counted on, passing by "keeping it on your side", parts of
+    # an object, bare headings the next clause ends, and the first right / next left
+    (
+        "Take off and fly straight ahead until you reach the first intersection, then turn left and land "
+        "next to the blue warehouse.",
+        [FollowRoad("ahead", 1), Turn(-90.0), GoTo(R("blue warehouse")), Stop("land")],
+    ),
+    (
+        "Go up about 10 meters, then fly towards the radio tower and stop right above it.",
+        [Climb(10.0), GoTo(R("radio tower")), Stop("hover")],
+    ),
+    (
+        "Head down the road in front of you. At the second crossroads make a right and keep going for about 50 "
+        "meters before landing.",
+        [FollowRoad("ahead", 2), Turn(90.0), Move(50.0), Stop("land")],
+    ),
+    (
+        "Fly forward roughly 60 m, turn around and come back 30 m, then hover.",
+        [Move(60.0), Turn(180.0), Move(30.0), Stop("hover")],
+    ),
+    (
+        "Continue straight along this road past two intersections and stop at the third one.",
+        [FollowRoad("ahead", 2), FollowRoad("ahead", 1), Stop("hover")],
+    ),
+    (
+        "Continue down this street past the first intersection and land at the second.",
+        [FollowRoad("ahead", 1), FollowRoad("ahead", 1), Stop("land")],
+    ),
+    (
+        "Fly towards the pond, keep it on your right as you pass it, then land on the parking lot.",
+        [Pass(R("pond"), "right"), GoTo(R("parking lot")), Stop("land")],
+    ),
+    (
+        "Follow the road until you see the radio tower, then fly to it and hover.",
+        [GoTo(R("radio tower")), GoTo(R("radio tower")), Stop("hover")],
+    ),
+    (
+        "Go straight ahead, pass the grey office building on your left, and stop at the next intersection.",
+        [Pass(R("grey office building"), "left"), FollowRoad("ahead", 1), Stop("hover")],
+    ),
+    ("Fly forward and stop when you reach the first intersection.", [FollowRoad("ahead", 1), Stop("hover")]),
+    ("Ascend to a safe height, head for the radio tower and land near it.", [GoTo(R("radio tower")), Stop("land")]),
+    (
+        "Head over to the red brick building across the road and hover in front of it.",
+        [GoTo(R("red brick building")), Stop("hover")],
+    ),
+    (
+        "Fly toward the white building and land on its roof.",
+        [GoTo(R("white building")), GoTo(R("white building")), Stop("land")],
+    ),
+    ("Fly to the house on the corner and land in its driveway.", [GoTo(R("house")), GoTo(R("house")), Stop("land")]),
+    ("Turn back and fly to the white car behind you.", [Turn(180.0), GoTo(R("white car"))]),
+    (
+        "After taking off, turn to your left and follow the road to the second intersection, where you should land.",
+        [Turn(-90.0), FollowRoad("ahead", 2), Stop("land")],
+    ),
+    (
+        "Head toward the grey office building, then take the next left and land after about 30 meters.",
+        [GoTo(R("grey office building")), FollowRoad("ahead", 1), Turn(-90.0), Move(30.0), Stop("land")],
+    ),
+    (
+        "Take the first right and follow that road for 100 m, then land.",
+        [FollowRoad("ahead", 1), Turn(90.0), Move(100.0), Stop("land")],
+    ),
+    ("Once you're in the air, turn 180 degrees and go forward 70 m.", [Turn(180.0), Move(70.0)]),
+    (
+        "Fly to the white building that is next to the red brick building and land on the road in front of it.",
+        [GoTo(R("white building", anchor="red brick building")), GoTo(R("white building")), Stop("land")],
+    ),
+    ("Land on the road next to the parking lot.", [GoTo(R("parking lot")), Stop("land")]),
+    (
+        "Turn right and follow the street until you come to a junction, then go left and land next to the white car.",
+        [Turn(90.0), FollowRoad("ahead", 1), Turn(-90.0), GoTo(R("white car")), Stop("land")],
+    ),
+    (
+        "Fly 50 meters, turn right, fly 50 meters, turn right again, fly 50 meters and land.",
+        [Move(50.0), Turn(90.0), Move(50.0), Turn(90.0), Move(50.0), Stop("land")],
+    ),
 ]
 
 
@@ -184,6 +262,12 @@ _REFUSED = [
     ("Fly to the second one on your left.", "Fly to the second one on your left"),
     ("Fly straight ahead.", "Fly straight ahead"),
     ("Do a barrel roll.", "Do a barrel roll"),
+    ("Climb 10 m and fly towards the tallest building you can see.", "fly towards the tallest building you can see"),
+    ("Fly back to where you started.", "Fly back to where you started"),
+    ("Head to the pond, fly around it and land on the far side.", "fly around it"),
+    ("Approach the radio tower from the south and hover.", "Approach the radio tower from the south"),
+    ("Go straight on.", "Go straight on"),
+    ("Fly to the pond and keep going.", "keep going"),
 ]
 
 
