@@ -34,6 +34,11 @@ def add_to(sub: Any, common: argparse.ArgumentParser) -> None:
         "--frames", type=positive_int, default=20
     )
     benchmark("matching", "landmark matchers: precision / recall on a labelled phrase set")
+    be = benchmark("eval", "a shipped split through `flight-app eval`: wall seconds against 60 s per 50 episodes")
+    be.add_argument("--suite", default="complex", help="a shipped split (default complex)")
+    be.add_argument("--planner", default="rules", choices=("heuristic", "rules", "oracle", "random", "sampling"))
+    be.add_argument("--workers", type=positive_int, default=2)
+    be.add_argument("--episodes", type=positive_int, default=None, help="only the first N episodes")
     models = "real models' manifest; default: tiny generated models"
     bpc = benchmark("perception", "per-stage perception latency (ONNX on this machine's provider)")
     bpc.add_argument("--frames", type=positive_int, default=10)
@@ -78,6 +83,11 @@ BENCHMARKS: dict[str, tuple[str, Callable[[Any, argparse.Namespace], Any], str]]
     "prompt": ("prompt", lambda m, a: m.run(calls=a.calls), "format_table"),
     "render": ("render", lambda m, a: m.run(frames=a.frames), "format_table"),
     "matching": ("matching", lambda m, a: m.run(), "format_table"),
+    "eval": (
+        "evaluation",
+        lambda m, a: m.run(suite=a.suite, planner=a.planner, workers=a.workers, episodes=a.episodes),
+        "format_table",
+    ),
     "perception": ("perception", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
     "station": ("station", lambda m, a: m.run(frames=a.frames, manifest=_manifest(a)), "format_table"),
     "pump": ("runtime", lambda m, a: m.run(a.planner_delay, load=a.load, camera_px=a.camera), "format_pump"),
@@ -125,7 +135,7 @@ def handle_all(args: argparse.Namespace) -> int:
     """Every benchmark, one JSON document (what a Jetson owner runs and compares)."""
     import platform
 
-    from flight_app.bench import mapping, matching, perception, prompt, render, runtime, soak
+    from flight_app.bench import evaluation, mapping, matching, perception, prompt, render, runtime, soak
     from flight_app.logs import get_logger
 
     log = get_logger("bench")
@@ -140,6 +150,7 @@ def handle_all(args: argparse.Namespace) -> int:
         ("matching", matching.run),
         ("perception", perception.run),
         ("runtime", runtime.run),
+        ("eval", evaluation.run),
         ("soak", lambda: soak.run(sim_hours=args.sim_hours)),
     ]
     for name, fn in steps:

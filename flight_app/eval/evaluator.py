@@ -31,7 +31,7 @@ import numpy as np
 
 from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
-from flight_app.metrics import SUCCESS_RADIUS_M, mcnemar_p, wilson_interval
+from flight_app.metrics import SUCCESS_RADIUS_M, mcnemar_p, path_length_m, wilson_interval
 from flight_app.mission.app import MissionParts
 from flight_app.mission.simulated import SimOutcome, simulate_mission
 from flight_app.outcomes import MissionOutcome, Verdict
@@ -317,7 +317,9 @@ def _run_all(
         return
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        futures = {pool.submit(_run_one, docs[e.name], asdict(opts), str(out_dir)): e.name for e in todo}
+        # Longest first, so that no worker is left flying a long episode alone at the end.
+        by_length = sorted(todo, key=lambda e: -path_length_m([e.start_ned_m, *e.reference_path_ned_m]))
+        futures = {pool.submit(_run_one, docs[e.name], asdict(opts), str(out_dir)): e.name for e in by_length}
         for fut in as_completed(futures):
             done(futures[fut], fut.result())
 

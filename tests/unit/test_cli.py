@@ -64,6 +64,17 @@ def test_bench_mapping_json(capsys):
     assert all(r["identical"] and r["before_ms"] > 0 for r in data["reduce"].values())
 
 
+def test_bench_eval_runs_the_split_it_names_and_prints_its_target(capsys):
+    assert main(["bench", "eval", "--suite", "simple-mini", "--episodes", "2", "--workers", "1", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert (data["suite"], data["planner"], data["episodes"], data["workers"]) == ("simple-mini", "rules", 2, 1)
+    assert data["target_s"] == 2.4  # 60 s per 50 episodes
+    assert data["wall_s"] > 0 and data["simulated_s"] > 0 and data["sr"] in (0.0, 0.5, 1.0)
+    assert main(["bench", "eval", "--suite", "simple-mini", "--episodes", "1", "--workers", "1"]) == 0
+    table = capsys.readouterr().out
+    assert "1 simple-mini episodes, planner rules" in table and "target <= 1.2 s" in table
+
+
 def test_bench_prompt_json(capsys):
     assert main(["bench", "prompt", "--json", "--calls", "3"]) == 0
     data = json.loads(capsys.readouterr().out)
