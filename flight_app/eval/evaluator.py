@@ -419,7 +419,7 @@ def markdown_table(reports: list[dict[str, Any]]) -> str:
     """The main table: one row a run, SR with its 95 % Wilson interval."""
     lines = [
         "| split | planner | episodes | NE (m) | SR [95% CI] | OSR | nDTW | SDTW | wrong ref. | stop obeyed | steps "
-        "| fence viol. | failsafes | wall (s) |",
+        "| fence viol. | failsafes | episode-s |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in reports:
