@@ -20,14 +20,16 @@ templates. It reads:
   behind you) to / until the second intersection (junction, crossroads)", a road clause ended by
   the next one ("... and stop at the 2nd junction", "... and turn left at the next intersection"),
   "at the first intersection, turn right", "take the first right / the next left", "... past the
-  first intersection and land at the second" (counted on from the first), "until you come to a
-  junction", "stop when you reach the first intersection";
+  first intersection and land at the second" (counted on from the first), "go past the junction",
+  "until you come to a junction", "stop when you reach the first intersection", "... and then a
+  left at the next one";
 * referents: "fly to / head for / make your way to / approach / reach the <ref>", a bare "the
   <ref>" after "then"; a <ref> is "[first ... fifth | next] <caption> [on your left | to the right
   | on the right-hand side] [(that is) next to | beside | by | near | closest to | in front of |
   behind the <anchor>]"; "it" / "the one" stand for the last object named; a part ("its roof",
-  "the far side of the lot", "the road next to the parking lot") is the object; "behind you" and
-  "across the road" only say where to look; "until you see / reach the <ref>" is going to it;
+  "the far side of the lot", "the road next to the parking lot") is the object; "behind you",
+  "across the road" and "of the road" only say where to look; "until you see / reach the <ref>"
+  is going to it;
 * passing: "fly past / pass / go past the <ref> on your left / keeping it on your right", "keep it
   on your right as you pass it" (after "fly towards the <ref>": the pass is the way there); "fly
   past the first <caption> and stop at the second" is the second one;
@@ -37,8 +39,8 @@ templates. It reads:
 A clause it cannot read is reported by name (the planner then does not fly; see
 :class:`flight_app.planning.executor.RulesPlanner`): absolute altitudes, "circle X", a relation by
 compass ("the house north of the pond"), "fly past X" with no side and nothing after it, a road
-or a "go straight" with no end, going back to the start, and superlatives the map cannot rank
-("the tallest building") are refused, never guessed. Pure; no I/O.
+or a "go straight" with no end, going back to the start (a return is the failsafe's), and
+superlatives the map cannot rank ("the tallest building") are refused, never guessed. Pure; no I/O.
 """
 
 from __future__ import annotations
@@ -172,10 +174,13 @@ _SAFE_ALTITUDE = re.compile(
 _BARE_ORDINAL = re.compile(r"\bthe\s+" + _ORD + r"(?:\s+one)?$")
 #: "turn around and come back 30 m": the way back is the turn already made.
 _BACK = re.compile(r"\b(?:come|go|fly|head|move)\s+back\b|\breturn\b")
-_NOT_A_PRIMITIVE = re.compile(
-    r"\b(?:circle|orbit|loop|around\s+(?:the|it)|zig-?zag|spiral|survey|scan|search|where\s+you\s+(?:started|took\s+off)|"
-    r"(?:the\s+)?(?:start(?:ing)?\s+point|take-?off\s+point|launch\s+point|home)$|"
-    r"tallest|highest|biggest|largest|smallest|shortest|lowest|widest|longest)\b"
+_NOT_A_PRIMITIVE = re.compile(r"\b(?:circle|orbit|loop|around\s+(?:the|it)|zig-?zag|spiral|survey|scan|search)\b")
+#: Places no route step reaches (the start: a return is the failsafe's, not the route's) and
+#: superlatives the map cannot rank.
+_NOT_A_REFERENT = re.compile(
+    r"\b(?:where\s+you\s+(?:started|took\s+off|came\s+from)|start(?:ing)?\s+(?:point|position)|"
+    r"take-?off\s+(?:point|spot)|launch\s+(?:point|site)|home|tallest|highest|biggest|largest|smallest|"
+    r"shortest|lowest|widest|longest)\b"
 )
 _ABS_ALTITUDE = re.compile(
     r"\b(?:to|at)\s+(?:an?\s+)?(?:altitude|height)\b|\b(?:to|at)\s+\d+(?:\.\d+)? m\s*(?:altitude|high|agl|above)"
@@ -202,7 +207,7 @@ _GOTO = re.compile(
 _NOT_A_PLACE = re.compile(r"^(?:(?:your|the)\s+)?(?:left|right)\b|^\d")
 _BARE_REF = re.compile(r"^(?:the|a|an)\s+(.+)$")
 _UNTIL_REF = re.compile(
-    r"\b(?:until|till)\s+you\s+(?:reach|get\s+to|arrive\s+at|are\s+over|come\s+to|see|spot|notice|hit)\s+(.+)$"
+    r"\b(?:until|till)\s+you\s+(?:reach|get\s+to|arrive\s+at|are\s+(?:over|above|at)|come\s+to|see|spot|notice|hit)\s+(.+)$"
 )
 _TURN_VERB = r"(?:turn(?:ing)?|veer|bear|bank|swing|rotate|yaw|pivot|hang|steer|spin|make|take|do|go|head|fly|move)"
 _TURN_AROUND = re.compile(
@@ -221,7 +226,8 @@ _TURN_HALF = re.compile(
     r"(?:make|take|do)\s+a\s+(?:slight|half|gentle|soft)\s+|(?:slight|half)\s+)(left|right)\b"
 )
 _TURN = re.compile(
-    r"\b" + _TURN_VERB + r"\s+(?:a\s+(?:sharp\s+|hard\s+|90[- ]degree\s+)?|sharp(?:ly)?\s+|hard\s+)?"
+    r"(?:\b" + _TURN_VERB + r"\s+(?:a\s+(?:sharp\s+|hard\s+|90[- ]degree\s+)?|sharp(?:ly)?\s+|hard\s+)?|"
+    r"^a\s+(?:sharp\s+|hard\s+)?)"  # "... and then a left at the next one"
     r"(?:(?:to|towards?)\s+(?:the|your)\s+)?(left|right)\b(?!-hand|\s+(?:side|of))"
 )
 _MOVE_VERB = re.compile(
@@ -246,11 +252,13 @@ _FILLER_END = re.compile(
     r"(?:on|at)\s+the\s+corner))+$"
 )
 _RELATION = re.compile(
-    r",?\s+(?:(?:that|which)\s+(?:is|sits|stands)\s+|that's\s+|(?:located|standing|sitting|situated|parked|placed)\s+)?"
+    r",?\s+(?:(?:that|which)\s+(?:is|sits|stands)\s+|that's\s+)?(?:(?:located|standing|sitting|situated|parked|placed)\s+)?"
     r"(?:right\s+|just\s+|directly\s+)?(?:next\s+to|nearest(?:\s+to)?|closest(?:\s+to)?|near(?:\s+to)?|"
     r"beside|by|close\s+to|adjacent\s+to|alongside|in\s+front\s+of|behind|across\s+from|opposite)\s+(.+)$"
 )
-_SIDE = re.compile(r",?\s+(?:(?:that|which)\s+is\s+|located\s+)?" + _SIDE_WORDS + r"\b")
+_SIDE = re.compile(
+    r",?\s+(?:(?:that|which)\s+is\s+|located\s+)?" + _SIDE_WORDS + r"\b(?:\s+of\s+the\s+(?:road|street))?"
+)
 _SIDE_ADJ = re.compile(r"\b(left|right)[- ]hand\s+")
 _ONE = re.compile(r",\s*the\s+one\b")  # "the yellow house on your left, the one next to the pond"
 _PART = (
@@ -333,6 +341,8 @@ def parse_referent(text: str, last: Referent | None = None) -> Referent:
         return last
 
     t = _name(_ONE.sub("", normalise(text)))
+    if _NOT_A_REFERENT.search(t):
+        raise ValueError(f"{text!r} is no object on the map")
     while m := _PART_OF.match(t):
         t = _name(m.group(1))
     if _PRONOUN.match(t):
@@ -381,7 +391,8 @@ _COUNT = re.compile(
     r"\b" + _ORD + r"\s+" + _CROSSING + r"|\bpast\s+(\d)\s+" + _CROSSING + r"|\b(?:the|an?)\s+" + _CROSSING
 )
 #: "past the first intersection", "past two junctions": a count a later ordinal may go on from.
-_PAST_CROSSINGS = re.compile(r"\bpast\s+(?:the\s+" + _ORD + r"|(\d))\s+" + _CROSSING)
+_PAST_CROSSINGS = re.compile(r"\bpast\s+(?:the\s+(?:" + _ORD + r"\s+)?|\d\s+)" + _CROSSING)
+_A_CROSSING = re.compile(r"(?:the\s+)?(?:" + _ORD + r"\s+)?" + _CROSSING)
 
 
 def _count(c: str) -> int | None:
@@ -483,7 +494,11 @@ class _Reader:
         if m := _KEEP_SIDE.match(c):  # "keep it on your right as you pass it"
             self.last = self._ref(clause, m.group(1))
             return (Pass(self.last, "left" if m.group(2) == "left" else "right"),)
-        if (m := _PASS.match(c)) and self.passed is None:
+        if (m := _PASS.match(c)) and (crossing := _A_CROSSING.fullmatch(m.group(1))):
+            return (
+                FollowRoad("ahead", _ORDINAL[crossing.group(1)] if crossing.group(1) else 1),
+            )  # "go past the junction"
+        if m and self.passed is None:
             if side := _PASS_SIDE.match(m.group(1)):  # "fly past the pond, keeping it on your left"
                 self.last = self._ref(clause, side.group(1))
                 return (Pass(self.last, "left" if side.group(2) == "left" else "right"),)

@@ -244,6 +244,35 @@ _ENGLISH = [
         "Fly 50 meters, turn right, fly 50 meters, turn right again, fly 50 meters and land.",
         [Move(50.0), Turn(90.0), Move(50.0), Turn(90.0), Move(50.0), Stop("land")],
     ),
+    # a third set, read once the second was: what it still needed were elliptic turns, "that is
+    # parked beside", "the left side of the road", "until you are above" and passing a crossing
+    (
+        "Take a right at the first intersection and then a left at the next one.",
+        [FollowRoad("ahead", 1), Turn(90.0), FollowRoad("ahead", 1), Turn(-90.0)],
+    ),
+    (
+        "Go to the black car that is parked beside the white building, then land.",
+        [GoTo(R("black car", anchor="white building")), Stop("land")],
+    ),
+    ("Fly to the second red brick building on the left side of the road.", [GoTo(R("red brick building", 2, "left"))]),
+    (
+        "Keep going straight past the intersection and land next to the first tree on your right.",
+        [FollowRoad("ahead", 1), GoTo(R("tree", 1, "right")), Stop("land")],
+    ),
+    (
+        "Head east along the road until the second intersection, turn north and fly 40 meters.",
+        [Face(90.0), FollowRoad("ahead", 2), Face(0.0), Move(40.0)],
+    ),
+    (
+        "Pass the white building on your left, then turn right at the next junction and land by the red car.",
+        [Pass(R("white building"), "left"), FollowRoad("ahead", 1), Turn(90.0), GoTo(R("red car")), Stop("land")],
+    ),
+    ("Go forward until you see a red car, then hover above it.", [GoTo(R("red car")), Stop("hover")]),
+    ("Fly to the yellow house which is behind the blue warehouse.", [GoTo(R("yellow house", anchor="blue warehouse"))]),
+    (
+        "Turn left 45 degrees, fly 25 metres, turn right 45 degrees and fly another 25 metres.",
+        [Turn(-45.0), Move(25.0), Turn(45.0), Move(25.0)],
+    ),
 ]
 
 
@@ -268,6 +297,9 @@ _REFUSED = [
     ("Approach the radio tower from the south and hover.", "Approach the radio tower from the south"),
     ("Go straight on.", "Go straight on"),
     ("Fly to the pond and keep going.", "keep going"),
+    ("Fly forward 30 m, make a U-turn, and land at the starting point.", "land at the starting point"),
+    ("Fly straight until the road ends, then land.", "Fly straight until the road ends"),
+    ("Go straight until you are above the pond and descend.", "descend"),
 ]
 
 
