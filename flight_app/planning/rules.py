@@ -179,8 +179,8 @@ _NOT_A_PRIMITIVE = re.compile(r"\b(?:circle|orbit|loop|around\s+(?:the|it)|zig-?
 #: superlatives the map cannot rank.
 _NOT_A_REFERENT = re.compile(
     r"\b(?:where\s+you\s+(?:started|took\s+off|came\s+from)|start(?:ing)?\s+(?:point|position)|"
-    r"take-?off\s+(?:point|spot)|launch\s+(?:point|site)|home|tallest|highest|biggest|largest|smallest|"
-    r"shortest|lowest|widest|longest)\b"
+    r"take-?off\s+(?:point|spot)|launch\s+(?:point|site)|tallest|highest|biggest|largest|smallest|"
+    r"shortest|lowest|widest|longest)\b|^(?:your\s+)?home(?:\s+(?:point|position|base))?$"
 )
 _ABS_ALTITUDE = re.compile(
     r"\b(?:to|at)\s+(?:an?\s+)?(?:altitude|height)\b|\b(?:to|at)\s+\d+(?:\.\d+)? m\s*(?:altitude|high|agl|above)"
