@@ -84,7 +84,7 @@ class ParsedClause:
 _VERBS = (
     r"turn|veer|bear|bank|swing|rotate|yaw|pivot|hang|steer|spin|make|take|do|fly|go|head|continue|move|"
     r"proceed|travel|advance|cruise|keep|carry|push|press|climb|ascend|rise|descend|drop|lower|gain|lose|"
-    r"land|touch|set|settle|hover|hold|stop|wait|stay|remain|halt|loiter|follow|find|approach|reach|"
+    r"land|touch|set|settle|put|hover|hold|stop|wait|stay|remain|halt|loiter|follow|find|approach|reach|"
     r"navigate|come|get|return|circle|pass|cross|face"
 )
 _CONNECTOR = re.compile(
@@ -94,7 +94,7 @@ _CONNECTOR = re.compile(
     re.I,
 )
 _AND_VERB = re.compile(r"(?:\s*,\s*(?:and\s+)?|\s+and\s+)(?=(?:please\s+)?(?:" + _VERBS + r")\b)", re.I)
-_BEFORE = re.compile(r"\s+before\s+(land|stopp|hover|turn)ing\b", re.I)
+_BEFORE = re.compile(r"\s+before\s+(?:you\s+)?(land|stop|hover|turn)(?:p?ing)?\b", re.I)
 _WHERE = re.compile(
     r",?\s+where\s+(?:you\s+(?:should|must|will|can|need\s+to|are\s+to)\s+|to\s+)?(?=(?:land|hover|stop|wait|touch)\b)",
     re.I,
@@ -151,6 +151,7 @@ _FACE_VERB = re.compile(r"\b(?:head|face|turn|fly|go|point|steer|yaw|rotate|trav
 _PASS = re.compile(
     r"^(?:(?:fly|go|head|continue|keep\s+(?:going|flying)|move|carry\s+on)\s+(?:straight\s+|right\s+)?)?"
     r"(?:past|beyond|pass(?:\s+by)?)\s+(.+)$"
+    r"|^(?:fly|go|head|move|cruise)\s+by\s+(.+?(?:on|to|at)\s+(?:your|the)\s+(?:left|right)(?:[- ]hand)?(?:\s+side)?)$"
 )
 _PASS_SIDE = re.compile(
     r"^(.+?)(?:,?\s+(?:keeping|leaving|with)\s+(?:it|them)|,?\s+so\s+(?:that\s+)?it\s+(?:is|stays))?\s+"
@@ -172,8 +173,13 @@ _SAFE_ALTITUDE = re.compile(
 )
 #: "... past two intersections and stop at the third (one)": the ordinal counts crossings.
 _BARE_ORDINAL = re.compile(r"\bthe\s+" + _ORD + r"(?:\s+one)?$")
+#: A number with no unit at the end of a movement clause ("fly 50", "another 25 or so").
+_BARE_DISTANCE = re.compile(r"\b(\d+(?:\.\d+)?)(?:\s+(?:or\s+so|more|further|again))?$")
+#: "then left for 35 metres", "right again": a turn and a distance with the verb left out.
+_ELLIPTIC_TURN = re.compile(r"^(left|right)(?:\s+again)?(?:\s+(?:for\s+)?(\d+(?:\.\d+)?) m)?$")
 #: "turn around and come back 30 m": the way back is the turn already made.
-_BACK = re.compile(r"\b(?:come|go|fly|head|move)\s+back\b|\breturn\b")
+_BACK = re.compile(r"\bback(?:wards?)?\b|\breturn\b")
+_TURN_WORD = re.compile(r"\b(?:turn|spin|rotate|u-?\s?turn)\b")
 _NOT_A_PRIMITIVE = re.compile(r"\b(?:circle|orbit|loop|around\s+(?:the|it)|zig-?zag|spiral|survey|scan|search)\b")
 #: Places no route step reaches (the start: a return is the failsafe's, not the route's) and
 #: superlatives the map cannot rank.
@@ -186,12 +192,15 @@ _ABS_ALTITUDE = re.compile(
     r"\b(?:to|at)\s+(?:an?\s+)?(?:altitude|height)\b|\b(?:to|at)\s+\d+(?:\.\d+)? m\s*(?:altitude|high|agl|above)"
 )
 _STOP = re.compile(
-    r"^(?:(land|touch\s+down|set\s+down|put\s+down|settle)|"
+    r"^(?:(land|touch\s+down|set\s+down|put\s+(?:it\s+)?down|settle)|"
     r"(hover|stop|hold(?:\s+(?:your\s+)?position)?|halt|wait|stay|remain|loiter|pause|finish|end))\b\s*(.*)$"
 )
 _HERE = re.compile(
-    r"^(?:(?:right\s+)?(?:there|here|in\s+place|on\s+the\s+spot|now|for\s+a\s+(?:moment|while)|"
-    r"(?:on|on\s+top\s+of|next\s+to|beside|by|near|in\s+front\s+of|above|over|at)\s+(?:it|that|them|this))\s*)*$"
+    r"^(?:(?:right\s+)?(?:there|here|in\s+place|on\s+the\s+spot|now|for\s+a\s+(?:moment|while)|at\s+the\s+end|"
+    r"at\s+that\s+(?:point|spot)|"
+    r"(?:on|on\s+top\s+of|next\s+to|beside|by|near|in\s+front\s+of|above|over|at)\s+(?:it|that|them|this)|"
+    r"(?:once|when|after)\s+(?:you'?re|you\s+are|you\s+have\s+(?:passed|cleared))\s+(?:beyond|past|clear\s+of)?\s*"
+    r"(?:it|that|them))\s*)*$"  # "stop once you're beyond it": where the step before ended
 )
 _AT = re.compile(
     r"^(?:(?:when|once|as\s+soon\s+as)\s+you\s+(?:reach|get\s+to|arrive\s+at|come\s+to|are\s+at)\s+|"
@@ -202,7 +211,7 @@ _GOTO = re.compile(
     r"^(?:(?:fly|head|go|continue|move|proceed|travel|navigate|advance|cruise|come|get|return|make\s+your\s+way|"
     r"keep\s+(?:going|flying)|carry\s+on)\s+(?:straight\s+|directly\s+|over\s+|on\s+|back\s+|right\s+|up\s+)*"
     r"(?:to|toward|towards|for|up\s+to|as\s+far\s+as|until\s+(?:you\s+(?:reach|get\s+to|arrive\s+at|are\s+over))|"
-    r"till\s+you\s+reach)|(?:approach|reach|find|locate)|(?:fly|go|head)\s+over|to)\s+(.+)$"
+    r"till\s+you\s+reach)|(?:approach|reach|find|locate)|(?:fly|go|head)\s+over|(?:on|onwards?)\s+to|to)\s+(.+)$"
 )
 _NOT_A_PLACE = re.compile(r"^(?:(?:your|the)\s+)?(?:left|right)\b|^\d")
 _BARE_REF = re.compile(r"^(?:the|a|an)\s+(.+)$")
@@ -226,7 +235,7 @@ _TURN_HALF = re.compile(
     r"(?:make|take|do)\s+a\s+(?:slight|half|gentle|soft)\s+|(?:slight|half)\s+)(left|right)\b"
 )
 _TURN = re.compile(
-    r"(?:\b" + _TURN_VERB + r"\s+(?:a\s+(?:sharp\s+|hard\s+|90[- ]degree\s+)?|sharp(?:ly)?\s+|hard\s+)?|"
+    r"(?:\b" + _TURN_VERB + r"\s+(?:(?:a|another)\s+(?:sharp\s+|hard\s+|90[- ]degree\s+)?|sharp(?:ly)?\s+|hard\s+)?|"
     r"^a\s+(?:sharp\s+|hard\s+)?)"  # "... and then a left at the next one"
     r"(?:(?:to|towards?)\s+(?:the|your)\s+)?(left|right)\b(?!-hand|\s+(?:side|of))"
 )
@@ -249,15 +258,15 @@ _FILLER_END = re.compile(
     r"(?:\s+(?:there|here|please|now|ahead|up\s+ahead|in\s+the\s+distance|over\s+there|ahead\s+of\s+you|"
     r"in\s+front\s+of\s+you|straight\s+ahead|(?:that\s+)?you\s+(?:can\s+)?see|below(?:\s+you)?|behind\s+you|"
     r"across\s+(?:the\s+)?(?:road|street)|on\s+the\s+(?:other|far)\s+side\s+of\s+the\s+(?:road|street)|"
-    r"(?:on|at)\s+the\s+corner))+$"
+    r"(?:on|at)\s+the\s+corner|(?<!the\s)first|again|once\s+more))+$"
 )
 _RELATION = re.compile(
-    r",?\s+(?:(?:that|which)\s+(?:is|sits|stands)\s+|that's\s+)?(?:(?:located|standing|sitting|situated|parked|placed)\s+)?"
+    r",?\s+(?:(?:that|which)\s+(?:is|sits|stands)\s+|that's\s+|is\s+)?(?:(?:located|standing|sitting|situated|parked|placed)\s+)?"
     r"(?:right\s+|just\s+|directly\s+)?(?:next\s+to|nearest(?:\s+to)?|closest(?:\s+to)?|near(?:\s+to)?|"
     r"beside|by|close\s+to|adjacent\s+to|alongside|in\s+front\s+of|behind|across\s+from|opposite)\s+(.+)$"
 )
 _SIDE = re.compile(
-    r",?\s+(?:(?:that|which)\s+is\s+|located\s+)?" + _SIDE_WORDS + r"\b(?:\s+of\s+the\s+(?:road|street))?"
+    r",?\s+(?:(?:that|which)\s+is\s+|that's\s+|located\s+)?" + _SIDE_WORDS + r"\b(?:\s+of\s+the\s+(?:road|street))?"
 )
 _SIDE_ADJ = re.compile(r"\b(left|right)[- ]hand\s+")
 _ONE = re.compile(r",\s*the\s+one\b")  # "the yellow house on your left, the one next to the pond"
@@ -267,7 +276,8 @@ _PART = (
 )
 #: "the far side of the parking lot", "the roof of the warehouse": the object itself.
 _PART_OF = re.compile(r"^(?:the\s+)?(?:(?:far|near|other|front|back)\s+)?" + _PART + r"\s+of\s+(.+)$")
-_ARTICLE = re.compile(r"^(?:the|a|an|that|this)\s+")
+_PARTITIVE = re.compile(r"^(?:the\s+)?" + _ORD + r"\s+(?:one\s+)?of\s+(.+)$")
+_ARTICLE = re.compile(r"^(?:the|a|an|that|this|whichever|whatever)\s+")
 _ROAD_OR_CROSSING = re.compile(r"\b(?:" + _CROSSING + "|" + _ROAD_NOUN + r"s?)\b")
 _PRONOUN = re.compile(r"^(?:it|that|that\s+one|this\s+one|them|the\s+same\s+one|one|its\s+" + _PART + r")$")
 
@@ -317,11 +327,11 @@ def normalise(clause: str) -> str:
 def clauses(instruction: str) -> list[str]:
     """The instruction cut into clauses (original wording, trimmed)."""
     text = " ".join(instruction.split())
-    text = _BEFORE.sub(lambda m: f", then {m.group(1).replace('stopp', 'stop')}", text)
+    text = _BEFORE.sub(lambda m: f", then {m.group(1)}", text)
     text = _DESCEND_AND_LAND.sub("", text)
     text = _WHERE.sub(", then ", text)
     out: list[str] = []
-    for sentence in re.split(r"[.;!?]+(?:\s+|$)|[.;!?]+(?=[A-Za-z])", text):
+    for sentence in re.split(r"[.;!?]+(?:\s+|$)|[.;!?]+(?=[A-Za-z])|\s+[-\u2013\u2014]+\s+", text):
         for part in _CONNECTOR.split(sentence):
             out += [p.strip(" ,") for p in _AND_VERB.split(part) if p and p.strip(" ,")]
     return out
@@ -329,6 +339,14 @@ def clauses(instruction: str) -> list[str]:
 
 def _name(words: str) -> str:
     return _ARTICLE.sub("", _FILLER_END.sub("", words.strip(" ,.")).strip()).strip()
+
+
+def _singular(words: str) -> str:
+    """ "grey office buildings" -> "grey office building" (the head noun only)."""
+    head, _, last = words.rpartition(" ")
+    if len(last) > 3 and last.endswith("s") and not last.endswith("ss"):
+        last = last[:-2] if last.endswith(("ches", "shes", "xes")) else last[:-1]
+    return f"{head} {last}".strip()
 
 
 def parse_referent(text: str, last: Referent | None = None) -> Referent:
@@ -355,6 +373,8 @@ def parse_referent(text: str, last: Referent | None = None) -> Referent:
     side = None
     if m := _SIDE.search(t) or _SIDE_ADJ.search(t):
         side, t = m.group(1), (t[: m.start()] + " " + t[m.end() :])
+    if m := _PARTITIVE.match(_name(t)):  # "the second of the grey office buildings"
+        t = f"{m.group(1)} {_singular(_name(m.group(2)))}"
     words = _name(t).split()
     ordinal = None
     while words and words[0] in (*_ORDINAL, "nearest", "closest"):
@@ -485,7 +505,13 @@ class _Reader:
         last_road = steps[-1] if steps and isinstance(steps[-1], FollowRoad) else None
         self.past_crossings = last_road.intersections if past and last_road else 0
         self.counting_crossings = bool(re.search(_CROSSING, c)) or any(isinstance(s, FollowRoad) for s in steps)
-        if steps and steps[0] == Turn(180.0) and self.previous == Turn(180.0) and _BACK.search(c):
+        if (
+            steps
+            and steps[0] == Turn(180.0)
+            and self.previous == Turn(180.0)
+            and _BACK.search(c)
+            and not _TURN_WORD.search(c)
+        ):
             steps = steps[1:]
         self.previous = steps[-1] if steps else self.previous
         return steps
@@ -494,15 +520,14 @@ class _Reader:
         if m := _KEEP_SIDE.match(c):  # "keep it on your right as you pass it"
             self.last = self._ref(clause, m.group(1))
             return (Pass(self.last, "left" if m.group(2) == "left" else "right"),)
-        if (m := _PASS.match(c)) and (crossing := _A_CROSSING.fullmatch(m.group(1))):
-            return (
-                FollowRoad("ahead", _ORDINAL[crossing.group(1)] if crossing.group(1) else 1),
-            )  # "go past the junction"
-        if m and self.passed is None:
-            if side := _PASS_SIDE.match(m.group(1)):  # "fly past the pond, keeping it on your left"
+        passed = (m.group(1) or m.group(2)) if (m := _PASS.match(c)) else None
+        if passed and (crossing := _A_CROSSING.fullmatch(passed)):  # "go past the junction"
+            return (FollowRoad("ahead", _ORDINAL[crossing.group(1)] if crossing.group(1) else 1),)
+        if passed and self.passed is None:
+            if side := _PASS_SIDE.match(passed):  # "fly past the pond, keeping it on your left"
                 self.last = self._ref(clause, side.group(1))
                 return (Pass(self.last, "left" if side.group(2) == "left" else "right"),)
-            self.last = self._ref(clause, m.group(1))
+            self.last = self._ref(clause, passed)
             self.passed = (clause, self.last)
             return ()
         steps = self._steps(clause, c)
@@ -558,7 +583,7 @@ class _Reader:
             return road
         dist = _DIST.search(c)
         up, down = _UP.search(c), _DOWN.search(c)
-        if dist and (up or down):
+        if (up or down) and (dist := dist or _BARE_DISTANCE.search(c)):  # "climb by ten": metres
             d = float(dist.group(1))
             return (Climb(-d if down and (up is None or down.start() < up.start()) else d),)
         if (m := _UNTIL_REF.search(c) or _GOTO.match(c)) and not _NOT_A_PLACE.match(m.group(1)):
@@ -569,8 +594,13 @@ class _Reader:
             return (Turn(90.0 if m.group(1) == "right" else -90.0), Move(float(dist.group(1))))
         if dist and _BACKWARD.search(c):
             return (Turn(180.0), Move(float(dist.group(1))))
+        if m := _ELLIPTIC_TURN.match(c):
+            turned = Turn(90.0 if m.group(1) == "right" else -90.0)
+            return (turned, Move(float(m.group(2)))) if m.group(2) else (turned,)
         if dist and _MOVE_VERB.search(c):
             return (Move(float(dist.group(1))),)
+        if (bare := _BARE_DISTANCE.search(c)) and _MOVE_VERB.search(c):
+            return (Move(float(bare.group(1))),)  # "fly 50", "go on for another 25 or so": metres
         if m := re.match(r"^after\s+(\d+(?:\.\d+)?) m$", c):
             return (Move(float(m.group(1))),)
         if m := _BARE_REF.match(c):

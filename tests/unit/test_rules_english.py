@@ -7,10 +7,14 @@ person would fly. The last group is what the parser must refuse (and name) rathe
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
+from flight_app.eval.phrasing import spoken
+from flight_app.eval.tasks import load_suite
 from flight_app.planning.rules import ClauseError, clauses, normalise, parse_instruction
-from flight_app.route import Climb, Face, FollowRoad, GoTo, Move, Pass, Referent, Stop, Turn
+from flight_app.route import Climb, Face, FollowRoad, GoTo, Move, Pass, Referent, Stop, Turn, step_from_dict
 
 
 def R(caption, ordinal=None, side=None, anchor=None):
@@ -308,6 +312,110 @@ def test_what_it_cannot_fly_it_names_and_never_guesses(text, clause):
     with pytest.raises(ClauseError) as exc:
         parse_instruction(text)
     assert exc.value.clause == clause
+
+
+# Test episodes re-worded by hand, in three sets each written before the parser saw it (set 1: 8 of
+# 12 flew to the goal at first contact, set 2: 6, set 3: 9): each must parse to the episode's own
+# program (captions as spoken), or, where the wording merges steps, to the listed equivalent.
+_REWORDED = {
+    "directional-0000": (
+        "Bear right a little and fly roughly fifty-five metres, then angle 45 degrees left and go on for "
+        "another 25 or so. Climb ten metres and hold there."
+    ),
+    "directional-0001": (
+        "Swing left, fly about 40 m, turn a further 45 degrees left and fly 30 metres. Gain ten metres of"
+        " height and hover."
+    ),
+    "directional-0002": (
+        "Turn right and fly sixty metres. Go up 10 m, then turn left and fly 30 m more before you land."
+    ),
+    "directional-0003": "Turn right, fly 35 m, turn right again and fly about 50 metres, then touch down.",
+    "referential-0000": (
+        "Head over to the red brick building first. From there go to the parking lot beside the pond and "
+        "set down on it."
+    ),
+    "referential-0001": "Go to the parking lot, then land in front of the white building that's next to it.",
+    "referential-0002": "Stop in front of the red brick building that is on your right-hand side.",
+    "referential-0003": "Fly past the pond, keeping it on your right, and stop once you're beyond it.",
+    "simple-0000": "Lift off and make your way to the white building.",
+    "simple-0001": "Fly to the second parking lot and hover over it.",
+    "complex-0000": (
+        "Fly over to the grey office building and climb about 10 metres. Turn right and fly 70 m, turn "
+        "left and fly another 70 m, then turn right once more and go about 45 m. Stop there."
+    ),
+    "complex-0001": (
+        "Go to the tall white building and gain 10 m. Hang a left and fly 60 metres, take another left "
+        "and fly 50, then veer right and fly about 70 metres. Hover at the end."
+    ),
+    "directional-0004": (
+        "Turn slightly right and fly thirty metres. Climb by ten, then carry on for sixty metres and hover."
+    ),
+    "directional-0005": "Go left and fly 50 metres, then go right and fly 40 more. Land.",
+    "directional-0006": (
+        "Fly down the road ahead until the first crossing and turn left there. Fly about 35 metres, rise "
+        "10 metres and stop."
+    ),
+    "referential-0004": (
+        "First go to the radio tower. Next, the yellow house beside the red brick building - hover over it."
+    ),
+    "referential-0005": "Fly to the grey office building, then on to the red brick building closest to it, and stop.",
+    "referential-0006": "Touch down in front of the red brick building to your left.",
+    "referential-0007": "Fly by the grey office building so that it stays on your left, then land.",
+    "simple-0002": "Follow this road to the first junction and wait there.",
+    "simple-0003": "Turn right and fly straight for about ninety metres.",
+    "simple-0004": "Please head to the blue warehouse.",
+    "complex-0002": (
+        "Turn onto the road to your right and go to the first intersection. Turn right, fly 35 m and "
+        "climb ten metres. Turn right again and fly 70 metres, then turn left and fly another 70 before "
+        "landing."
+    ),
+    "complex-0003": (
+        "Fly to the radio tower and climb about ten metres. Turn right and go 60 metres, then left for 35"
+        " metres, then left again for 60 metres, and hover."
+    ),
+    "directional-0007": "Hang a right and fly about 75 metres in total, then climb 10 m and put it down.",
+    "directional-0008": "Turn to your right and fly straight for roughly 165 metres, then land.",
+    "directional-0009": "Turn left and fly 60 m. Turn right and fly 50 m, then set down.",
+    "referential-0008": "Fly over to the blue warehouse that's on your left and hover there.",
+    "referential-0009": (
+        "Go to the tall white building first, then stop at whichever blue warehouse is closest to the pond."
+    ),
+    "referential-0010": "Hover in front of the blue warehouse on the left.",
+    "referential-0011": "Pass the parking lot, keeping it to your right, and stop.",
+    "simple-0005": "Head to the second of the grey office buildings and hover there.",
+    "simple-0006": "Take the road on your left up to the first junction, and land.",
+    "simple-0007": "Veer 45 degrees to the left and keep going for about 45 metres.",
+    "complex-0004": (
+        "Go along the road ahead to the first intersection, then turn around and fly back 70 metres. Turn"
+        " left and fly 70 metres, bear left and fly 70 more, then turn right and fly about 45 metres and "
+        "stop."
+    ),
+    "complex-0005": (
+        "Follow the road in front of you to the first crossroads, then fly to the grey office building "
+        "and climb 10 metres. Turn right and fly 70 m, turn around and fly 55 m back, and hover."
+    ),
+}
+_REWORDED_EQUIVALENT = {
+    # "about 75 metres in total" / "roughly 165 metres": the episode's moves, summed
+    "directional-0007": [Turn(90.0), Move(75.0), Climb(10.0), Stop("land")],
+    "directional-0008": [Turn(90.0), Move(165.0), Stop("land")],
+}
+
+
+@pytest.mark.parametrize("name", sorted(_REWORDED))
+def test_episodes_reworded_by_hand_parse_to_their_own_programs(name):
+    split = name.rsplit("-", 1)[0]
+    episode = next(e for e in load_suite(split)[1] if e.name == name)
+    want = _REWORDED_EQUIVALENT.get(name) or [_as_spoken(step_from_dict(d)) for d in episode.program]
+    assert [s for c in parse_instruction(_REWORDED[name]) for s in c.steps] == want
+
+
+def _as_spoken(step):
+    if isinstance(step, (GoTo, Pass)):
+        t = step.target
+        anchor = spoken(t.anchor) if t.anchor else None
+        return dataclasses.replace(step, target=dataclasses.replace(t, caption=spoken(t.caption), anchor=anchor))
+    return step
 
 
 def test_numbers_units_and_hedges_are_normalised():
