@@ -497,37 +497,35 @@ class _Reader:
         self.heading_on = None
         if self.counting_crossings:
             c = _BARE_ORDINAL.sub(r"the \1 intersection", c)
-        steps = self._read(clause, c)
+        steps = self._count_on(self._read(clause, c), c)
+        back_again = _BACK.search(c) and not _TURN_WORD.search(c)  # "turn around and come back 30 m"
+        if back_again and steps and steps[0] == Turn(180.0) and self.previous == Turn(180.0):
+            steps = steps[1:]
+        self.previous = steps[-1] if steps else self.previous
+        return steps
+
+    def _count_on(self, steps: tuple[Step, ...], c: str) -> tuple[Step, ...]:
+        """A count after "past the first intersection" that is higher goes on from there."""
         first = steps[0] if steps else None
         if isinstance(first, FollowRoad) and first.arm == "ahead" and 0 < self.past_crossings < first.intersections:
             steps = (replace(first, intersections=first.intersections - self.past_crossings), *steps[1:])
-        past = _PAST_CROSSINGS.search(c)
         last_road = steps[-1] if steps and isinstance(steps[-1], FollowRoad) else None
-        self.past_crossings = last_road.intersections if past and last_road else 0
+        self.past_crossings = last_road.intersections if last_road and _PAST_CROSSINGS.search(c) else 0
         self.counting_crossings = bool(re.search(_CROSSING, c)) or any(isinstance(s, FollowRoad) for s in steps)
-        if (
-            steps
-            and steps[0] == Turn(180.0)
-            and self.previous == Turn(180.0)
-            and _BACK.search(c)
-            and not _TURN_WORD.search(c)
-        ):
-            steps = steps[1:]
-        self.previous = steps[-1] if steps else self.previous
         return steps
 
     def _read(self, clause: str, c: str) -> tuple[Step, ...]:
         if m := _KEEP_SIDE.match(c):  # "keep it on your right as you pass it"
             self.last = self._ref(clause, m.group(1))
             return (Pass(self.last, "left" if m.group(2) == "left" else "right"),)
-        passed = (m.group(1) or m.group(2)) if (m := _PASS.match(c)) else None
-        if passed and (crossing := _A_CROSSING.fullmatch(passed)):  # "go past the junction"
+        past_words = (m.group(1) or m.group(2)) if (m := _PASS.match(c)) else None
+        if past_words and (crossing := _A_CROSSING.fullmatch(past_words)):  # "go past the junction"
             return (FollowRoad("ahead", _ORDINAL[crossing.group(1)] if crossing.group(1) else 1),)
-        if passed and self.passed is None:
-            if side := _PASS_SIDE.match(passed):  # "fly past the pond, keeping it on your left"
+        if past_words and self.passed is None:
+            if side := _PASS_SIDE.match(past_words):  # "fly past the pond, keeping it on your left"
                 self.last = self._ref(clause, side.group(1))
                 return (Pass(self.last, "left" if side.group(2) == "left" else "right"),)
-            self.last = self._ref(clause, passed)
+            self.last = self._ref(clause, past_words)
             self.passed = (clause, self.last)
             return ()
         steps = self._steps(clause, c)
