@@ -9,6 +9,7 @@ clause ("land next to the red brick building"). Pure.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import numpy as np
@@ -109,6 +110,16 @@ _T: dict[str, dict[str, tuple[str, ...]]] = {
 def spoken(caption: str) -> str:
     """What people call an object of this caption."""
     return _SPOKEN.get(caption, caption)
+
+
+def spoken_step(step: Step) -> Step:
+    """``step`` with its referent's captions as people say them: the program a parser of the
+    rendered instruction can read back."""
+    if not isinstance(step, (GoTo, Pass)):
+        return step
+    t = step.target
+    anchor = spoken(t.anchor) if t.anchor else None
+    return dataclasses.replace(step, target=dataclasses.replace(t, caption=spoken(t.caption), anchor=anchor))
 
 
 def about(distance_m: float) -> int:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import json
 import math
@@ -19,19 +18,11 @@ from flight_app.eval.episodes import (
     build_episode,
     generate_split,
 )
-from flight_app.eval.phrasing import spoken
+from flight_app.eval.phrasing import spoken_step
 from flight_app.eval.tasks import V2_SPLITS, load_suite, parse_suite, suite_document
 from flight_app.planning.rules import parse_instruction
 from flight_app.route import GoTo, Pass, program_tags, step_from_dict
 from flight_app.sim.world import generate_world
-
-
-def _spoken(step):
-    if isinstance(step, (GoTo, Pass)):
-        t = step.target
-        anchor = spoken(t.anchor) if t.anchor else None
-        return dataclasses.replace(step, target=dataclasses.replace(t, caption=spoken(t.caption), anchor=anchor))
-    return step
 
 
 def _length(path):
@@ -54,7 +45,7 @@ def test_every_kept_episode_follows_the_rules_over_many_worlds(split):
         steps = [step_from_dict(d) for d in got.program]
         assert got.tags == program_tags(steps, got.start_yaw_deg)
         # The text says the program: the dev parser reads it back step for step.
-        assert [s for c in parse_instruction(got.instruction) for s in c.steps] == [_spoken(s) for s in steps]
+        assert [s for c in parse_instruction(got.instruction) for s in c.steps] == [spoken_step(s) for s in steps]
         refs = [s.target for s in steps if isinstance(s, (GoTo, Pass))]
         assert len(got.landmark_ids) == len(refs)
         if any(r.ordinal or r.side or r.anchor for r in refs):

@@ -7,11 +7,9 @@ person would fly. The last group is what the parser must refuse (and name) rathe
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 
-from flight_app.eval.phrasing import spoken
+from flight_app.eval.phrasing import spoken_step
 from flight_app.eval.tasks import load_suite
 from flight_app.planning.rules import ClauseError, clauses, normalise, parse_instruction
 from flight_app.route import Climb, Face, FollowRoad, GoTo, Move, Pass, Referent, Stop, Turn, step_from_dict
@@ -406,16 +404,8 @@ _REWORDED_EQUIVALENT = {
 def test_episodes_reworded_by_hand_parse_to_their_own_programs(name):
     split = name.rsplit("-", 1)[0]
     episode = next(e for e in load_suite(split)[1] if e.name == name)
-    want = _REWORDED_EQUIVALENT.get(name) or [_as_spoken(step_from_dict(d)) for d in episode.program]
+    want = _REWORDED_EQUIVALENT.get(name) or [spoken_step(step_from_dict(d)) for d in episode.program]
     assert [s for c in parse_instruction(_REWORDED[name]) for s in c.steps] == want
-
-
-def _as_spoken(step):
-    if isinstance(step, (GoTo, Pass)):
-        t = step.target
-        anchor = spoken(t.anchor) if t.anchor else None
-        return dataclasses.replace(step, target=dataclasses.replace(t, caption=spoken(t.caption), anchor=anchor))
-    return step
 
 
 def test_numbers_units_and_hedges_are_normalised():
