@@ -11,6 +11,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from flight_app.eval.evaluator import EvalOptions, evaluate
+from flight_app.eval.tasks import load_suite
+
 #: The wall time a 50-episode split may take with ``--workers 2`` (scaled to the episodes run).
 TARGET_S_PER_50_EPISODES = 60.0
 
@@ -18,9 +21,6 @@ TARGET_S_PER_50_EPISODES = 60.0
 def run(
     suite: str = "complex", planner: str = "rules", workers: int = 2, episodes: int | None = None
 ) -> dict[str, Any]:
-    from flight_app.eval.evaluator import EvalOptions, evaluate
-    from flight_app.eval.tasks import load_suite
-
     split, todo = load_suite(suite)
     todo = todo[:episodes] if episodes else todo
     with tempfile.TemporaryDirectory(prefix="flight-app-bench-eval-") as out_dir:
