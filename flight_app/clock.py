@@ -76,6 +76,10 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def _virtual_select(self, select: _Select, timeout: float | None) -> list[tuple[selectors.SelectorKey, int]]:
         if timeout is not None and timeout <= 0:
+            if not (self._computing or self._real_io) and len(self._selector.get_map()) <= 1:
+                # Callbacks are ready and nothing but the loop's wake-up pipe could be polled (a
+                # thread's callback is queued without the pipe's help): the next time step polls.
+                return []
             return select(0)
         if self._real_io:
             t0 = time.monotonic()

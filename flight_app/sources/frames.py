@@ -87,13 +87,16 @@ def _slerp(q0: npt.NDArray[np.float64], q1: npt.NDArray[np.float64], t: float) -
 
 
 class PoseHistory:
-    """Recent vehicle poses (host monotonic time, NED position, body->NED quaternion w, x, y, z)."""
+    """Recent vehicle poses (host monotonic time, NED position, body->NED quaternion w, x, y, z).
+
+    Poses are kept as given (telemetry adds one every 50 ms) and turned into arrays only for the
+    two a frame's :meth:`pose_at` reads."""
 
     def __init__(self, max_age_s: float = 0.1, capacity: int = 2000) -> None:
         self.max_age_s = max_age_s
         self._t: deque[float] = deque(maxlen=capacity)
-        self._p: deque[npt.NDArray[np.float64]] = deque(maxlen=capacity)
-        self._q: deque[npt.NDArray[np.float64]] = deque(maxlen=capacity)
+        self._p: deque[tuple[float, float, float]] = deque(maxlen=capacity)
+        self._q: deque[tuple[float, float, float, float]] = deque(maxlen=capacity)
         self.dropped = 0
 
     def add(
@@ -102,9 +105,12 @@ class PoseHistory:
         if self._t and t_s <= self._t[-1]:
             return  # out of order or duplicate: keep the history monotonic
         self._t.append(t_s)
-        self._p.append(np.asarray(position_ned_m, np.float64))
-        q = np.asarray(q_wxyz, np.float64)
-        self._q.append(q / np.linalg.norm(q))
+        self._p.append(position_ned_m)
+        self._q.append(q_wxyz)
+
+    def _sample(self, k: int) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        q = np.asarray(self._q[k], np.float64)
+        return np.asarray(self._p[k], np.float64), q / np.linalg.norm(q)
 
     def pose_at(self, t_s: float) -> Pose | None:
         """The pose at ``t_s``, or None (counted in ``dropped``) when it cannot be known well enough."""
@@ -114,14 +120,14 @@ class PoseHistory:
         times = list(self._t)
         k = bisect.bisect_left(times, t_s)
         if k < len(times) and times[k] == t_s:
-            return Pose.from_quaternion(self._p[k], self._q[k])
+            return Pose.from_quaternion(*self._sample(k))
         if 0 < k < len(times):
             t0, t1 = times[k - 1], times[k]
             if min(t_s - t0, t1 - t_s) <= self.max_age_s:
                 a = (t_s - t0) / (t1 - t0)
-                pos = self._p[k - 1] + a * (self._p[k] - self._p[k - 1])
-                return Pose.from_quaternion(pos, _slerp(self._q[k - 1], self._q[k], a))
+                (p0, q0), (p1, q1) = self._sample(k - 1), self._sample(k)
+                return Pose.from_quaternion(p0 + a * (p1 - p0), _slerp(q0, q1, a))
         elif k == len(times) and t_s - times[-1] <= self.max_age_s:
-            return Pose.from_quaternion(self._p[-1], self._q[-1])  # newest sample, recent enough
+            return Pose.from_quaternion(*self._sample(-1))  # newest sample, recent enough
         self.dropped += 1
         return None
