@@ -67,6 +67,7 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
         selector = _VirtualSelector()
         selector.loop = self
         super().__init__(selector)
+        self._files = selector.get_map()  # what the loop polls: its wake-up pipe, sockets
         self._now_s = start_s
         self._computing = 0
         self._real_io = 0
@@ -76,7 +77,7 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def _virtual_select(self, select: _Select, timeout: float | None) -> list[tuple[selectors.SelectorKey, int]]:
         if timeout is not None and timeout <= 0:
-            if not (self._computing or self._real_io) and len(self._selector.get_map()) <= 1:
+            if not (self._computing or self._real_io) and len(self._files) <= 1:
                 # Callbacks are ready and nothing but the loop's wake-up pipe could be polled (a
                 # thread's callback is queued without the pipe's help): the next time step polls.
                 return []

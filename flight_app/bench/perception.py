@@ -54,6 +54,7 @@ def _frames(n: int) -> list[Frame]:
     for k in range(n):
         pose = Pose.from_euler_deg((-20.0 + 3.0 * k, 5.0, -20.0), yaw_deg=15.0 * k)
         r = render(world, pose, mount, intr)
+        assert r.rgb is not None
         out.append(Frame(k + 1, float(k), r.rgb, r.depth_m, intr, pose, r.instance, world.captions))
     return out
 

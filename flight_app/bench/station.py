@@ -36,6 +36,7 @@ def _frames(n: int, width: int, height: int) -> list[Frame]:
     for k in range(n):
         pose = Pose.from_euler_deg((-60.0 + 4.0 * k, 0.0, -12.0), yaw_deg=10.0 * k)
         r = render(world, pose, mount, intr)
+        assert r.rgb is not None
         frames.append(Frame(k, float(k), r.rgb, r.depth_m, intr))
     return frames
 

@@ -193,7 +193,9 @@ class _Builder:
         if poses not in self._seen_in:  # every candidate of a clause asks about the same frames
             counts = Counter[int]()
             for pn, pe, pd, pyaw in poses:
-                frame = render(self.world, Pose.from_euler_deg((pn, pe, pd), pyaw), _MOUNT, _VIEW, max_range_m=60.0)
+                frame = render(
+                    self.world, Pose.from_euler_deg((pn, pe, pd), pyaw), _MOUNT, _VIEW, max_range_m=60.0, colour=False
+                )
                 got, px = np.unique(frame.instance[frame.depth_m <= SEEN_DEPTH_M], return_counts=True)
                 counts.update(i for i, c in zip(got.tolist(), px.tolist(), strict=True) if c >= MIN_PIXELS)
             self._seen_in = {poses: counts}

@@ -165,8 +165,15 @@ def build_planner(config: AppConfig, *, seed: int = 0) -> tuple[Planner, Callabl
 
 
 def build_source(
-    config: AppConfig, vehicle: Vehicle, world: World | None = None, *, seed: int = 0, clock: Clock | None = None
+    config: AppConfig,
+    vehicle: Vehicle,
+    world: World | None = None,
+    *,
+    seed: int = 0,
+    clock: Clock | None = None,
+    colour: bool = True,
 ) -> FrameSource:
+    """The configured camera; the simulated one renders ``colour`` only when something reads it."""
     cam = config.camera
     if cam.source == "sim":
         if world is None:
@@ -191,6 +198,7 @@ def build_source(
             timeout_s=cam.frame_timeout_s,
             seed=seed,
             clock=clock,
+            colour=colour,
         )
     from flight_app.sources.realsense import RealSenseCamera, RealSensePlayback
 
@@ -290,7 +298,15 @@ async def build_mission(
     rt = config.runtime
     loop_priority = stack.enter_context(realtime_priority(rt.realtime_priority))
     mapping_process, perceptor = await _compute(config, parts, stack)
-    source = build_source(config, vehicle, parts.world, seed=parts.seed, clock=runner.clock)
+    # The ground-truth perceptor reads the simulator's instances; a recording, a model, a ground
+    # station or a perceptor or source handed in may read the colour image.
+    colour = not (
+        config.perception.backend == "ground_truth"
+        and parts.perceptor is None
+        and parts.recorder is None
+        and parts.wrap_source is None
+    )
+    source = build_source(config, vehicle, parts.world, seed=parts.seed, clock=runner.clock, colour=colour)
     mission = Mission(
         vehicle=vehicle,
         runner=runner,

@@ -8,9 +8,11 @@ ground-truth perceptor.
 from __future__ import annotations
 
 import asyncio
+import functools
 from collections.abc import Callable
 
 import numpy as np
+import numpy.typing as npt
 
 from flight_app.clock import Clock, RealClock
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
@@ -25,9 +27,19 @@ def d435_like_intrinsics(width_px: int = 640, height_px: int = 480) -> Intrinsic
     return Intrinsics(width_px, height_px, fx, fx, width_px / 2, height_px / 2)
 
 
+@functools.lru_cache(maxsize=4)
+def _grey(height_px: int, width_px: int) -> npt.NDArray[np.uint8]:
+    """The image of a camera whose colour stream is off: flat grey, shared, read-only."""
+    image = np.full((height_px, width_px, 3), 128, np.uint8)
+    image.flags.writeable = False
+    return image
+
+
 class SimCamera:
     """Renders ``world`` at ``fps`` from ``pose_now()`` (None while the pose is unknown); frames are
-    stamped and paced with ``clock``."""
+    stamped and paced with ``clock``. Without ``colour`` (nothing reads it: the ground-truth
+    perceptor works on instances, and no recording) the colour stream is off, as a RealSense's can
+    be: frames carry one flat grey image and the renderer skips the colour pass."""
 
     def __init__(
         self,
@@ -41,8 +53,10 @@ class SimCamera:
         timeout_s: float = 1.0,
         seed: int = 0,
         clock: Clock | None = None,
+        colour: bool = True,
     ) -> None:
         self.clock = clock or RealClock()
+        self.colour = colour
         self.world = world
         self.pose_now = pose_now
         self.intrinsics = intrinsics or d435_like_intrinsics()
@@ -65,11 +79,12 @@ class SimCamera:
         render is done: the simulated camera delivers a frame the instant it is taken, and the time
         this machine needs to draw it is the simulator's, not a camera latency the app should see (a
         RealSense's own delivery latency is not simulated). The pose is the one it was drawn from."""
-        out = render(self.world, pose, self.mount, self.intrinsics, noise=self.noise, rng=self._rng)
+        out = render(self.world, pose, self.mount, self.intrinsics, noise=self.noise, rng=self._rng, colour=self.colour)
         t = self.clock.monotonic()
         self._seq += 1
         depth = depth_from_mm(depth_to_mm(out.depth_m))  # what a z16 stream delivers: whole millimetres
-        return Frame(self._seq, t, out.rgb, depth, self.intrinsics, pose, out.instance, self.world.captions)
+        rgb = out.rgb if out.rgb is not None else _grey(self.intrinsics.height, self.intrinsics.width)
+        return Frame(self._seq, t, rgb, depth, self.intrinsics, pose, out.instance, self.world.captions)
 
     async def read(self) -> Frame:
         now = self.clock.monotonic()

@@ -14,7 +14,6 @@ maximum range.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,6 +74,18 @@ class World:
     road_lines_m: tuple[
         float, ...
     ] = ()  # the centre lines of the north-south roads (east m) and east-west ones (north m)
+    _bounds: tuple[tuple[SceneObject, ...], npt.NDArray[np.float64]] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
+
+    def object_bounds(self) -> npt.NDArray[np.float64]:
+        """(objects, 6): each object's north, east and height extents (low, high), metres; kept
+        while ``objects`` holds the same (immutable) objects."""
+        objects = tuple(self.objects)
+        if self._bounds is None or self._bounds[0] != objects:
+            table = np.array([(*o.north, *o.east, *o.height) for o in objects], np.float64).reshape(-1, 6)
+            self._bounds = (objects, table)
+        return self._bounds[1]
 
     def ground_at(
         self, north: npt.NDArray[np.floating], east: npt.NDArray[np.floating]
@@ -236,10 +247,10 @@ class _Town:
 
 @dataclass(frozen=True)
 class RenderedFrame:
-    rgb: npt.NDArray[np.uint8]  # H x W x 3
+    rgb: npt.NDArray[np.uint8] | None  # H x W x 3 (None: drawn without colour)
     depth_m: npt.NDArray[np.float32]  # H x W, metres along the optical axis, 0 = no return
     instance: npt.NDArray[np.int32]  # H x W, 0 = sky
-    class_id: npt.NDArray[np.uint8]  # H x W
+    class_id: npt.NDArray[np.uint8] | None  # H x W (None: drawn without colour)
 
 
 @dataclass(frozen=True)
@@ -261,10 +272,12 @@ def render(
     max_range_m: float = 150.0,
     noise: DepthNoise | None = None,
     rng: np.random.Generator | None = None,
+    colour: bool = True,
 ) -> RenderedFrame:
     """What the camera at ``pose`` on ``mount`` sees: each pixel's ray hits the flat ground or the
     nearest object box (depth along the optical axis, instance, a shade per box face), then takes
-    the ground raster's or the object's class and colour; ``noise`` adds D435i-like depth error."""
+    the ground raster's or the object's class and colour; ``noise`` adds D435i-like depth error.
+    Without ``colour`` only depth and instances are drawn (``rgb`` and ``class_id`` are None)."""
     r, origin = camera_to_ned(pose, mount)
     h, w = intr.height, intr.width
     rays = pixel_rays(intr)  # (3, N), z = 1: the ray parameter t is the optical-axis depth
@@ -273,13 +286,29 @@ def render(
     t_flat, inst_flat = t_best.reshape(-1), inst.reshape(-1)
     hit_any = np.isfinite(t_flat)
     depth = np.where(hit_any, t_flat, np.float32(0.0))
-    rgb, class_id = _colour(world, dirs, origin, t_flat, inst_flat, face.reshape(-1), hit_any, seen)
+    obj_px = np.flatnonzero(inst_flat) if colour else None
+    ground_px, ground_cls = _ground(world, dirs, origin, t_flat, inst_flat, hit_any)
+    rgb = class_id = None
+    if obj_px is not None:
+        rgb, class_id = _colour(h * w, ground_px, ground_cls, obj_px, inst_flat, face.reshape(-1), seen)
     if noise is not None:
         n_pix = h * w
         gen = rng or np.random.default_rng(0)
-        depth = depth + (gen.standard_normal(n_pix, dtype=np.float32) * np.float32(noise.k_per_m)) * depth * depth
-        depth[(gen.random(n_pix, dtype=np.float32) < noise.hole_rate) | (depth > noise.max_range_m) | (depth < 0)] = 0.0
-    return RenderedFrame(rgb.reshape(h, w, 3), depth.reshape(h, w), inst_flat.reshape(h, w), class_id.reshape(h, w))
+        error = gen.standard_normal(n_pix, dtype=np.float32)
+        error *= np.float32(noise.k_per_m)
+        error *= depth
+        error *= depth
+        depth += error
+        holes = gen.random(n_pix, dtype=np.float32) < noise.hole_rate
+        holes |= depth > noise.max_range_m
+        holes |= depth < 0
+        depth[holes] = 0.0
+    return RenderedFrame(
+        None if rgb is None else rgb.reshape(h, w, 3),
+        depth.reshape(h, w),
+        inst_flat.reshape(h, w),
+        None if class_id is None else class_id.reshape(h, w),
+    )
 
 
 def _cast(
@@ -304,13 +333,14 @@ def _cast(
     t_best = np.where((t_ground > 0) & (t_ground < max_range_m), t_ground, np.float32(np.inf))
     o32 = origin.astype(np.float32)
     seen = []
-    candidates = _candidates(world, origin, max_range_m)
-    for obj, box in zip(candidates, _pixel_boxes(candidates, r, origin, intr), strict=True):
-        if box is None:
-            continue
-        v0, v1, u0, u1 = box
-        lo = np.array((obj.north[0], obj.east[0], -obj.height[1]), np.float32)
-        hi = np.array((obj.north[1], obj.east[1], -obj.height[0]), np.float32)
+    bounds = world.object_bounds()
+    near = _candidates(bounds, origin, max_range_m)
+    # Each box's slab planes in NED (north, east, down), low and high.
+    lows = np.stack((bounds[:, 0], bounds[:, 2], -bounds[:, 5]), axis=1).astype(np.float32)
+    highs = np.stack((bounds[:, 1], bounds[:, 3], -bounds[:, 4]), axis=1).astype(np.float32)
+    for k, (v0, v1, u0, u1) in _pixel_boxes(bounds[near], r, origin, intr):
+        j = near[k]
+        obj, lo, hi = world.objects[j], lows[j], highs[j]
         iv = inv[:, v0:v1, u0:u1]
         with np.errstate(invalid="ignore"):
             t0 = (lo - o32)[:, None, None] * iv  # (axis, v, u): where the ray crosses each slab's planes
@@ -341,28 +371,39 @@ _BASE_RGB = np.concatenate((np.array([_SKY], np.uint8), _GROUND_PALETTE))
 _BASE_CLASS = np.concatenate(([0], np.arange(256))).astype(np.uint8)
 
 
-def _colour(
+def _ground(
     world: World,
     dirs: npt.NDArray[np.float32],
     origin: npt.NDArray[np.float64],
     t_flat: npt.NDArray[np.float32],
     inst_flat: npt.NDArray[np.int32],
-    face_flat: npt.NDArray[np.int8],
     hit_any: npt.NDArray[np.bool_],
-    seen: list[SceneObject],
-) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
-    """RGB and class per pixel: the sky, the ground raster at the hit point (its instance written
-    into ``inst_flat``), or the colour of the object ``_cast`` put there (one of ``seen``) times the
-    shade of the face hit. Each pixel gets a row of one palette (sky, ground classes, then three
-    shaded rows per object), read by one gather."""
-    row = np.zeros(t_flat.shape[0], np.intp)
-    obj_px = np.flatnonzero(inst_flat)
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]:
+    """The pixels whose ray ends on the ground and the ground raster's class there; the raster's
+    instance (a road, a parking lot, a pond) is written into ``inst_flat``."""
     g = np.flatnonzero(hit_any & (inst_flat == 0))
     d_flat = dirs.reshape(3, -1)
     t_g = t_flat[g]
     gcls, ginst = world.ground_at(origin[0] + d_flat[0, g] * t_g, origin[1] + d_flat[1, g] * t_g)
     inst_flat[g] = ginst
-    row[g] = gcls.astype(np.intp) + 1
+    return g, gcls
+
+
+def _colour(
+    n_pix: int,
+    ground_px: npt.NDArray[np.intp],
+    ground_cls: npt.NDArray[np.uint8],
+    obj_px: npt.NDArray[np.intp],
+    inst_flat: npt.NDArray[np.int32],
+    face_flat: npt.NDArray[np.int8],
+    seen: list[SceneObject],
+) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.uint8]]:
+    """RGB and class per pixel: the sky, the ground class at ``ground_px``, or at ``obj_px`` the
+    colour of the object ``_cast`` put there (one of ``seen``) times the shade of the face hit. Each
+    pixel gets a row of one palette (sky, ground classes, then three shaded rows per object), read
+    by one gather."""
+    row = np.zeros(n_pix, np.intp)
+    row[ground_px] = ground_cls.astype(np.intp) + 1
     palette, classes = _BASE_RGB, _BASE_CLASS
     if obj_px.size:
         local = np.zeros(max(o.instance_id for o in seen) + 1, np.intp)
@@ -375,62 +416,55 @@ def _colour(
 
 
 _NEAR_M = 0.05  # the camera plane boxes are clipped at
-#: The 12 edges of a box whose corners are numbered n * 4 + e * 2 + z (each index 0 or 1).
-_BOX_EDGES = tuple((i, i | bit) for bit in (1, 2, 4) for i in range(8) if not i & bit)
+#: The 12 edges of a box whose corners are numbered n * 4 + e * 2 + z (each index 0 or 1): the first
+#: and the second corner of each.
+_EDGE = np.array([(i, i | b) for b in (1, 2, 4) for i in range(8) if not i & b])
+_EDGE_I, _EDGE_J = _EDGE[:, 0], _EDGE[:, 1]
+#: Per corner n * 4 + e * 2 + z, which north / east / height bound it takes (0 low, 1 high).
+_CORNER_N, _CORNER_E, _CORNER_Z = (np.array([(k >> s) & 1 for k in range(8)]) for s in (2, 1, 0))
 
 
-def _candidates(world: World, origin: npt.NDArray[np.float64], max_range_m: float) -> list[SceneObject]:
-    out = []
-    for o in world.objects:
-        dn = max(o.north[0] - origin[0], 0.0, origin[0] - o.north[1])
-        de = max(o.east[0] - origin[1], 0.0, origin[1] - o.east[1])
-        if math.hypot(dn, de) < max_range_m:
-            out.append(o)
-    return out
+def _candidates(bounds: npt.NDArray[np.float64], origin: npt.NDArray[np.float64], max_range_m: float) -> list[int]:
+    """Indices of the boxes (rows of :meth:`World.object_bounds`) whose footprint comes within
+    ``max_range_m`` of ``origin`` (north, east)."""
+    dn = np.maximum(np.maximum(bounds[:, 0] - origin[0], 0.0), origin[0] - bounds[:, 1])
+    de = np.maximum(np.maximum(bounds[:, 2] - origin[1], 0.0), origin[1] - bounds[:, 3])
+    near: list[int] = np.flatnonzero(np.hypot(dn, de) < max_range_m).tolist()
+    return near
 
 
 def _pixel_boxes(
-    objects: list[SceneObject], r: npt.NDArray[np.float64], origin: npt.NDArray[np.float64], intr: Intrinsics
-) -> list[tuple[int, int, int, int] | None]:
-    """Per object, the (v0, v1, u0, u1) image rectangle holding its projection; None when not in
-    view. A box that straddles the camera plane is clipped there first (its clipped vertices are the
-    corners in front and where its edges cross the plane), so an object beside or behind the camera
-    does not cost a test of every pixel."""
-    if not objects:
+    bounds: npt.NDArray[np.float64], r: npt.NDArray[np.float64], origin: npt.NDArray[np.float64], intr: Intrinsics
+) -> list[tuple[int, tuple[int, int, int, int]]]:
+    """For each box in view (a row of ``bounds``, :meth:`World.object_bounds`), its row and the
+    (v0, v1, u0, u1) image rectangle holding its projection. A box that straddles the camera plane
+    is clipped there first (its clipped vertices are the corners in front and where its edges cross
+    the plane), so an object beside or behind the camera does not cost a test of every pixel."""
+    if not bounds.size:
         return []
-    corners = np.array(
-        [[[n, e, -z] for n in o.north for e in o.east for z in o.height] for o in objects], np.float64
+    corners = np.stack(
+        (bounds[:, _CORNER_N], bounds[:, 2 + _CORNER_E], -bounds[:, 4 + _CORNER_Z]), axis=-1
     )  # (objects, 8, 3) NED
     cam = (corners - origin) @ r  # corners in camera optical
     front = cam[..., 2] > _NEAR_M
-    all_front = front.all(axis=1)
-    lo_u, hi_u, lo_v, hi_v = (np.zeros(len(objects)) for _ in range(4))
+    straddles = np.asarray(front.any(axis=1) & ~front.all(axis=1))
+    # The vertices to project: the 8 corners, then the 12 edges' crossings of the camera plane; a
+    # box wholly in front keeps its corners, one that straddles the plane its clipped vertices.
+    zi, zj = cam[:, _EDGE_I, 2], cam[:, _EDGE_J, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (_NEAR_M - zi) / (zj - zi)
+        crossings = cam[:, _EDGE_I] + t[..., None] * (cam[:, _EDGE_J] - cam[:, _EDGE_I])
+    vertices = np.concatenate((cam, crossings), axis=1)
+    use = np.concatenate((front, straddles[:, None] & (front[:, _EDGE_I] != front[:, _EDGE_J])), axis=1)
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
-        u = intr.fx * cam[..., 0] / cam[..., 2] + intr.cx
-        v = intr.fy * cam[..., 1] / cam[..., 2] + intr.cy
-    lo_u[all_front], hi_u[all_front] = u[all_front].min(axis=1), u[all_front].max(axis=1)
-    lo_v[all_front], hi_v[all_front] = v[all_front].min(axis=1), v[all_front].max(axis=1)
-    for k in np.flatnonzero(front.any(axis=1) & ~all_front):
-        clipped = _clip_to_camera_plane(cam[k], front[k])
-        with np.errstate(over="ignore"):
-            uk = intr.fx * clipped[:, 0] / clipped[:, 2] + intr.cx
-            vk = intr.fy * clipped[:, 1] / clipped[:, 2] + intr.cy
-        lo_u[k], hi_u[k], lo_v[k], hi_v[k] = uk.min(), uk.max(), vk.min(), vk.max()
+        u = intr.fx * vertices[..., 0] / vertices[..., 2] + intr.cx
+        v = intr.fy * vertices[..., 1] / vertices[..., 2] + intr.cy
+    lo_u, hi_u = np.where(use, u, np.inf).min(axis=1), np.where(use, u, -np.inf).max(axis=1)
+    lo_v, hi_v = np.where(use, v, np.inf).min(axis=1), np.where(use, v, -np.inf).max(axis=1)
     u0 = np.maximum(0.0, np.floor(np.maximum(lo_u, -1.0)))
     u1 = np.minimum(intr.width, np.ceil(np.minimum(hi_u, intr.width)) + 1)
     v0 = np.maximum(0.0, np.floor(np.maximum(lo_v, -1.0)))
     v1 = np.minimum(intr.height, np.ceil(np.minimum(hi_v, intr.height)) + 1)
-    visible = front.any(axis=1) & (u0 < u1) & (v0 < v1)
-    return [(int(v0[k]), int(v1[k]), int(u0[k]), int(u1[k])) if visible[k] else None for k in range(len(objects))]
-
-
-def _clip_to_camera_plane(cam: npt.NDArray[np.float64], front: npt.NDArray[np.bool_]) -> npt.NDArray[np.float64]:
-    """A box's corners in camera optical (8, 3), clipped at the plane z = ``_NEAR_M``: the corners
-    in front and the points where its edges cross the plane."""
-    z = cam[:, 2]
-    points = [cam[front]]
-    for i, j in _BOX_EDGES:
-        if front[i] != front[j]:
-            t = (_NEAR_M - z[i]) / (z[j] - z[i])
-            points.append((cam[i] + t * (cam[j] - cam[i]))[None, :])
-    return np.concatenate(points)
+    visible = np.flatnonzero(front.any(axis=1) & (u0 < u1) & (v0 < v1))
+    rects = np.stack((v0, v1, u0, u1), axis=1)[visible].astype(np.int64).tolist()
+    return list(zip(visible.tolist(), map(tuple, rects), strict=True))
