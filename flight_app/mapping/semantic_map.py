@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -109,10 +110,10 @@ class _Tile:
         new = ~found
         n_new = int(new.sum())
         if n_new:
-            at = pos[new]
-            self.keys = np.insert(self.keys, at, keys[new])
-            self.hits = np.insert(self.hits, at, hits[new].astype(np.uint32))
-            self.label = np.insert(self.label, at, np.zeros(n_new, np.uint8))
+            old_at, new_at = _merge_positions(self.keys.size, pos[new])
+            self.keys = _merged(self.keys, old_at, keys[new], new_at)
+            self.hits = _merged(self.hits, old_at, hits[new].astype(np.uint32), new_at)
+            self.label = _merged(self.label, old_at, np.zeros(n_new, np.uint8), new_at)
         self.dirty = True
         return n_new
 
@@ -126,8 +127,9 @@ class _Tile:
         self.pair_counts[pos[found]] += counts[found].astype(np.uint32)
         new = ~found
         if new.any():
-            self.pair_keys = np.insert(self.pair_keys, pos[new], pair_keys[new])
-            self.pair_counts = np.insert(self.pair_counts, pos[new], counts[new].astype(np.uint32))
+            old_at, new_at = _merge_positions(self.pair_keys.size, pos[new])
+            self.pair_keys = _merged(self.pair_keys, old_at, pair_keys[new], new_at)
+            self.pair_counts = _merged(self.pair_counts, old_at, counts[new].astype(np.uint32), new_at)
         touched = np.unique(pair_keys >> LABEL_BITS)
         # Each touched voxel's pairs are one contiguous run of the sorted pair table.
         start = np.searchsorted(self.pair_keys, touched << LABEL_BITS)
@@ -444,6 +446,27 @@ def _reduce_frame(
         return voxels, hits, None
     pairs = (_decode(voxel_lin[labelled], base, span), present[label_ix[labelled]], counts[labelled])
     return voxels, hits, pairs
+
+
+def _merge_positions(
+    n_old: int, insert_before: npt.NDArray[np.intp]
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.intp]]:
+    """Where the old and the new entries go when new ones are inserted before the old indices
+    ``insert_before`` (sorted, as ``np.searchsorted`` gives them): what ``np.insert`` does, worked
+    out once for the several arrays of a tile (``np.insert`` re-checks and re-sorts per call)."""
+    new_at = insert_before + np.arange(insert_before.size)
+    old_at = np.ones(n_old + insert_before.size, np.bool_)
+    old_at[new_at] = False
+    return old_at, new_at
+
+
+def _merged(
+    old: npt.NDArray[Any], old_at: npt.NDArray[np.bool_], new: npt.NDArray[Any], new_at: npt.NDArray[np.intp]
+) -> npt.NDArray[Any]:
+    out = np.empty(old.size + new.size, old.dtype)
+    out[old_at] = old
+    out[new_at] = new
+    return out
 
 
 def _count(lin: npt.NDArray[np.int64], size: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:

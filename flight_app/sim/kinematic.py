@@ -43,6 +43,7 @@ class KinematicVehicle:
     # A misspelt fault (``vehicle.batery_pct = 5``) raises instead of silently doing nothing.
     __slots__ = (
         "_last",
+        "_last_t",
         "clock",
         "fence",
         "freeze_telemetry",
@@ -88,6 +89,7 @@ class KinematicVehicle:
         )
         self.fence: Px4Fence = Px4Fence()
         self._last: VehicleState | None = None
+        self._last_t: float | None = None  # when ``_last`` was taken; None once anything changed since
         # Faults of the link between the app and PX4 (PX4 itself flies on)
         self.freeze_telemetry = False
         self.link_down = False
@@ -98,24 +100,34 @@ class KinematicVehicle:
     @property
     def pos(self) -> list[float]:
         """The position (local NED, m); a test may move the vehicle through it."""
+        self.model_changed()
         return self.model.pos_ned_m
+
+    def model_changed(self) -> None:
+        """Something other than time changed the model: the next :meth:`state` takes a new snapshot."""
+        self._last_t = None
 
     # ------------------------------------------------------------------ faults
     def pilot_switch_mode(self, mode: str = "POSCTL") -> None:
         """The pilot flips the RC mode switch: PX4 leaves OFFBOARD for ``mode``."""
         self.model.pilot_switch_mode(self._now(), Px4Mode(mode))
+        self.model_changed()
 
     # ------------------------------------------------------------------ the Vehicle protocol
     def state(self) -> VehicleState:
-        """The telemetry now. ``freeze_telemetry``: every stream stops but the heartbeat (armed,
-        mode, link), as when PX4's other messages stop arriving; ``link_down``: everything stops."""
+        """The telemetry now: one snapshot per instant (the pump, the mission and a wait read it in
+        the same virtual instant) until a command, a setpoint or a fault changes the model.
+        ``freeze_telemetry``: every stream stops but the heartbeat (armed, mode, link), as when
+        PX4's other messages stop arriving; ``link_down``: everything stops."""
         t = self._now()
         m = self.model
         if self._last is not None and (self.freeze_telemetry or self.link_down):
+            self._last_t = None
             if self.link_down:
                 return self._last.with_(connected=False)
             return self._last.with_(armed=m.armed, armed_t_s=t, flight_mode=m.mode.value, mode_t_s=t, connected_t_s=t)
-        self._last = self._snapshot(t)
+        if self._last is None or self._last_t != t:
+            self._last, self._last_t = self._snapshot(t), t
         return self._last
 
     def _snapshot(self, t: float) -> VehicleState:
@@ -195,6 +207,7 @@ class KinematicVehicle:
         t = self._now()
         if not self.link_down:
             self.model.setpoint(t, setpoint.north_m, setpoint.east_m, setpoint.down_m, setpoint.yaw_deg)
+            self.model_changed()
 
     async def get_param(self, name: str, kind: type[int] | type[float]) -> int | float:
         if name not in self.model.params:
@@ -202,6 +215,7 @@ class KinematicVehicle:
         return kind(self.model.params[name])
 
     async def set_param(self, name: str, value: int | float) -> CommandResult:
+        self.model_changed()
         if not self.model.set_param(name, value):
             return CommandResult(False, f"set {name}", "no such parameter")
         return CommandResult(True, f"set {name} = {value}")
@@ -213,6 +227,7 @@ class KinematicVehicle:
             circles=tuple((*latlon_to_ne(c.lat_deg, c.lon_deg, lat0, lon0), c.radius_m) for c in fence.circles),
         )
         refused = self.model.set_fence(shapes)
+        self.model_changed()
         if refused is not None:
             return CommandResult(False, "upload geofence", refused)
         self.fence = fence
@@ -241,4 +256,5 @@ class KinematicVehicle:
         if self.link_down:
             return CommandResult(False, command, "no link", timed_out=True)
         refused = act(t)
+        self.model_changed()
         return CommandResult(refused is None, command, "" if refused is None else f"denied: {refused}")

@@ -173,7 +173,8 @@ class FenceShapes:
 
 class OfTheModel:
     """A transport's attribute that is its model's own (``vehicle.model``): a fault a test sets or
-    an observation it reads, e.g. ``battery_pct = OfTheModel()`` in the transport's class body."""
+    an observation it reads, e.g. ``battery_pct = OfTheModel()`` in the transport's class body. A
+    set calls the transport's ``model_changed()`` when it has one."""
 
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name
@@ -183,6 +184,9 @@ class OfTheModel:
 
     def __set__(self, transport: Any, value: Any) -> None:
         setattr(transport.model, self.name, value)
+        changed = getattr(transport, "model_changed", None)
+        if changed is not None:
+            changed()
 
 
 class Px4Model:
