@@ -130,7 +130,8 @@ class _Tile:
             old_at, new_at = _merge_positions(self.pair_keys.size, pos[new])
             self.pair_keys = _merged(self.pair_keys, old_at, pair_keys[new], new_at)
             self.pair_counts = _merged(self.pair_counts, old_at, counts[new].astype(np.uint32), new_at)
-        touched = np.unique(pair_keys >> LABEL_BITS)
+        voxel_keys = pair_keys >> LABEL_BITS  # sorted, as the pair keys are
+        touched = voxel_keys[np.concatenate(([True], voxel_keys[1:] != voxel_keys[:-1]))]
         # Each touched voxel's pairs are one contiguous run of the sorted pair table.
         start = np.searchsorted(self.pair_keys, touched << LABEL_BITS)
         stop = np.searchsorted(self.pair_keys, (touched + 1) << LABEL_BITS)

@@ -135,7 +135,7 @@ class KinematicVehicle:
         n, e, d = m.pos_ned_m
         lat, lon = ne_to_latlon(n, e, self.origin[0], self.origin[1])
         home_lat, home_lon = _home_latlon(m.home_ned_m[0], m.home_ned_m[1], self.origin[0], self.origin[1])
-        return VehicleState(
+        return VehicleState.of(
             connected=True,
             connected_t_s=t,
             position_ned_m=(n, e, d),

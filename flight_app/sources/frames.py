@@ -24,8 +24,11 @@ from flight_app.mapping.geometry import Intrinsics, Pose
 
 def depth_to_mm(depth_m: npt.NDArray[np.floating]) -> npt.NDArray[np.uint16]:
     """Metres -> uint16 millimetres (a RealSense z16 image); NaN / out of range -> 0."""
-    mm = np.nan_to_num(np.asarray(depth_m, np.float64) * 1000.0, nan=0.0, posinf=0.0, neginf=0.0)
-    return np.clip(np.rint(mm), 0, 65535).astype(np.uint16)
+    mm = np.asarray(depth_m, np.float64) * 1000.0
+    np.nan_to_num(mm, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+    np.rint(mm, out=mm)
+    np.clip(mm, 0, 65535, out=mm)
+    return mm.astype(np.uint16)
 
 
 def depth_from_mm(depth_mm: npt.NDArray[np.integer]) -> npt.NDArray[np.float32]:

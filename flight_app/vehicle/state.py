@@ -8,7 +8,8 @@ north, clockwise, in [0, 360).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
+from typing import Any
 
 FLIGHT_MODES = (
     "UNKNOWN", "READY", "TAKEOFF", "HOLD", "MISSION", "RETURN", "LAND", "OFFBOARD",
@@ -56,6 +57,20 @@ class VehicleState:
     px4_messages: tuple[str, ...] = ()
     extra: dict[str, str] = field(default_factory=dict)
 
+    @classmethod
+    def of(cls, **values: Any) -> VehicleState:
+        """``VehicleState(**values)`` without the per-field ``object.__setattr__`` a frozen
+        dataclass's ``__init__`` makes (a third of a simulated vehicle's telemetry snapshot, taken
+        about 30 times a simulated second). An unknown name raises TypeError, as there."""
+        if not values.keys() <= _FIELD_NAMES:
+            raise TypeError(f"VehicleState has no field {sorted(values.keys() - _FIELD_NAMES)[0]!r}")
+        state = object.__new__(cls)
+        attrs = state.__dict__
+        attrs.update(_DEFAULTS)
+        attrs["extra"] = {}
+        attrs.update(values)
+        return state
+
     def age_s(self, now_s: float, stream: str) -> float:
         """Seconds since ``stream`` (position, attitude, mode, battery, gps, health, rc, connected,
         armed, landed) last arrived; infinity when it never did."""
@@ -86,6 +101,10 @@ class VehicleState:
         """Down and safe. A disarmed PX4 is on the ground (it disarms in the air only when killed), and
         the armed flag rides on the heartbeat, which keeps coming when the other streams freeze."""
         return math.isfinite(self.armed_t_s) and not self.armed
+
+
+_DEFAULTS = {f.name: f.default for f in fields(VehicleState) if f.default is not MISSING}
+_FIELD_NAMES = frozenset(f.name for f in fields(VehicleState))
 
 
 def px4_reasons(state: VehicleState, limit: int = 3) -> list[str]:

@@ -132,3 +132,32 @@ def test_a_hover_action_is_a_setpoint_like_any_other():
         return vehicle.state().altitude_above_home_m or 0.0
 
     assert run_virtual(main()) == pytest.approx(10.0, abs=0.2)
+
+
+def test_one_snapshot_an_instant_until_something_changes_the_model():
+    async def main() -> list[bool]:
+        vehicle = KinematicVehicle(current_clock())
+        first = vehicle.state()
+        same = [vehicle.state() is first]  # read twice in one instant: the same snapshot
+        result = await vehicle.arm()
+        same.append(result.ok and vehicle.state().armed)  # a command is seen at once
+        vehicle.battery_pct = 4.0  # so is a fault set in the same instant
+        same.append(vehicle.state().battery_pct == 4.0)
+        vehicle.pos[0] = 12.0
+        same.append(vehicle.state().position_ned_m[0] == 12.0)  # type: ignore[index]  # and a test moving it
+        before = vehicle.state()
+        await vehicle.clock.sleep(0.05)
+        same.append(vehicle.state() is not before)  # time moves on: a new one
+        return same
+
+    assert run_virtual(main()) == [True, True, True, True, True]
+
+
+def test_a_snapshot_built_at_once_equals_the_dataclass_one():
+    from flight_app.vehicle.state import VehicleState
+
+    values = {"connected": True, "position_ned_m": (1.0, 2.0, -3.0), "flight_mode": "OFFBOARD", "armed_t_s": 4.0}
+    fast = VehicleState.of(**values)
+    assert fast == VehicleState(**values) and fast.extra == {} and fast.extra is not VehicleState.of().extra
+    with pytest.raises(TypeError, match="no field 'altitude'"):
+        VehicleState.of(altitude=3.0)
