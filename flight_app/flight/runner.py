@@ -13,6 +13,7 @@ planner loop as the source of actions (each action's outcome is sent back to it)
 
 from __future__ import annotations
 
+import asyncio
 import math
 from collections import deque
 from collections.abc import AsyncGenerator, AsyncIterator, Callable, Iterable
@@ -20,6 +21,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import anyio
+import anyio.lowlevel
 
 from flight_app.clock import Clock, RealClock
 from flight_app.errors import FlightAppError
@@ -92,6 +94,47 @@ class MissionEnded(FlightAppError):
     """Raised inside the runner to stop the action loop (failsafe, stop request, abort)."""
 
 
+class _Wake:
+    """A flag the pump sleeps on between ticks: :meth:`set` ends a :meth:`wait` at once (True);
+    else the wait ends after its seconds (False). The same as an ``anyio.Event`` waited on inside
+    ``anyio.move_on_after``, without a cancellation delivered on every tick that times out (the
+    pump's 20 a second), which cost more than the tick's own work; a wait is a cancellation point."""
+
+    __slots__ = ("_set", "_waiter")
+
+    def __init__(self) -> None:
+        self._set = False
+        self._waiter: asyncio.Future[bool] | None = None
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def set(self) -> None:
+        self._set = True
+        if self._waiter is not None and not self._waiter.done():
+            self._waiter.set_result(True)
+
+    async def wait(self, seconds: float) -> bool:
+        if self._set:
+            return True
+        loop = asyncio.get_running_loop()
+        waiter = self._waiter = loop.create_future()
+        timer = loop.call_later(seconds, _time_up, waiter)
+        try:
+            woken: bool = await waiter
+        finally:
+            timer.cancel()
+            self._waiter = None
+        # A cancellation of the pump that came as the time ran out still wins, as with anyio's own.
+        await anyio.lowlevel.checkpoint_if_cancelled()
+        return woken
+
+
+def _time_up(waiter: asyncio.Future[bool]) -> None:
+    if not waiter.done():
+        waiter.set_result(False)
+
+
 class FlightRunner:
     def __init__(
         self,
@@ -127,7 +170,7 @@ class FlightRunner:
         self._move: MoveProgress | None = None
         self._target: tuple[float, float, float, float] | None = None
         self._pump_scope = anyio.CancelScope()  # the pump runs inside it; cancelled when offboard ends
-        self._wake: anyio.Event | None = None  # set when the target changes: the pump sends at once
+        self._wake: _Wake | None = None  # set when the target changes: the pump sends at once
         self._failsafe: Failsafe | None = None
         self._stop_reason: str | None = None
         self._actions_recorded = 0
@@ -242,20 +285,17 @@ class FlightRunner:
 
     async def _sleep_or_wake(self, seconds: float) -> bool:
         """Sleep until the next tick or until the target changes (True). A new action's first
-        setpoint goes out at once instead of up to one period later. Clocks other than the real one
-        (tests, virtual time) just sleep."""
+        setpoint goes out at once instead of up to one period later. A clock that is not the
+        event loop's own (a test's) just sleeps."""
         if not isinstance(self.clock, RealClock):
             await self.clock.sleep(seconds)
             return False
         if self._wake is None or self._wake.is_set():
             woken = self._wake is not None
-            self._wake = anyio.Event()
+            self._wake = _Wake()
             if woken:
                 return True
-        with anyio.move_on_after(seconds):
-            await self._wake.wait()
-            return True
-        return False
+        return await self._wake.wait(seconds)
 
     def _target_changed(self) -> None:
         if self._wake is not None:

@@ -116,7 +116,7 @@ class KinematicVehicle:
     # ------------------------------------------------------------------ the Vehicle protocol
     def state(self) -> VehicleState:
         """The telemetry now: one snapshot per instant (the pump, the mission and a wait read it in
-        the same virtual instant) until a command, a setpoint or a fault changes the model.
+        the same virtual instant) until a command, a parameter or a fault changes the model.
         ``freeze_telemetry``: every stream stops but the heartbeat (armed, mode, link), as when
         PX4's other messages stop arriving; ``link_down``: everything stops."""
         t = self._now()
@@ -206,8 +206,8 @@ class KinematicVehicle:
             raise TypeError("only gate-approved setpoints (ApprovedSetpoint) can be sent")
         t = self._now()
         if not self.link_down:
+            # A setpoint moves the vehicle only as time goes on: this instant's snapshot stands.
             self.model.setpoint(t, setpoint.north_m, setpoint.east_m, setpoint.down_m, setpoint.yaw_deg)
-            self.model_changed()
 
     async def get_param(self, name: str, kind: type[int] | type[float]) -> int | float:
         if name not in self.model.params:
