@@ -17,11 +17,11 @@ def _keep_freed_blocks() -> None:
 
     Every frame allocates and frees arrays of 0.3-8 MB (rays, depths, points, voxel keys). Above
     glibc's mmap threshold each one is a fresh mapping whose pages fault in on first touch and go
-    back to the kernel at free; in worker threads' arenas a freed top is trimmed the same way. An
-    evaluation episode took 130,000 minor page faults a simulated minute and spent a quarter of its
-    time on them (``bench eval`` before and after). Blocks up to 32 MiB now come from the heap, and
-    up to 128 MiB of free heap stays mapped for the next frame. An operator's ``MALLOC_*`` setting
-    wins; other C libraries are left alone."""
+    back to the kernel at free; in worker threads' arenas a freed top is trimmed the same way. Two
+    complex evaluation episodes (270 s of simulated flight) took 237,000 minor page faults and about
+    a fifth of their time on them; 19,000 with this, at the same peak memory (113 MB). Blocks up to
+    32 MiB now come from the heap, and up to 128 MiB of free heap stays mapped for the next frame.
+    An operator's ``MALLOC_*`` setting wins; other C libraries are left alone."""
     if sys.platform != "linux" or any(k.startswith("MALLOC_") for k in os.environ):
         return
     try:
