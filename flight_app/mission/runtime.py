@@ -31,7 +31,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.cells import LatestCell
-from flight_app.clock import Clock
+from flight_app.clock import Clock, in_virtual_time
 from flight_app.compute import ComputeCrashed, ComputeProcess
 from flight_app.config import AppConfig
 from flight_app.flight.runner import ActionOutcome, FlightSummary
@@ -415,8 +415,11 @@ class Mission:
 
     async def _watchdog_stage(self) -> None:
         """Measure event-loop lag every 0.1 s; ping systemd's watchdog (at half its interval) only
-        while the loop keeps time."""
+        while the loop keeps time. In virtual time, with no systemd watching, there is nothing to
+        measure (the clock waits for the loop) and the stage ends at once."""
         interval = watchdog_interval_s()
+        if interval is None and in_virtual_time():
+            return
         period = 0.1
         last_ping = -math.inf
         while True:
