@@ -151,7 +151,7 @@ def sim_config(
     to an external vehicle), a fence that holds the scenario."""
     data = base.model_dump()
     data["vehicle"].update(url=vehicle_url, takeoff_altitude_m=scenario.altitude_m)
-    # The simulated camera renders at 320 x 240 by default (9 ms a frame) and sees depth to 60 m.
+    # The simulated camera renders at 320 x 240 by default (5-8 ms a frame) and sees depth to 60 m.
     data["camera"].update(source="sim", width_px=camera_px[0], height_px=camera_px[1], depth_max_m=60.0)
     if data["perception"]["backend"] != "remote":
         data["perception"].update(backend="ground_truth")
