@@ -286,7 +286,7 @@ def render(
     t_flat, inst_flat = t_best.reshape(-1), inst.reshape(-1)
     hit_any = np.isfinite(t_flat)
     depth = np.where(hit_any, t_flat, np.float32(0.0))
-    obj_px = np.flatnonzero(inst_flat) if colour else None
+    obj_px = np.flatnonzero(inst_flat) if colour else None  # the objects' pixels, before the ground's
     ground_px, ground_cls = _ground(world, dirs, origin, t_flat, inst_flat, hit_any)
     rgb = class_id = None
     if obj_px is not None:
