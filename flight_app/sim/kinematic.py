@@ -122,7 +122,6 @@ class KinematicVehicle:
         t = self._now()
         m = self.model
         if self._last is not None and (self.freeze_telemetry or self.link_down):
-            self._last_t = None
             if self.link_down:
                 return self._last.with_(connected=False)
             return self._last.with_(armed=m.armed, armed_t_s=t, flight_mode=m.mode.value, mode_t_s=t, connected_t_s=t)
