@@ -142,7 +142,7 @@ def _valid_pixels(
     d = depth_m.reshape(-1)
     # NaN compares False, so it is dropped with the out-of-range values; +inf fails the upper bound.
     keep = np.flatnonzero((d >= min_range_m) & (d <= max_range_m))
-    return keep, d[keep].astype(np.float32, copy=False)
+    return keep, np.take(d, keep).astype(np.float32, copy=False)
 
 
 def backproject(
@@ -219,8 +219,15 @@ class CameraMount:
     roll_deg: float = 0.0
 
     def r_body_from_optical(self) -> FloatArray:
-        r: FloatArray = rotation_from_euler_deg(self.yaw_deg, self.pitch_deg, self.roll_deg) @ R_BODY_FROM_OPTICAL_LEVEL
-        return r
+        """The mount's rotation camera optical -> body FRD (3x3, read-only: shared per angles)."""
+        return _r_body_from_optical(self.yaw_deg, self.pitch_deg, self.roll_deg)
+
+
+@lru_cache(maxsize=16)
+def _r_body_from_optical(yaw_deg: float, pitch_deg: float, roll_deg: float) -> FloatArray:
+    r: FloatArray = rotation_from_euler_deg(yaw_deg, pitch_deg, roll_deg) @ R_BODY_FROM_OPTICAL_LEVEL
+    r.setflags(write=False)
+    return r
 
 
 @dataclass(frozen=True)
@@ -281,8 +288,8 @@ def depth_to_ned(
     keep, z = _valid_pixels(depth_m, intr, min_range_m, max_range_m)
     r, t = camera_to_ned(pose, mount)
     rays = pixel_rays(intr)
-    x = rays[0, keep] * z
-    y = rays[1, keep] * z
+    x = np.take(rays[0], keep) * z  # np.take: the fast gather (indexing takes numpy's general path)
+    y = np.take(rays[1], keep) * z
     out = np.empty((3, keep.size), np.float64)
     for row in range(3):
         # float32 products (ample for < 100 m camera ranges), float64 once the position is added.

@@ -79,5 +79,5 @@ def prepare_frame(
     if labels is None:
         lab = np.zeros(pix.size, np.int64)
     else:
-        lab = np.asarray(labels)[::s, ::s].reshape(-1)[pix].astype(np.int64)
+        lab = np.take(np.asarray(labels)[::s, ::s].reshape(-1), pix).astype(np.int64)
     return reduce_points(pts, lab, params.voxel_m)

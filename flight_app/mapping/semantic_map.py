@@ -44,8 +44,9 @@ _MAX_CONNECT_M = 100.0  # mark_visited joins consecutive positions closer than t
 @dataclass(frozen=True)
 class FrameVoxels:
     """One frame reduced to voxels (:meth:`SemanticMap.reduce`), ready to :meth:`SemanticMap.merge`.
-    ``voxels`` (M, 3) indices, ``hits`` (M,) point counts, ``pairs`` (voxel, label, count) of the
-    labelled points; None when no point survived."""
+    ``voxels`` (M, 3) unique indices sorted by (north, east, up), ``hits`` (M,) point counts,
+    ``pairs`` (voxel, label, count) of the labelled points sorted by (voxel, label); None when no
+    point survived."""
 
     voxels: npt.NDArray[np.int64] | None
     hits: npt.NDArray[np.int64] | None
@@ -104,8 +105,7 @@ class _Tile:
     def add_hits(self, keys: npt.NDArray[np.int64], hits: npt.NDArray[np.int64]) -> int:
         """Merge sorted unique voxel keys with their hit counts; returns how many voxels are new."""
         pos = np.searchsorted(self.keys, keys)
-        found = pos < self.keys.size
-        found[found] = self.keys[pos[found]] == keys[found]
+        found = _found(self.keys, pos, keys)
         self.hits[pos[found]] += hits[found].astype(np.uint32)
         new = ~found
         n_new = int(new.sum())
@@ -122,8 +122,7 @@ class _Tile:
 
         The voxels must already exist (every labelled point is also a hit)."""
         pos = np.searchsorted(self.pair_keys, pair_keys)
-        found = pos < self.pair_keys.size
-        found[found] = self.pair_keys[pos[found]] == pair_keys[found]
+        found = _found(self.pair_keys, pos, pair_keys)
         self.pair_counts[pos[found]] += counts[found].astype(np.uint32)
         new = ~found
         if new.any():
@@ -181,18 +180,15 @@ def reduce_points(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: flo
     if lo < 0 or hi > MAX_LABEL:
         raise ValueError(f"label {lo if lo < 0 else hi} out of range 0..{MAX_LABEL}")
     n_bad = 0
-    if not np.isfinite(pts).all():  # flat check first: the per-row one is the slow path
+    scaled, lo_f, hi_f = _scaled(pts, voxel_m)
+    if not (np.isfinite(lo_f).all() and np.isfinite(hi_f).all()):  # a NaN or inf among the points
         finite = np.isfinite(pts).all(axis=1)
         n_bad = n_in - int(np.count_nonzero(finite))
-        pts, lab = pts[finite], lab[finite]
-        if pts.shape[0] == 0:
-            return FrameVoxels(None, None, None, n_in, n_bad)
-    # Voxel indices as one (3, N) array (north, east, up): each axis a contiguous row, computed in
-    # three whole-array passes (scale, floor, cast) instead of three per axis.
-    inv = 1.0 / voxel_m
-    scaled = np.multiply(pts.T, np.array([[inv], [inv], [-inv]]))
-    np.floor(scaled, out=scaled)
-    lo_f, hi_f = scaled.min(axis=1), scaled.max(axis=1)
+        if n_bad:
+            pts, lab = pts[finite], lab[finite]
+            if pts.shape[0] == 0:
+                return FrameVoxels(None, None, None, n_in, n_bad)
+            scaled, lo_f, hi_f = _scaled(pts, voxel_m)
     for axis, name in enumerate(("north", "east", "down")):
         if lo_f[axis] < -INDEX_LIMIT or hi_f[axis] >= INDEX_LIMIT:
             col = pts[:, axis]
@@ -207,6 +203,18 @@ def reduce_points(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: flo
     idx -= base[:, None]
     voxels, hits, pairs = _reduce_frame(idx, base, span, lab.astype(np.int64, copy=False), hi)
     return FrameVoxels(voxels, hits, pairs, n_in, n_bad)
+
+
+def _scaled(
+    pts: npt.NDArray[np.float64], voxel_m: float
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Points (N, 3) -> their voxel indices as floats, one (3, N) array (north, east, up: each axis
+    a contiguous row, in three whole-array passes), and each axis' lowest and highest; a NaN or an
+    inf among the points shows in those six."""
+    inv = 1.0 / voxel_m
+    scaled = np.multiply(pts.T, np.array([[inv], [inv], [-inv]]))
+    np.floor(scaled, out=scaled)
+    return scaled, scaled.min(axis=1), scaled.max(axis=1)
 
 
 class SemanticMap:
@@ -262,20 +270,20 @@ class SemanticMap:
             return IntegrateStats(n_in, n_bad, 0, 0, 0)
         n_new = 0
         tiles_touched = 0
+        # The frame's rows are sorted by (north, east, up) index, so each tile's share, taken in
+        # order, is already sorted by its local keys (column, then height), as the tiles keep them.
+        keys = _local_keys(voxels)
         for (ti, tj), sel in _group_by_tile(voxels):
             tile = self._tiles.get((ti, tj))
             if tile is None:
                 tile = self._tiles[(ti, tj)] = _Tile()
-            keys = _local_keys(voxels[sel])
-            order = np.argsort(keys)
-            n_new += tile.add_hits(keys[order], hits[sel][order])
+            n_new += tile.add_hits(keys[sel], hits[sel])
             tiles_touched += 1
         if pairs is not None:
             pvox, plabel, pcount = pairs
+            pkeys = (_local_keys(pvox) << LABEL_BITS) | plabel
             for (ti, tj), sel in _group_by_tile(pvox):
-                pkeys = (_local_keys(pvox[sel]) << LABEL_BITS) | plabel[sel]
-                order = np.argsort(pkeys)
-                self._tiles[(ti, tj)].add_labels(pkeys[order], pcount[sel][order])
+                self._tiles[(ti, tj)].add_labels(pkeys[sel], pcount[sel])
         return IntegrateStats(n_in, n_bad, int(voxels.shape[0]), n_new, tiles_touched)
 
     def mark_visited(self, position_ned: Sequence[float] | npt.ArrayLike, *, connect: bool = True) -> None:
@@ -418,14 +426,13 @@ def _reduce_frame(
     if max_label == 0:  # nothing labelled: occupancy only
         occ, hits = _count(lin, vol)
         return _decode(occ, base, span), hits, None
-    present = np.arange(max_label + 1)
-    if vol * (max_label + 1) > _DENSE_LIMIT:  # renumber the labels present to keep the count dense
-        present = np.flatnonzero(np.bincount(labels, minlength=1))
-        if present[0] != 0:
-            present = np.concatenate(([0], present))
-        compact = np.zeros(max_label + 1, np.int64)
-        compact[present] = np.arange(present.size)
-        labels = compact[labels]
+    # Renumber the labels present (usually two or three of the mission's) to keep the count small.
+    present = np.flatnonzero(np.bincount(labels) > 0)
+    if present[0] != 0:
+        present = np.concatenate(([0], present))
+    compact = np.zeros(max_label + 1, np.int64)
+    compact[present] = np.arange(present.size)
+    labels = compact[labels]
     n_labels = present.size
     if vol * n_labels < 1 << 63:
         lin *= n_labels
@@ -447,6 +454,17 @@ def _reduce_frame(
         return voxels, hits, None
     pairs = (_decode(voxel_lin[labelled], base, span), present[label_ix[labelled]], counts[labelled])
     return voxels, hits, pairs
+
+
+def _found(
+    table: npt.NDArray[np.int64], pos: npt.NDArray[np.intp], keys: npt.NDArray[np.int64]
+) -> npt.NDArray[np.bool_]:
+    """Which ``keys`` the sorted ``table`` holds, given ``pos = np.searchsorted(table, keys)``. A key
+    past the end is compared with the last entry, which is smaller, so it is not found either."""
+    if not table.size:
+        return np.zeros(keys.size, np.bool_)
+    found: npt.NDArray[np.bool_] = np.take(table, pos, mode="clip") == keys
+    return found
 
 
 def _merge_positions(
@@ -474,7 +492,7 @@ def _count(lin: npt.NDArray[np.int64], size: int) -> tuple[npt.NDArray[np.int64]
     """Unique values of ``lin`` (all in ``[0, size)``) with their counts, sorted."""
     if size <= _DENSE_LIMIT:
         counts = np.bincount(lin, minlength=size)
-        present = np.flatnonzero(counts)
+        present = np.flatnonzero(counts > 0)  # a bool scan: several times faster than one over int64
         return present.astype(np.int64), counts[present].astype(np.int64)
     values, counts = np.unique(lin, return_counts=True)
     return values.astype(np.int64), counts.astype(np.int64)
@@ -497,18 +515,19 @@ def _local_keys(voxels: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
     return keys
 
 
-def _group_by_tile(voxels: npt.NDArray[np.int64]) -> list[tuple[tuple[int, int], npt.NDArray[np.intp]]]:
-    """Split voxel rows by the tile they fall in: [((ti, tj), row indices), ...]."""
+def _group_by_tile(voxels: npt.NDArray[np.int64]) -> list[tuple[tuple[int, int], slice | npt.NDArray[np.intp]]]:
+    """Split voxel rows by the tile they fall in: [((ti, tj), rows), ...], each tile's rows in
+    their order in ``voxels`` (a slice of all of them when they share one tile)."""
     ti = voxels[:, 0] >> TILE_BITS  # arithmetic shift: floor division, right for negative indices too
     tj = voxels[:, 1] >> TILE_BITS
     code = ((ti + _TILE_OFFSET) << 16) | (tj + _TILE_OFFSET)
     first = code[0]
     if code.size and bool(np.all(code == first)):  # the common case: a frame inside one tile
-        return [((int(ti[0]), int(tj[0])), np.arange(code.size))]
+        return [((int(ti[0]), int(tj[0])), slice(None))]
     order = np.argsort(code, kind="stable")
     sorted_code = code[order]
     cuts = np.flatnonzero(sorted_code[1:] != sorted_code[:-1]) + 1
-    groups = []
+    groups: list[tuple[tuple[int, int], slice | npt.NDArray[np.intp]]] = []
     for sel in np.split(order, cuts):
         k = int(sel[0])
         groups.append(((int(ti[k]), int(tj[k])), sel))
