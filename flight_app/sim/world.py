@@ -87,17 +87,21 @@ class World:
             self._bounds = (objects, table)
         return self._bounds[1]
 
+    def _cell(self, metres: npt.NDArray[np.floating]) -> npt.NDArray[np.int64]:
+        """The ground raster's row (north) or column (east) index of each coordinate."""
+        return np.floor((metres + self.half_size_m) / _GROUND_RES_M).astype(np.int64)
+
     def ground_at(
         self, north: npt.NDArray[np.floating], east: npt.NDArray[np.floating]
     ) -> tuple[np.ndarray, np.ndarray]:
         """(class, instance) of the ground under each (north, east); grass outside the raster."""
         n = self.ground_class.shape[0]
-        i = np.floor((north + self.half_size_m) / _GROUND_RES_M).astype(np.int64)
-        j = np.floor((east + self.half_size_m) / _GROUND_RES_M).astype(np.int64)
+        i, j = self._cell(north), self._cell(east)
+        flat = i * n
+        flat += j
+        if not flat.size or (i.min() >= 0 and i.max() < n and j.min() >= 0 and j.max() < n):
+            return np.take(self.ground_class, flat), np.take(self.ground_instance, flat)
         inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
-        flat = i * n + j
-        if inside.all():
-            return self.ground_class.reshape(-1)[flat], self.ground_instance.reshape(-1)[flat]
         cls = np.full(north.shape, CLASS_IDS["grass"], np.uint8)
         inst = np.zeros(north.shape, np.int32)
         cls[inside] = self.ground_class.reshape(-1)[flat[inside]]
@@ -282,14 +286,14 @@ def render(
     h, w = intr.height, intr.width
     rays = pixel_rays(intr)  # (3, N), z = 1: the ray parameter t is the optical-axis depth
     dirs = (r.astype(np.float32) @ rays).reshape(3, h, w)  # NED directions per pixel
-    t_best, inst, face, seen = _cast(world, dirs, origin, r, intr, max_range_m)
+    t_best, inst, face, seen = _cast(world, dirs, origin, r, intr, max_range_m, faces=colour)
     t_flat, inst_flat = t_best.reshape(-1), inst.reshape(-1)
     hit_any = np.isfinite(t_flat)
     depth = np.where(hit_any, t_flat, np.float32(0.0))
     obj_px = np.flatnonzero(inst_flat) if colour else None  # the objects' pixels, before the ground's
     ground_px, ground_cls = _ground(world, dirs, origin, t_flat, inst_flat, hit_any)
     rgb = class_id = None
-    if obj_px is not None:
+    if obj_px is not None and face is not None:
         rgb, class_id = _colour(h * w, ground_px, ground_cls, obj_px, inst_flat, face.reshape(-1), seen)
     if noise is not None:
         n_pix = h * w
@@ -318,19 +322,25 @@ def _cast(
     r: npt.NDArray[np.float64],
     intr: Intrinsics,
     max_range_m: float,
-) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.int8], list[SceneObject]]:
+    faces: bool = True,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int32], npt.NDArray[np.int8] | None, list[SceneObject]]:
     """Per pixel: the nearest hit's ray parameter (inf: sky), its object instance (0: ground or
-    sky) and the axis of the box face hit (0 north, 1 east, 2 down; slab test, each box only over
-    its own pixel box); and the objects that won a pixel at some point (a superset of those in the
-    image)."""
+    sky) and, with ``faces``, the axis of the box face hit (0 north, 1 east, 2 down; slab test, each
+    box only over its own pixel box); and the objects that won a pixel at some point (a superset of
+    those in the image)."""
     _, h, w = dirs.shape
     with np.errstate(divide="ignore"):
         inv = 1.0 / dirs
     inst = np.zeros((h, w), np.int32)
-    face_hit = np.zeros((h, w), np.int8)
+    face_hit = np.zeros((h, w), np.int8) if faces else None
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_ground = np.where(dirs[2] > 1e-6, np.float32(-origin[2]) * inv[2], np.float32(np.inf))
-    t_best = np.where((t_ground > 0) & (t_ground < max_range_m), t_ground, np.float32(np.inf))
+        t_ground = np.float32(-origin[2]) * inv[2]
+    # The ground where a ray goes down and meets it within range (inf else: the ray parameter of
+    # a ray that does not go down is never used).
+    on_ground = dirs[2] > 1e-6
+    on_ground &= t_ground > 0
+    on_ground &= t_ground < max_range_m
+    t_best = np.where(on_ground, t_ground, np.float32(np.inf))
     o32 = origin.astype(np.float32)
     seen = []
     bounds = world.object_bounds()
@@ -340,16 +350,24 @@ def _cast(
     highs = np.stack((bounds[:, 1], bounds[:, 3], -bounds[:, 4]), axis=1).astype(np.float32)
     for k, (v0, v1, u0, u1) in _pixel_boxes(bounds[near], r, origin, intr):
         j = near[k]
-        obj, lo, hi = world.objects[j], lows[j], highs[j]
+        obj = world.objects[j]
+        d_lo, d_hi = lows[j] - o32, highs[j] - o32  # the slabs' planes relative to the camera
         iv = inv[:, v0:v1, u0:u1]
+        # Where the camera is outside a slab, its nearer plane is where a ray that can hit the box
+        # enters it (a ray going the other way misses either way); inside it, the nearer of the two
+        # along each ray. t_in / t_out per axis: where each ray enters / leaves each slab.
+        outside_low = d_lo > 0
         with np.errstate(invalid="ignore"):
-            t0 = (lo - o32)[:, None, None] * iv  # (axis, v, u): where the ray crosses each slab's planes
-            t1 = (hi - o32)[:, None, None] * iv
-        t_in = np.fmin(t0, t1)  # never NaN: one of the two planes is off the ray's origin
-        t_out = np.fmax(t0, t1)
+            t_in = np.where(outside_low, d_lo, d_hi)[:, None, None] * iv
+            t_out = np.where(outside_low, d_hi, d_lo)[:, None, None] * iv
+            for a in np.flatnonzero(~outside_low & (d_hi >= 0)).tolist():
+                entry = np.fmin(t_out[a], t_in[a])  # never NaN: one of the two planes is off the ray's origin
+                np.fmax(t_out[a], t_in[a], out=t_out[a])
+                t_in[a] = entry
         t_near = np.fmax(t_in[0], t_in[1])
-        face = (t_in[1] > t_in[0]).view(np.int8)  # the slab entered last is the face hit
-        np.copyto(face, np.int8(2), where=t_in[2] > t_near)
+        if face_hit is not None:
+            face = (t_in[1] > t_in[0]).view(np.int8)  # the slab entered last is the face hit
+            np.copyto(face, np.int8(2), where=t_in[2] > t_near)
         np.fmax(t_near, t_in[2], out=t_near)
         t_far = np.fmin(np.fmin(t_out[0], t_out[1]), t_out[2])
         best = t_best[v0:v1, u0:u1]
@@ -358,7 +376,8 @@ def _cast(
             continue
         np.copyto(best, t_near, where=hit)
         np.copyto(inst[v0:v1, u0:u1], obj.instance_id, where=hit)
-        np.copyto(face_hit[v0:v1, u0:u1], face, where=hit)
+        if face_hit is not None:
+            np.copyto(face_hit[v0:v1, u0:u1], face, where=hit)
         seen.append(obj)
     return t_best, inst, face_hit, seen
 
@@ -383,8 +402,8 @@ def _ground(
     instance (a road, a parking lot, a pond) is written into ``inst_flat``."""
     g = np.flatnonzero(hit_any & (inst_flat == 0))
     d_flat = dirs.reshape(3, -1)
-    t_g = t_flat[g]
-    gcls, ginst = world.ground_at(origin[0] + d_flat[0, g] * t_g, origin[1] + d_flat[1, g] * t_g)
+    t_g = np.take(t_flat, g)  # np.take: the fast gather (indexing takes numpy's general path)
+    gcls, ginst = world.ground_at(origin[0] + np.take(d_flat[0], g) * t_g, origin[1] + np.take(d_flat[1], g) * t_g)
     inst_flat[g] = ginst
     return g, gcls
 
