@@ -25,15 +25,17 @@ from flight_app.mapping.geometry import Intrinsics, Pose
 def depth_to_mm(depth_m: npt.NDArray[np.floating]) -> npt.NDArray[np.uint16]:
     """Metres -> uint16 millimetres (a RealSense z16 image); NaN / out of range -> 0."""
     mm = np.asarray(depth_m, np.float64) * 1000.0
-    np.nan_to_num(mm, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+    mm[~np.isfinite(mm)] = 0.0  # one pass, where nan_to_num takes three
     np.rint(mm, out=mm)
-    np.clip(mm, 0, 65535, out=mm)
+    np.maximum(mm, 0.0, out=mm)
+    np.minimum(mm, 65535.0, out=mm)
     return mm.astype(np.uint16)
 
 
 def depth_from_mm(depth_mm: npt.NDArray[np.integer]) -> npt.NDArray[np.float32]:
     """uint16 millimetres -> float32 metres (the one conversion used live and in replay)."""
-    out: npt.NDArray[np.float32] = np.asarray(depth_mm).astype(np.float32) * np.float32(0.001)
+    out: npt.NDArray[np.float32] = np.asarray(depth_mm).astype(np.float32)
+    out *= np.float32(0.001)
     return out
 
 
