@@ -82,6 +82,18 @@ def erode(mask: npt.NDArray[np.bool_], px: int) -> npt.NDArray[np.bool_]:
     return out
 
 
+def _instance_pixels(instance: npt.NDArray[np.integer]) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """The instance ids in the image, ascending, and the pixels of each (``np.unique`` with
+    counts, by counting instead of sorting where the ids are small)."""
+    flat = instance.reshape(-1)
+    if flat.size and int(flat.min()) >= 0 and int(flat.max()) < 1 << 20:
+        counts = np.bincount(flat)
+        ids = np.flatnonzero(counts > 0)
+        return ids, counts[ids]
+    ids, counts = np.unique(flat, return_counts=True)
+    return ids, counts
+
+
 def box_of(mask: npt.NDArray[np.bool_]) -> tuple[float, float, float, float]:
     rows = np.flatnonzero(mask.any(axis=1))
     cols = np.flatnonzero(mask.any(axis=0))
@@ -122,7 +134,7 @@ class GroundTruthPerceptor:
             raise PerceptionError("the ground-truth perceptor needs the simulator's instance image")
         if not self._vocabulary:
             return Perception(frame.seq, frame.t_s, note="no vocabulary")
-        ids, counts = np.unique(frame.instance, return_counts=True)
+        ids, counts = _instance_pixels(frame.instance)
         scale = (320 * 240) / frame.instance.size
         found: list[Instance] = []
         for inst_id, count in zip(ids.tolist(), counts.tolist(), strict=True):
