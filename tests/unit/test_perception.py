@@ -10,7 +10,7 @@ from flight_app.bench import matching as bench_matching
 from flight_app.cells import LatestCell
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline
-from flight_app.perception.ground_truth import GroundTruthNoise, GroundTruthPerceptor, erode
+from flight_app.perception.ground_truth import GroundTruthNoise, GroundTruthPerceptor, _instance_pixels, erode
 from flight_app.perception.matching import ContentWordMatcher, TfidfMatcher, best_match, make_matcher, tfidf_cosine
 from flight_app.perception.types import Instance, Perception, PerceptionError
 from flight_app.perception.worker import PerceptionWorker
@@ -272,3 +272,18 @@ def test_harsh_noise_doubles_the_detector_profile():
     for name in ("false_positives_per_frame", "erosion_px", "recall_half_px", "miss_run_frames", "confusion_rate"):
         assert getattr(h, name) == 2 * getattr(d, name), name
     assert 1 - h.recall_max == pytest.approx(2 * (1 - d.recall_max))
+
+
+@pytest.mark.parametrize(
+    "image",
+    [
+        np.random.default_rng(1).integers(0, 400, (24, 32)).astype(np.int32),
+        np.zeros((3, 4), np.int32),
+        np.array([[5, 5, 2**21]], np.int32),  # an id too large to count densely: the sort
+        np.array([[-1, 3, 3]], np.int32),
+    ],
+)
+def test_instance_pixels_are_np_unique_with_counts(image):
+    ids, counts = _instance_pixels(image)
+    ref_ids, ref_counts = np.unique(image, return_counts=True)
+    assert ids.tolist() == ref_ids.tolist() and counts.tolist() == ref_counts.tolist()

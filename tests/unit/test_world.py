@@ -92,3 +92,60 @@ def test_noise_model_grows_with_distance_and_makes_holes():
     sixty = math.radians(60.0)
     bottom = 10.0 / (math.sin(sixty) + 29.0 / 50.0 * math.cos(sixty))
     assert float(clean.depth_m[59].min()) == pytest.approx(bottom, rel=1e-4)
+
+
+def _reference_cast(world, pose, mount, intr, max_range_m=150.0):
+    """The slab test the renderer does, written plainly: every box near enough over every pixel,
+    both planes of each slab through fmin / fmax, nearest positive hit wins (the first on a tie)."""
+    from flight_app.mapping.geometry import camera_to_ned, pixel_rays
+    from flight_app.sim.world import _candidates
+
+    r, origin = camera_to_ned(pose, mount)
+    dirs = (r.astype(np.float32) @ pixel_rays(intr)).reshape(3, intr.height, intr.width)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / dirs
+        t_ground = np.where(dirs[2] > 1e-6, np.float32(-origin[2]) * inv[2], np.float32(np.inf))
+    best = np.where((t_ground > 0) & (t_ground < max_range_m), t_ground, np.float32(np.inf))
+    inst = np.zeros(best.shape, np.int32)
+    o32 = origin.astype(np.float32)
+    bounds = world.object_bounds()
+    for j in _candidates(bounds, origin, max_range_m):
+        b = bounds[j]
+        lo = np.array([b[0], b[2], -b[5]], np.float32) - o32
+        hi = np.array([b[1], b[3], -b[4]], np.float32) - o32
+        with np.errstate(invalid="ignore"):
+            t0, t1 = lo[:, None, None] * inv, hi[:, None, None] * inv
+        t_in, t_out = np.fmin(t0, t1), np.fmax(t0, t1)
+        t_near, t_far = t_in.max(axis=0), t_out.min(axis=0)
+        hit = (t_near <= t_far) & (t_near > 0) & (t_near < best)
+        best[hit], inst[hit] = t_near[hit], world.objects[j].instance_id
+    return np.where(np.isfinite(best), best, np.float32(0.0)), inst
+
+
+def test_renderer_matches_the_plain_slab_test_with_and_without_colour():
+    # Poses that put the camera inside a box's slab on each axis in turn (above a roof, level with
+    # a wall, beside a building's extent) as well as outside all three, in a generated town.
+    world = generate_world(3)
+    intr = Intrinsics(96, 72, 60.0, 60.0, 48.0, 36.0)
+    mount = CameraMount(pitch_deg=-30.0)
+    rng = np.random.default_rng(5)
+    objects = [o for o in world.objects if o.height[1] > 6.0][:6]
+    poses = [Pose.from_euler_deg((0.0, 0.0, -30.0), yaw_deg=0.0)]
+    for o in objects:
+        n, e, top = (o.north[0] + o.north[1]) / 2, (o.east[0] + o.east[1]) / 2, o.height[1]
+        poses += [
+            Pose.from_euler_deg((n, e, -(top + 8.0)), yaw_deg=rng.uniform(0, 360)),  # above the roof
+            Pose.from_euler_deg((o.north[0] - 25.0, e, -top / 2), yaw_deg=0.0),  # level, facing a wall
+            Pose.from_euler_deg((n, o.east[1] + 20.0, -top - 3.0), yaw_deg=rng.uniform(180, 360)),
+        ]
+    ids = [o.instance_id for o in world.objects]
+    for pose in poses:
+        depth, inst = _reference_cast(world, pose, mount, intr)
+        with_colour = render(world, pose, mount, intr)
+        without = render(world, pose, mount, intr, colour=False)
+        assert without.rgb is None and without.class_id is None
+        np.testing.assert_array_equal(with_colour.depth_m, depth)
+        np.testing.assert_array_equal(without.depth_m, depth)
+        np.testing.assert_array_equal(without.instance, with_colour.instance)
+        # The ground's instances (roads, lots) are the raster's; the objects' must be the reference's.
+        np.testing.assert_array_equal(np.where(np.isin(without.instance, ids), without.instance, 0), inst)
