@@ -335,8 +335,8 @@ def _cast(
     face_hit = np.zeros((h, w), np.int8) if faces else None
     with np.errstate(divide="ignore", invalid="ignore"):
         t_ground = np.float32(-origin[2]) * inv[2]
-    # The ground where a ray goes down and meets it within range (inf else: the ray parameter of
-    # a ray that does not go down is never used).
+    # The ground where a ray goes down and meets it within range, else inf (the other rays'
+    # t_ground is negative, infinite or NaN and is masked out).
     on_ground = dirs[2] > 1e-6
     on_ground &= t_ground > 0
     on_ground &= t_ground < max_range_m
