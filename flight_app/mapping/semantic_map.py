@@ -413,9 +413,9 @@ def _reduce_frame(
     """Points' voxel indices relative to ``base`` ((3, N) within ``span``) -> unique voxels (M, 3)
     with hit counts, and for the labelled points the unique (voxel, label) pairs with counts.
 
-    One counting pass over (voxel, label): a voxel's hits are the sum of its pairs' counts. Where
-    voxels x (max_label + 1) is too large to count densely, the labels present are renumbered 0..K-1
-    first (label 0 stays 0). Linear indices are taken over the points' bounding box (at most 2**21
+    One counting pass over (voxel, label): a voxel's hits are the sum of its pairs' counts. The
+    labels present are renumbered 0..K-1 first (label 0 stays 0), so the count spans voxels x K
+    rather than voxels x every label id. Linear indices are taken over the points' bounding box (at most 2**21
     per axis, so a voxel's index fits in int64); a box so large that (voxel, label) would not fit
     either is counted by a two-key sort instead."""
     vol = int(span[0]) * int(span[1]) * int(span[2])
