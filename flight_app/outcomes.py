@@ -68,6 +68,7 @@ class MissionOutcome(Text):
     REFUSED = "refused"  # the pre-flight check or the operator said no
     GOAL_REACHED = "goal reached"  # judged: declared done within the success radius
     DONE_OFF_GOAL = "declared done off the goal"  # judged: declared done farther away
+    LANDMARK_NOT_FOUND = "landmark not found"  # the planner looked and did not find what the words name
 
 
 class FailsafeCause(Text):

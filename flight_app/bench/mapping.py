@@ -1,10 +1,14 @@
-"""`flight-app bench mapping`: the per-frame cost of depth -> NED points -> voxel map -> STMR.
+"""`flight-app bench mapping`: the per-frame cost of depth -> NED points -> voxel map and landmark
+instances -> STMR.
 
-Synthetic 640x480 labelled depth frames (a camera pitched down 30 degrees, 20 m above flat ground with
-box buildings, flying north) are made before timing; then each frame is timed through back-projection
-+ transform, integration, and top-down + STMR, first into an empty map and then into a map that
-already holds >= 5 M voxels (a 2.3 km x 2.3 km ground layer), full resolution and 2x decimated.
-Figures are printed, never asserted: these machines are shared and noisy.
+Synthetic 640x480 depth frames with a detection per building (a camera pitched down 30 degrees, 20 m
+above flat ground with box buildings, flying north) are made before timing; then each frame is timed
+through the mapping pipeline's stages: back-projection + transform, the voxel reduction, the voxels'
+merge, the instance stage (the frame's sightings and their association, evidence and confirmation),
+and top-down + STMR; first into an empty map and then into a map that already holds >= 5 M voxels
+(a 2.3 km x 2.3 km ground layer), full resolution and 2x decimated (the app's default at 640 x 480).
+A long flight's instance map is bounded by ``InstanceParams.max_instances`` and ``max_cells``
+(bench soak shows it). Figures are printed, never asserted: these machines are shared and noisy.
 """
 
 from __future__ import annotations
@@ -19,7 +23,8 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, depth_to_ned, pixel_rays
-from flight_app.mapping.semantic_map import SemanticMap, _count, _decode
+from flight_app.mapping.instances import sightings_of
+from flight_app.mapping.semantic_map import FrameVoxels, SemanticMap, reduce_voxels
 
 # A D435-like 640x480 colour stream (69 x 42 degrees field of view).
 BENCH_INTRINSICS = Intrinsics(width=640, height=480, fx=462.0, fy=462.0, cx=320.0, cy=240.0)
@@ -27,8 +32,7 @@ BENCH_MOUNT = CameraMount(offset_frd_m=(0.1, 0.0, 0.05), pitch_deg=-30.0)
 ALTITUDE_M = 20.0
 MAX_RANGE_M = 40.0
 TARGETS = {
-    "whole_full_median_ms": 10.0,
-    "whole_decimated_median_ms": 4.0,
+    "whole_decimated_median_ms": 10.0,
     "stmr_median_ms": 2.0,
     "large_over_empty_ratio": 1.3,
     "bytes_per_voxel": 40.0,
@@ -38,7 +42,8 @@ TARGETS = {
 @dataclass(frozen=True)
 class SyntheticFrame:
     depth_m: npt.NDArray[np.float32]
-    labels: npt.NDArray[np.int64]  # per pixel, 0 = ground
+    detections: npt.NDArray[np.uint8]  # 480 x 640: per pixel the building's detection index, 0 = ground
+    detection_labels: npt.NDArray[np.int64]  # the label of each detection index (0: none)
     pose: Pose
 
 
@@ -64,7 +69,8 @@ def render_synthetic(pose: Pose, boxes: npt.NDArray[np.float64]) -> SyntheticFra
     with np.errstate(divide="ignore", invalid="ignore"):
         t_ground = np.where(dirs[:, 2] > 1e-6, -origin[2] / dirs[:, 2], np.inf)
     t_best = t_ground.copy()
-    labels = np.zeros(rays.shape[0], np.int64)
+    detections = np.zeros(rays.shape[0], np.uint8)
+    detection_labels = [0]
     for n0, n1, e0, e1, height, label in boxes:
         lo = np.array([n0, e0, -height])
         hi = np.array([n1, e1, 0.0])
@@ -75,9 +81,10 @@ def render_synthetic(pose: Pose, boxes: npt.NDArray[np.float64]) -> SyntheticFra
         t_far = np.nanmin(np.maximum(t0, t1), axis=1)
         hit = (t_near <= t_far) & (t_near > 0) & (t_near < t_best)
         t_best[hit] = t_near[hit]
-        labels[hit] = int(label)
+        detections[hit] = len(detection_labels)
+        detection_labels.append(int(label))
     depth = np.where(np.isfinite(t_best), t_best, 0.0).astype(np.float32)  # rays have z = 1: t is depth
-    return SyntheticFrame(depth.reshape(480, 640), labels, pose)
+    return SyntheticFrame(depth.reshape(480, 640), detections.reshape(480, 640), np.array(detection_labels), pose)
 
 
 def make_flight(frames: int, seed: int = 7) -> list[SyntheticFrame]:
@@ -106,82 +113,43 @@ def prefill(m: SemanticMap, target_voxels: int) -> float:
 
 
 def _time_flight(m: SemanticMap, frames: list[SyntheticFrame], stride: int) -> dict[str, Any]:
+    """Each frame through the mapping pipeline's stages (as :func:`flight_app.mapping.pipeline.
+    prepare_frame` and :meth:`SemanticMap.merge` run them), each stage timed."""
     intr = BENCH_INTRINSICS.scaled(stride)
-    backproject_ms, integrate_ms, stmr_ms, whole_ms, points = [], [], [], [], []
-    matrices, merge_ms = [], []
-    for f in frames:
+    times: dict[str, list[float]] = {k: [] for k in ("backproject", "reduce", "merge", "instances", "stmr", "whole")}
+    points, matrices = [], []
+    for k, f in enumerate(frames):
         depth = f.depth_m[::stride, ::stride]
-        labels_img = f.labels.reshape(480, 640)[::stride, ::stride].ravel()
         t0 = time.perf_counter()
         pts, pix = depth_to_ned(depth, intr, f.pose, BENCH_MOUNT, min_range_m=0.3, max_range_m=MAX_RANGE_M)
-        labels = labels_img[pix]
+        labels = np.take(f.detections[::stride, ::stride].reshape(-1), pix).astype(np.int64)
         t1 = time.perf_counter()
-        reduced = m.reduce(pts, labels)
-        t_merge = time.perf_counter()
-        m.merge(reduced)  # what the mission holds the map lock for
-        m.mark_visited(f.pose.position_ned_m)
+        r = reduce_voxels(pts, labels, m.voxel_m)
         t2 = time.perf_counter()
-        merge_ms.append((t2 - t_merge) * 1e3)
-        s = m.stmr(f.pose.position_ned_m, heading_deg=f.pose.yaw_deg, priority_labels=(2,))
+        sightings = sightings_of(r.voxels, r.hits, r.pairs, m.voxel_m, m.instances.params.cell_m, f.detection_labels)
         t3 = time.perf_counter()
+        m.merge_voxels(FrameVoxels(r.voxels, r.hits, sightings, r.points_in, r.dropped))  # the map lock's part
+        m.mark_visited(f.pose.position_ned_m)
+        t4 = time.perf_counter()
+        m.instances.observe(sightings, f.pose.position_ned_m[:2], float(k))
+        t5 = time.perf_counter()
+        s = m.stmr(f.pose.position_ned_m, heading_deg=f.pose.yaw_deg, priority_labels=(2,))
+        t6 = time.perf_counter()
         matrices.append(s.matrix)
-        backproject_ms.append((t1 - t0) * 1e3)
-        integrate_ms.append((t2 - t1) * 1e3)
-        stmr_ms.append((t3 - t2) * 1e3)
-        whole_ms.append((t3 - t0) * 1e3)
+        for key, ms in (
+            ("backproject", t1 - t0),
+            ("reduce", t2 - t1),
+            ("merge", t4 - t3),
+            ("instances", (t3 - t2) + (t5 - t4)),
+            ("stmr", t6 - t5),
+            ("whole", t6 - t0),
+        ):
+            times[key].append(ms * 1e3)
         points.append(pts.shape[0])
-    return {
-        "points_per_frame": int(statistics.median(points)),
-        "backproject": _stats(backproject_ms),
-        "integrate": _stats(integrate_ms),
-        "stmr": _stats(stmr_ms),
-        "whole": _stats(whole_ms),
-        "merge": _stats(merge_ms),
-        "_matrices": matrices,
-    }
-
-
-def _two_pass_reduce(m: SemanticMap, pts: npt.NDArray[np.float64], labels: npt.NDArray[np.int64]) -> Any:
-    """The frame reduction as it was before the one counting pass (the "before" of the comparison),
-    on the map's own counting and decoding helpers: per-axis floor / min / max / cast, one count of
-    the voxels, a second of the labelled points' (voxel, label) pairs. Same result as
-    :meth:`SemanticMap.reduce`."""
-    inv = 1.0 / m.voxel_m
-    axes = (np.floor(pts[:, 0] * inv), np.floor(pts[:, 1] * inv), np.floor(pts[:, 2] * -inv))
-    base = np.array([int(a.min()) for a in axes], np.int64)
-    span = np.array([int(a.max()) for a in axes], np.int64) - base + 1
-    idx = [a.astype(np.int64) - b for a, b in zip(axes, base, strict=True)]
-    lin = (idx[0] * span[1] + idx[1]) * span[2] + idx[2]
-    vol = int(np.prod(span))
-    occ, hits = _count(lin, vol)
-    labelled = labels > 0
-    n_labels = int(labels.max()) + 1
-    plin, pcount = _count(lin[labelled] * n_labels + labels[labelled], vol * n_labels)
-    return _decode(occ, base, span), hits, (_decode(plin // n_labels, base, span), plin % n_labels, pcount)
-
-
-def _reduce_before_after(frames: list[SyntheticFrame], stride: int) -> dict[str, Any]:
-    """Median ms of the two-pass reduction vs :meth:`SemanticMap.reduce` on the same frames, and
-    whether every output array is identical."""
-    intr = BENCH_INTRINSICS.scaled(stride)
-    m = SemanticMap()
-    before, after, identical = [], [], True
-    for f in frames:
-        depth = f.depth_m[::stride, ::stride]
-        pts, pix = depth_to_ned(depth, intr, f.pose, BENCH_MOUNT, min_range_m=0.3, max_range_m=MAX_RANGE_M)
-        labels = f.labels.reshape(480, 640)[::stride, ::stride].ravel()[pix]
-        t0 = time.perf_counter()
-        old = _two_pass_reduce(m, pts, labels)
-        t1 = time.perf_counter()
-        new = m.reduce(pts, labels)
-        t2 = time.perf_counter()
-        before.append((t1 - t0) * 1e3)
-        after.append((t2 - t1) * 1e3)
-        got = (new.voxels, new.hits, *(new.pairs or (None, None, None)))
-        want = (old[0], old[1], *old[2])
-        identical &= all(g is not None and np.array_equal(w, g) for w, g in zip(want, got, strict=True))
-    b, a = float(np.median(before)), float(np.median(after))
-    return {"before_ms": round(b, 3), "after_ms": round(a, 3), "speedup": round(b / a, 2), "identical": identical}
+    out: dict[str, Any] = {"points_per_frame": int(statistics.median(points)), "_matrices": matrices}
+    out.update({k: _stats(v) for k, v in times.items()})
+    out["instances_held"] = len(m.instances)
+    return out
 
 
 def _stats(ms: list[float]) -> dict[str, float]:
@@ -244,7 +212,6 @@ def run(
     for case in ("empty_full", "large_full", "empty_decimated_2x", "large_decimated_2x"):
         del results[case]["_matrices"]
     results["summary"] = {
-        "whole_full_median_ms": results["empty_full"]["whole"]["median_ms"],
         "whole_decimated_median_ms": results["empty_decimated_2x"]["whole"]["median_ms"],
         "stmr_median_ms": results["empty_full"]["stmr"]["median_ms"],
         "large_over_empty_ratio": round(full_ratio, 3),
@@ -257,9 +224,6 @@ def run(
         "stmr_cells_unchanged_pct_min": round(100 * min(same), 2),
         "stmr_cells_unchanged_pct_mean": round(100 * float(np.mean(same)), 2),
     }
-    results["reduce"] = {
-        name: _reduce_before_after(flight, stride) for stride, name in ((1, "full"), (2, "decimated_2x"))
-    }
     results["open3d"] = _open3d_ratio(flight)
     return results
 
@@ -267,41 +231,36 @@ def run(
 def format_table(results: dict[str, Any]) -> str:
     lines = [
         f"mapping benchmark: {results['frames']} frames {results['image']}, voxel {results['voxel_m']} m",
-        f"{'case':<22}{'pts/frame':>10}{'backproj':>10}{'integrate':>11}{'stmr':>8}{'whole':>8}{'whole p90':>11}"
-        f"{'voxels':>11}{'B/voxel':>9}",
+        f"{'case':<22}{'pts/frame':>10}{'backproj':>10}{'reduce':>8}{'merge':>7}{'instances':>11}{'stmr':>7}"
+        f"{'whole':>8}{'whole p90':>11}{'voxels':>11}{'B/voxel':>9}",
     ]
     for case in ("empty_full", "large_full", "empty_decimated_2x", "large_decimated_2x"):
         r = results[case]
         voxels = r.get("voxels_after", r.get("voxels_before", 0))
         lines.append(
             f"{case:<22}{r['points_per_frame']:>10}{r['backproject']['median_ms']:>10.2f}"
-            f"{r['integrate']['median_ms']:>11.2f}{r['stmr']['median_ms']:>8.2f}{r['whole']['median_ms']:>8.2f}"
-            f"{r['whole']['p90_ms']:>11.2f}{voxels:>11,}{r['bytes_per_voxel']:>9.1f}"
+            f"{r['reduce']['median_ms']:>8.2f}{r['merge']['median_ms']:>7.2f}{r['instances']['median_ms']:>11.2f}"
+            f"{r['stmr']['median_ms']:>7.2f}{r['whole']['median_ms']:>8.2f}{r['whole']['p90_ms']:>11.2f}"
+            f"{voxels:>11,}{r['bytes_per_voxel']:>9.1f}"
         )
     lines.append(
-        f"(times are medians in ms; 'large' starts from a map of {results['large_full']['voxels_before']:,} voxels)"
+        f"(times are medians in ms; 'large' starts from a map of {results['large_full']['voxels_before']:,} voxels;"
+        " instances: the frame's sightings and their association, evidence and confirmation)"
     )
     s = results["summary"]
     for key, target in TARGETS.items():
         ok = s[key] <= target
         lines.append(f"  {key:<28} {s[key]:>8} target <= {target:<6} {'ok' if ok else 'MISSED'}")
     e = results["empty_full"]
-    held_before = e["backproject"]["median_ms"] + e["integrate"]["median_ms"]  # the whole add_frame
-    held_now = e["merge"]["median_ms"]
     lines.append(
-        f"  map lock held per frame: {held_before:.2f} ms before (back-projection + integrate) -> "
-        f"{held_now:.2f} ms now (the merge only), {held_before / max(held_now, 1e-6):.1f}x shorter"
+        f"  map lock held per frame: {e['merge']['median_ms'] + e['instances']['median_ms']:.2f} ms (the voxels' "
+        f"merge and the instance update; back-projection and reduction run outside it)"
     )
     d = results["decimation_2x"]
     lines.append(
         f"  decimation 2 (the default at 640 x 480 with voxels >= 0.5 m): {d['speedup']:.2f}x faster, STMR "
         f"cells unchanged {d['stmr_cells_unchanged_pct_mean']:.2f} % (worst {d['stmr_cells_unchanged_pct_min']:.2f} %)"
     )
-    for name, r in results["reduce"].items():
-        lines.append(
-            f"  frame reduce ({name}): two counting passes {r['before_ms']:.2f} ms -> one {r['after_ms']:.2f} ms, "
-            f"{r['speedup']:.2f}x, identical output: {'yes' if r['identical'] else 'NO'}"
-        )
     o3d = results.get("open3d")
     if o3d:
         ratio = o3d["open3d_median_ms"] / o3d["ours_integrate_median_ms"]

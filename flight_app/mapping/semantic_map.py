@@ -1,11 +1,12 @@
 """The growing 3-D semantic voxel map and its top-down projection. Pure numpy, no I/O, no clock.
 
-Storage: the (north, east) plane is cut into square tiles of ``TILE`` x ``TILE`` voxel columns; a
-dict holds only the tiles that have been seen. Inside a tile the occupied voxels are kept as sorted
-arrays (a packed int64 key per voxel: column within the tile, then the vertical index), with a hit
-count and the majority label, plus a sorted sparse table of (voxel, label) -> count for the labelled
-voxels only. Integrating a frame touches only the few tiles it sees, so its cost does not grow with
-the size of the map, and there is no fixed world size.
+Two layers. The voxels hold occupancy and height: the (north, east) plane is cut into square tiles
+of ``TILE`` x ``TILE`` voxel columns; a dict holds only the tiles that have been seen. Inside a tile
+the occupied voxels are kept as sorted arrays (a packed int64 key per voxel: column within the tile,
+then the vertical index) with a hit count. Integrating a frame touches only the few tiles it sees,
+so its cost does not grow with the size of the map, and there is no fixed world size. The labels
+go to the landmark instances (:mod:`flight_app.mapping.instances`): a label in the top-down
+projection and the STMR is a confirmed instance's footprint, never a single frame's box.
 
 Indices: ``i = floor(north / voxel_m)``, ``j = floor(east / voxel_m)``, ``u = floor(-down / voxel_m)``
 (u grows upwards, so "highest voxel" is "largest u"). Each index must lie in ``[-2**20, 2**20)``;
@@ -16,13 +17,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from flight_app.mapping import stmr as stmr_mod
+from flight_app.mapping.instances import InstanceMap, InstanceParams, InstanceStats, Sightings, sightings_of
 from flight_app.mapping.stmr import TopDown
 
 TILE_BITS = 5
@@ -44,13 +46,13 @@ _MAX_CONNECT_M = 100.0  # mark_visited joins consecutive positions closer than t
 @dataclass(frozen=True)
 class FrameVoxels:
     """One frame reduced to voxels (:meth:`SemanticMap.reduce`), ready to :meth:`SemanticMap.merge`.
-    ``voxels`` (M, 3) unique indices sorted by (north, east, up), ``hits`` (M,) point counts,
-    ``pairs`` (voxel, label, count) of the labelled points sorted by (voxel, label); None when no
-    point survived."""
+    ``voxels`` (M, 3) unique indices sorted by (north, east, up), ``hits`` (M,) point counts, None
+    when no point survived; ``sightings``: what the frame saw per ground cell and its detections,
+    for the instance layer."""
 
     voxels: npt.NDArray[np.int64] | None
     hits: npt.NDArray[np.int64] | None
-    pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None
+    sightings: Sightings
     points_in: int
     dropped: int
 
@@ -64,42 +66,23 @@ class IntegrateStats:
     voxels_touched: int
     voxels_new: int
     tiles_touched: int
+    instances: InstanceStats | None = None
 
 
 class _Tile:
     """The voxels of one TILE x TILE block of columns. Arrays are replaced, never resized in place."""
 
-    __slots__ = (
-        "dirty",
-        "hits",
-        "keys",
-        "lab_col",
-        "lab_label",
-        "label",
-        "pair_counts",
-        "pair_keys",
-        "top_label",
-        "top_u",
-        "visited",
-    )
+    __slots__ = ("dirty", "hits", "keys", "top_u", "visited")
 
     def __init__(self) -> None:
         self.keys = np.empty(0, np.int64)  # (col << U_BITS) | (u + INDEX_LIMIT), sorted, unique
         self.hits = np.empty(0, np.uint32)
-        self.label = np.empty(0, np.uint8)  # majority label per voxel
-        self.pair_keys = np.empty(0, np.int64)  # (voxel key << LABEL_BITS) | label, sorted, unique
-        self.pair_counts = np.empty(0, np.uint32)
         self.visited: npt.NDArray[np.bool_] | None = None
         self.dirty = True
         self.top_u = np.full(COLS_PER_TILE, _EMPTY_U, np.int32)
-        self.top_label = np.zeros(COLS_PER_TILE, np.uint8)
-        self.lab_col = np.empty(0, np.int64)
-        self.lab_label = np.empty(0, np.uint8)
 
     def nbytes(self) -> int:
-        arrays = (self.keys, self.hits, self.label, self.pair_keys, self.pair_counts, self.top_u)
-        extra = (self.top_label, self.lab_col, self.lab_label)
-        total = sum(a.nbytes for a in arrays) + sum(a.nbytes for a in extra)
+        total = self.keys.nbytes + self.hits.nbytes + self.top_u.nbytes
         return total + (self.visited.nbytes if self.visited is not None else 0)
 
     def add_hits(self, keys: npt.NDArray[np.int64], hits: npt.NDArray[np.int64]) -> int:
@@ -113,40 +96,11 @@ class _Tile:
             old_at, new_at = _merge_positions(self.keys.size, pos[new])
             self.keys = _merged(self.keys, old_at, keys[new], new_at)
             self.hits = _merged(self.hits, old_at, hits[new].astype(np.uint32), new_at)
-            self.label = _merged(self.label, old_at, np.zeros(n_new, np.uint8), new_at)
-        self.dirty = True
+            self.dirty = True
         return n_new
 
-    def add_labels(self, pair_keys: npt.NDArray[np.int64], counts: npt.NDArray[np.int64]) -> None:
-        """Merge sorted unique (voxel, label) keys with counts, then re-elect the touched voxels' labels.
-
-        The voxels must already exist (every labelled point is also a hit)."""
-        pos = np.searchsorted(self.pair_keys, pair_keys)
-        found = _found(self.pair_keys, pos, pair_keys)
-        self.pair_counts[pos[found]] += counts[found].astype(np.uint32)
-        new = ~found
-        if new.any():
-            old_at, new_at = _merge_positions(self.pair_keys.size, pos[new])
-            self.pair_keys = _merged(self.pair_keys, old_at, pair_keys[new], new_at)
-            self.pair_counts = _merged(self.pair_counts, old_at, counts[new].astype(np.uint32), new_at)
-        voxel_keys = pair_keys >> LABEL_BITS  # sorted, as the pair keys are
-        touched = voxel_keys[np.concatenate(([True], voxel_keys[1:] != voxel_keys[:-1]))]
-        # Each touched voxel's pairs are one contiguous run of the sorted pair table.
-        start = np.searchsorted(self.pair_keys, touched << LABEL_BITS)
-        stop = np.searchsorted(self.pair_keys, (touched + 1) << LABEL_BITS)
-        lengths = stop - start
-        run_starts = np.concatenate(([0], np.cumsum(lengths)[:-1]))
-        gather = np.repeat(start - run_starts, lengths) + np.arange(int(lengths.sum()))
-        labels = (self.pair_keys[gather] & MAX_LABEL).astype(np.int64)
-        # Most hits wins; on a tie the lower label id wins (MAX_LABEL - label is larger for it).
-        score = self.pair_counts[gather].astype(np.int64) * (MAX_LABEL + 1) + (MAX_LABEL - labels)
-        best = np.maximum.reduceat(score, run_starts)
-        winners = (MAX_LABEL - (best % (MAX_LABEL + 1))).astype(np.uint8)
-        self.label[np.searchsorted(self.keys, touched)] = winners
-        self.dirty = True
-
     def refresh_topdown(self) -> None:
-        """Recompute the per-column top voxel and the labelled-voxel index after changes."""
+        """Recompute the per-column top voxel after changes."""
         if not self.dirty:
             return
         col = self.keys >> U_BITS
@@ -155,16 +109,41 @@ class _Tile:
         last = np.flatnonzero(np.concatenate((col[1:] != col[:-1], [True]))) if col.size else col
         self.top_u = np.full(COLS_PER_TILE, _EMPTY_U, np.int32)
         self.top_u[col[last]] = u[last]
-        self.top_label = np.zeros(COLS_PER_TILE, np.uint8)
-        self.top_label[col[last]] = self.label[last]
-        labelled = self.label > 0
-        self.lab_col = col[labelled]
-        self.lab_label = self.label[labelled]
         self.dirty = False
 
 
-def reduce_points(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: float) -> FrameVoxels:
-    """:meth:`SemanticMap.reduce` for a map of ``voxel_m``: pure, so it can run in a child process."""
+def reduce_points(
+    points_ned: npt.ArrayLike,
+    labels: npt.ArrayLike,
+    voxel_m: float,
+    cell_m: float = InstanceParams.cell_m,
+    detection_labels: npt.NDArray[np.int64] | None = None,
+) -> FrameVoxels:
+    """:meth:`SemanticMap.reduce` for a map of ``voxel_m`` whose instances have ``cell_m`` cells:
+    pure, so it can run in a child process. With ``detection_labels``, ``labels`` are detection
+    indices (0 = none) and ``detection_labels[d]`` the label of detection d (see
+    :func:`~flight_app.mapping.instances.sightings_of`)."""
+    r = reduce_voxels(points_ned, labels, voxel_m)
+    sightings = sightings_of(r.voxels, r.hits, r.pairs, voxel_m, cell_m, detection_labels)
+    return FrameVoxels(r.voxels, r.hits, sightings, r.points_in, r.dropped)
+
+
+@dataclass(frozen=True)
+class ReducedPoints:
+    """:func:`reduce_voxels`' result: the unique voxels (M, 3) sorted by (north, east, up) with
+    their hit counts, and the labelled points' (voxel, label, count) pairs sorted by (voxel,
+    label) (None where nothing is labelled); voxels and hits are None when no point survived."""
+
+    voxels: npt.NDArray[np.int64] | None
+    hits: npt.NDArray[np.int64] | None
+    pairs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.int64]] | None
+    points_in: int
+    dropped: int
+
+
+def reduce_voxels(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: float) -> ReducedPoints:
+    """Points (N, 3) with integer labels (N,) counted per voxel and per (voxel, label): the voxel
+    half of :func:`reduce_points`."""
     pts = np.asarray(points_ned, dtype=np.float64)
     lab = np.asarray(labels)
     if pts.ndim != 2 or pts.shape[1] != 3:
@@ -173,7 +152,7 @@ def reduce_points(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: flo
         raise ValueError(f"labels must have shape ({pts.shape[0]},), got {lab.shape}")
     n_in = pts.shape[0]
     if n_in == 0:
-        return FrameVoxels(None, None, None, 0, 0)
+        return ReducedPoints(None, None, None, 0, 0)
     if lab.dtype == np.bool_ or not np.issubdtype(lab.dtype, np.integer):
         raise ValueError(f"labels must be integers 0..{MAX_LABEL}, got dtype {lab.dtype}")
     lo, hi = int(lab.min()), int(lab.max())
@@ -187,7 +166,7 @@ def reduce_points(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: flo
         if n_bad:
             pts, lab = pts[finite], lab[finite]
             if pts.shape[0] == 0:
-                return FrameVoxels(None, None, None, n_in, n_bad)
+                return ReducedPoints(None, None, None, n_in, n_bad)
             scaled, lo_f, hi_f = _scaled(pts, voxel_m)
     for axis, name in enumerate(("north", "east", "down")):
         if lo_f[axis] < -INDEX_LIMIT or hi_f[axis] >= INDEX_LIMIT:
@@ -202,7 +181,7 @@ def reduce_points(points_ned: npt.ArrayLike, labels: npt.ArrayLike, voxel_m: flo
     idx = scaled.astype(np.int64)
     idx -= base[:, None]
     voxels, hits, pairs = _reduce_frame(idx, base, span, lab.astype(np.int64, copy=False), hi)
-    return FrameVoxels(voxels, hits, pairs, n_in, n_bad)
+    return ReducedPoints(voxels, hits, pairs, n_in, n_bad)
 
 
 def _scaled(
@@ -218,20 +197,26 @@ def _scaled(
 
 
 class SemanticMap:
-    """A growing labelled voxel map in local NED.
+    """A growing voxel map in local NED with its landmark instances.
 
-    ``integrate`` adds labelled points, ``mark_visited`` the UAV's path, ``topdown`` and ``stmr`` read
-    it. Labels are small integers: 0 means "unlabelled" (still occupancy and height), 1..255 are
-    landmark ids, usually 1-based positions in the mission's vocabulary; ``label_names`` gives them
-    their phrases for the STMR legend.
+    ``integrate`` adds labelled points (one frame), ``mark_visited`` the UAV's path, ``topdown`` and
+    ``stmr`` read it, ``instances`` holds the landmark instances. Labels are small integers: 0 means
+    "unlabelled" (still occupancy and height), 1..255 are landmark ids, usually 1-based positions in
+    the mission's vocabulary; ``label_names`` gives them their phrases for the STMR legend.
     """
 
-    def __init__(self, voxel_m: float = 1.0, label_names: Mapping[int, str] | None = None) -> None:
+    def __init__(
+        self,
+        voxel_m: float = 1.0,
+        label_names: Mapping[int, str] | None = None,
+        instances: InstanceParams | None = None,
+    ) -> None:
         if not (math.isfinite(voxel_m) and 0.01 <= voxel_m <= 100.0):
             raise ValueError(f"voxel_m must be within [0.01, 100] m, got {voxel_m}")
         self.voxel_m = float(voxel_m)
         self._tiles: dict[tuple[int, int], _Tile] = {}
         self._last_visited: tuple[float, float] | None = None
+        self.instances = InstanceMap(instances)
         self.label_names: dict[int, str] = {}
         if label_names:
             self.set_label_names(label_names)
@@ -245,27 +230,45 @@ class SemanticMap:
                 raise ValueError(f"label id {label} out of range 1..{MAX_LABEL}")
             names[int(label)] = str(name)
         self.label_names = names
+        self.instances.set_label_names(names)
 
-    def integrate(self, points_ned: npt.ArrayLike, labels: npt.ArrayLike) -> IntegrateStats:
-        """Add points (N, 3) in local NED metres with integer labels (N,) (0 = unlabelled).
+    def integrate(
+        self,
+        points_ned: npt.ArrayLike,
+        labels: npt.ArrayLike,
+        *,
+        camera_ned_m: Sequence[float] | None = None,
+        t_s: float = 0.0,
+    ) -> IntegrateStats:
+        """Add one frame's points (N, 3) in local NED metres with integer labels (N,) (0 =
+        unlabelled), seen from ``camera_ned_m`` (None: unknown, a viewpoint of its own) at ``t_s``.
 
         Points with a NaN or inf coordinate are dropped and counted. A label outside 0..255, a
         non-integer label array, mismatched shapes or a coordinate beyond the representable range
         (``2**20`` voxels from the origin on any axis) raise ValueError naming the offending value;
-        nothing is written then. The same as ``merge(reduce(points, labels))``.
+        nothing is written then. The same as ``merge(reduce(points, labels), ...)``.
         """
-        return self.merge(self.reduce(points_ned, labels))
+        return self.merge(self.reduce(points_ned, labels), camera_ned_m=camera_ned_m, t_s=t_s)
 
     def reduce(self, points_ned: npt.ArrayLike, labels: npt.ArrayLike) -> FrameVoxels:
-        """The frame's points counted per voxel (and per voxel and label), without touching the map:
-        the expensive part of :meth:`integrate`, which a caller can run outside the lock that guards
+        """The frame's points counted per voxel and its sightings, without touching the map: the
+        expensive part of :meth:`integrate`, which a caller can run outside the lock that guards
         the map (or in another process: :func:`reduce_points`) and then :meth:`merge` under it (the
         STMR waits only for the merge)."""
-        return reduce_points(points_ned, labels, self.voxel_m)
+        return reduce_points(points_ned, labels, self.voxel_m, self.instances.params.cell_m)
 
-    def merge(self, frame: FrameVoxels) -> IntegrateStats:
-        """Add a :meth:`reduce` result to the map (of this map's voxel size)."""
-        voxels, hits, pairs, n_in, n_bad = frame.voxels, frame.hits, frame.pairs, frame.points_in, frame.dropped
+    def merge(
+        self, frame: FrameVoxels, *, camera_ned_m: Sequence[float] | None = None, t_s: float = 0.0
+    ) -> IntegrateStats:
+        """Add a :meth:`reduce` result to the map (of this map's voxel size): the voxels' hits, and
+        the sightings to the instances (seen from ``camera_ned_m`` at ``t_s``)."""
+        camera_ne = None if camera_ned_m is None else (float(camera_ned_m[0]), float(camera_ned_m[1]))
+        instances = self.instances.observe(frame.sightings, camera_ne, t_s)
+        return replace(self.merge_voxels(frame), instances=instances)
+
+    def merge_voxels(self, frame: FrameVoxels) -> IntegrateStats:
+        """The voxel half of :meth:`merge`: the frame's hits, without its sightings."""
+        voxels, hits, n_in, n_bad = frame.voxels, frame.hits, frame.points_in, frame.dropped
         if voxels is None or hits is None:
             return IntegrateStats(n_in, n_bad, 0, 0, 0)
         n_new = 0
@@ -279,11 +282,6 @@ class SemanticMap:
                 tile = self._tiles[(ti, tj)] = _Tile()
             n_new += tile.add_hits(keys[sel], hits[sel])
             tiles_touched += 1
-        if pairs is not None:
-            pvox, plabel, pcount = pairs
-            pkeys = (_local_keys(pvox) << LABEL_BITS) | plabel
-            for (ti, tj), sel in _group_by_tile(pvox):
-                self._tiles[(ti, tj)].add_labels(pkeys[sel], pcount[sel])
         return IntegrateStats(n_in, n_bad, int(voxels.shape[0]), n_new, tiles_touched)
 
     def mark_visited(self, position_ned: Sequence[float] | npt.ArrayLike, *, connect: bool = True) -> None:
@@ -335,19 +333,17 @@ class SemanticMap:
         """Top-down raster over voxel columns ``i_range[0] <= i < i_range[1]`` (north) and
         ``j_range[0] <= j < j_range[1]`` (east).
 
-        Per column: the label of the highest occupied voxel, except that a label in
-        ``priority_labels`` (the current sub-goal's) anywhere in the column wins (the highest such
-        voxel if several); the height of the top of the highest voxel; and whether the UAV flew over.
+        Per column: the label of the confirmed landmark instance whose footprint covers it (where
+        several do, one in ``priority_labels``, the current sub-goal's, wins) and of a tentative one;
+        the height of the top of the highest voxel; and whether the UAV flew over.
         """
         i0, i1 = i_range
         j0, j1 = j_range
         if i1 <= i0 or j1 <= j0:
             raise ValueError(f"empty range {i_range} x {j_range}")
         h, w = i1 - i0, j1 - j0
-        label = np.zeros((h, w), np.int16)
         top_u = np.full((h, w), _EMPTY_U, np.int32)
         visited = np.zeros((h, w), np.bool_)
-        prio = np.fromiter((int(p) for p in priority_labels), dtype=np.int64)
         for ti in range(i0 >> TILE_BITS, ((i1 - 1) >> TILE_BITS) + 1):
             for tj in range(j0 >> TILE_BITS, ((j1 - 1) >> TILE_BITS) + 1):
                 tile = self._tiles.get((ti, tj))
@@ -360,18 +356,21 @@ class SemanticMap:
                 la = slice(a0 - ti * TILE, a1 - ti * TILE)
                 lb = slice(b0 - tj * TILE, b1 - tj * TILE)
                 ra, rb = slice(a0 - i0, a1 - i0), slice(b0 - j0, b1 - j0)
-                tile_label = tile.top_label.astype(np.int16)
-                if prio.size and tile.lab_col.size:
-                    hit = np.isin(tile.lab_label, prio)
-                    if hit.any():
-                        # lab_* are in key order (column, then height): the last per column is highest.
-                        tile_label[tile.lab_col[hit]] = tile.lab_label[hit]
-                label[ra, rb] = tile_label.reshape(TILE, TILE)[la, lb]
                 top_u[ra, rb] = tile.top_u.reshape(TILE, TILE)[la, lb]
                 if tile.visited is not None:
                     visited[ra, rb] = tile.visited.reshape(TILE, TILE)[la, lb]
+        label, tentative = self.instances.raster(i_range, j_range, self.voxel_m, priority_labels)
         height = np.where(top_u == _EMPTY_U, np.nan, (top_u.astype(np.float64) + 1.0) * self.voxel_m)
-        return TopDown(i0, j0, self.voxel_m, label, height.astype(np.float32), visited)
+        return TopDown(i0, j0, self.voxel_m, label, height.astype(np.float32), visited, tentative)
+
+    def seen_share(self, box_ne_m: tuple[float, float, float, float]) -> float:
+        """The share of the voxel columns inside (north min, north max, east min, east max) metres
+        that hold any voxel: how much of that ground the camera has seen."""
+        n0, n1, e0, e1 = box_ne_m
+        v = self.voxel_m
+        i = (math.floor(n0 / v), max(math.floor(n0 / v) + 1, math.ceil(n1 / v)))
+        j = (math.floor(e0 / v), max(math.floor(e0 / v) + 1, math.ceil(e1 / v)))
+        return float(np.mean(~np.isnan(self.topdown(i, j).height_m)))
 
     def stmr(
         self,

@@ -2,8 +2,11 @@
 
 The Semantic-Topo-Metric Representation of Gao et al. (arXiv 2410.08500): a ``cells x cells`` window of
 ``cell_m`` metre cells centred on the UAV. Cell values: the most frequent non-zero landmark label
-among the top-down columns inside the cell (ties: the current sub-goal's labels first, then the lower
-id); if none, -1 where the UAV's past trajectory crossed the cell; else 0.
+among the top-down columns inside the cell, the labels being confirmed landmark instances'
+footprints (ties: the current sub-goal's labels first, then the lower id); if none, -1 where the
+UAV's past trajectory crossed the cell; else 0. Beside it, ``tentative`` pools the footprints of
+instances not yet confirmed the same way; the text shows such a cell as ``n?`` where the matrix
+has no label.
 
 Orientation:
 
@@ -47,7 +50,8 @@ _COMPASS = (
 class TopDown:
     """A top-down raster of the map over voxel columns ``i0 .. i0+H-1`` (north) x ``j0 .. j0+W-1``
     (east). ``label``: winning label per column (0 = none); ``height_m``: top of the highest occupied
-    voxel above the NED origin (NaN where nothing was seen); ``visited``: the UAV flew over it."""
+    voxel above the NED origin (NaN where nothing was seen); ``visited``: the UAV flew over it;
+    ``tentative``: the label of a landmark instance not yet confirmed (None: the source has none)."""
 
     i0: int
     j0: int
@@ -55,6 +59,7 @@ class TopDown:
     label: npt.NDArray[np.int16]
     height_m: npt.NDArray[np.float32]
     visited: npt.NDArray[np.bool_]
+    tentative: npt.NDArray[np.int16] | None = None
 
 
 class TopDownSource(Protocol):
@@ -71,10 +76,11 @@ class TopDownSource(Protocol):
 class Stmr:
     """One STMR window.
 
-    ``matrix``: int16 (cells, cells) of 0 / -1 / label id; ``heights_m``: float32 (cells, cells), the
-    highest obstacle top in metres above the NED origin seen in each cell (NaN where nothing was
-    seen); ``legend``: label id -> phrase for every named landmark and every id in the matrix;
-    ``text``: the prompt rendering.
+    ``matrix``: int16 (cells, cells) of 0 / -1 / label id (confirmed landmarks); ``heights_m``:
+    float32 (cells, cells), the highest obstacle top in metres above the NED origin seen in each cell
+    (NaN where nothing was seen); ``legend``: label id -> phrase for every named landmark and every
+    id in the matrix; ``text``: the prompt rendering; ``tentative``: int16 (cells, cells), the label
+    of landmarks not yet confirmed in each cell (0: none).
     """
 
     matrix: npt.NDArray[np.int16]
@@ -86,6 +92,7 @@ class Stmr:
     cell_m: float
     orientation: str
     text: str
+    tentative: npt.NDArray[np.int16]
 
     @property
     def uav_cell(self) -> tuple[int, int]:
@@ -186,15 +193,21 @@ def encode(
     pooled = _pool_labels(lab, prio)
     pooled = np.where((pooled == 0) & vis.any(axis=1), VISITED, pooled)
     matrix: npt.NDArray[np.int16] = pooled.reshape(cells, cells).astype(np.int16)
+    tentative = np.zeros((cells, cells), np.int16)
+    if td.tentative is not None and td.tentative.any():
+        tent = td.tentative[ri, rj].reshape(shape).transpose(0, 2, 1, 3).reshape(per_cell).astype(np.int64)
+        tentative = _pool_labels(tent, prio).reshape(cells, cells).astype(np.int16)
     top = np.where(np.isnan(hgt), -np.inf, hgt).max(axis=1)
     heights = np.where(np.isfinite(top), top, np.nan).reshape(cells, cells).astype(np.float32)
 
     legend = dict(sorted((label_names or {}).items()))
-    for v in np.unique(matrix[matrix > 0]).tolist():
+    for v in np.unique(np.concatenate((matrix[matrix > 0], tentative[tentative > 0]))).tolist():
         legend.setdefault(int(v), f"landmark {v}")
     centre = (float(center[0]), float(center[1]), float(center[2]))
-    text = render_text(matrix, heights if height_layer else None, legend, heading_deg, cell_m, orientation)
-    return Stmr(matrix, heights, legend, centre, heading_deg % 360.0, cells, cell_m, orientation, text)
+    text = render_text(
+        matrix, heights if height_layer else None, legend, heading_deg, cell_m, orientation, tentative=tentative
+    )
+    return Stmr(matrix, heights, legend, centre, heading_deg % 360.0, cells, cell_m, orientation, text, tentative)
 
 
 @lru_cache(maxsize=8)
@@ -237,10 +250,12 @@ def render_text(
     heading_deg: float,
     cell_m: float,
     orientation: str,
+    *,
+    tentative: npt.NDArray[np.integer] | None = None,
 ) -> str:
     """The matrix as prompt text: a header stating size, scale, orientation, UAV cell, heading and
     legend, then aligned rows with row / column numbers; the UAV's cell is shown as ``U`` (its value is
-    stated in the header)."""
+    stated in the header), a cell with only an unconfirmed landmark ``n`` as ``n?``."""
     cells = matrix.shape[0]
     half = cells // 2
     span = cells * cell_m
@@ -249,21 +264,36 @@ def render_text(
         axes = "north-up: row 0 is the north edge, column 0 the west edge"
     else:
         axes = f"heading-up: row 0 is straight ahead ({heading_words(heading)}), column 0 is to the left"
+    tokens = cell_tokens(matrix, tentative)
     present = {int(v) for v in np.unique(matrix) if v > 0}
-    legend_parts = [f"{k} = {v}" + ("" if k in present else " (not in view)") for k, v in legend.items()]
+    unsure = {int(v) for v in np.unique(tentative) if v > 0} - present if tentative is not None else set()
+    legend_parts = [
+        f"{k} = {v}" + ("" if k in present else " (unconfirmed)" if k in unsure else " (not in view)")
+        for k, v in legend.items()
+    ]
     lines = [
         f"Map: {cells}x{cells} cells of {cell_m:g} m ({span:g} m x {span:g} m), {axes}.",
-        f"UAV: row {half}, column {half} (marked U; its cell holds {int(matrix[half, half])}), "
+        f"UAV: row {half}, column {half} (marked U; its cell holds {tokens[half][half]}), "
         f"facing {heading_words(heading)} ({heading:.0f} deg).",
-        "Cells: 0 = nothing seen, -1 = flown over, n = landmark n.",
+        "Cells: 0 = nothing seen, -1 = flown over, n = landmark n, n? = landmark n not yet confirmed.",
         "Legend: " + ("; ".join(legend_parts) if legend_parts else "no landmarks yet") + ".",
     ]
-    lines += _grid_lines(matrix.astype(np.int64).tolist(), half)
+    lines += _grid_lines(tokens, half)
     if heights_m is not None:
         lines.append("Obstacle top per cell, metres above take-off (. = nothing seen):")
         hm = [["." if math.isnan(h) else str(round(h)) for h in row] for row in heights_m.tolist()]
         lines += _grid_lines(hm, half)
     return "\n".join(lines)
+
+
+def cell_tokens(matrix: npt.NDArray[np.integer], tentative: npt.NDArray[np.integer] | None) -> list[list[str]]:
+    """Each cell as the prompt writes it: its value, or ``n?`` where only a landmark not yet
+    confirmed is there."""
+    rows = [[str(v) for v in row] for row in matrix.astype(np.int64).tolist()]
+    if tentative is not None:
+        for r, c in zip(*np.nonzero((tentative > 0) & (matrix <= 0)), strict=True):
+            rows[r][c] = f"{int(tentative[r, c])}?"
+    return rows
 
 
 def sparse_text(stmr: Stmr) -> str:
@@ -274,7 +304,7 @@ def sparse_text(stmr: Stmr) -> str:
     header = stmr.text.split("\n")[:4]
     half = stmr.cells // 2
     lines = [*header, "Non-zero cells as row: columns=value (every cell not listed is 0; U is the UAV):"]
-    for r, row in enumerate(stmr.matrix.astype(np.int64).tolist()):
+    for r, row in enumerate(cell_tokens(stmr.matrix, stmr.tentative)):
         runs = _runs(row)
         if r == half:
             runs.append(f"{half}=U")
@@ -289,20 +319,20 @@ def sparse_text(stmr: Stmr) -> str:
     return "\n".join(lines)
 
 
-def _runs(row: list[int]) -> list[str]:
+def _runs(row: list[str]) -> list[str]:
     out, c = [], 0
     while c < len(row):
         end = c
         while end + 1 < len(row) and row[end + 1] == row[c]:
             end += 1
-        if row[c] != 0:
+        if row[c] != "0":
             out.append(f"{c}={row[c]}" if end == c else f"{c}-{end}={row[c]}")
         c = end + 1
     return out
 
 
-def _grid_lines(rows: list[list[int]] | list[list[str]], half: int) -> list[str]:
-    tokens = [[str(v) for v in row] for row in rows]
+def _grid_lines(rows: list[list[str]], half: int) -> list[str]:
+    tokens = [list(row) for row in rows]
     tokens[half][half] = "U"
     width = max(*(len(t) for row in tokens for t in row), len(str(len(rows[0]) - 1)))
     label_w = len(str(len(rows) - 1))

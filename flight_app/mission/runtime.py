@@ -37,6 +37,7 @@ from flight_app.config import AppConfig
 from flight_app.flight.runner import ActionOutcome, FlightSummary
 from flight_app.logs import get_logger
 from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
+from flight_app.mapping.instances import Landmark
 from flight_app.mapping.pipeline import MappingParams, MappingPipeline, prepare_frame
 from flight_app.mapping.semantic_map import FrameVoxels
 from flight_app.mapping.stmr import Stmr
@@ -137,9 +138,30 @@ class MissionResult:
     max_loop_stall_ms: float = 0.0
     #: where the heavy work ran ("process" / "thread") and the event loop's scheduling
     runtime: dict[str, str] = field(default_factory=dict)
+    #: the map's landmark instances at the end (:meth:`flight_app.mapping.instances.Landmark.as_dict`)
+    landmarks: list[dict[str, Any]] = field(default_factory=list)
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+@dataclass(frozen=True)
+class LabelledFrame:
+    """One frame's detections as the map takes them: ``detections`` (HxW, the 1-based detection
+    covering each pixel, 0 none; None when the masks were unusable, ``bad_masks`` says why),
+    ``detection_labels`` (each detection's label) and the frame reduced to voxels."""
+
+    detections: npt.NDArray[np.uint8] | None
+    detection_labels: npt.NDArray[np.int64]
+    reduced: FrameVoxels
+    bad_masks: str = ""
+
+    def label_image(self) -> npt.NDArray[np.uint8] | None:
+        """The landmark label of each pixel (what the recording shows)."""
+        if self.detections is None:
+            return None
+        labels: npt.NDArray[np.uint8] = self.detection_labels.astype(np.uint8)[self.detections]
+        return labels
 
 
 def label_and_reduce(
@@ -149,15 +171,16 @@ def label_and_reduce(
     intrinsics: Intrinsics,
     perception: Perception,
     pose: Pose,
-) -> tuple[npt.NDArray[np.uint16] | None, FrameVoxels, str]:
-    """One frame's label image and its reduction to voxels (pure: runs in the mapping process or a
-    worker thread). Masks of the wrong size leave the frame unlabelled; the third value says why."""
+) -> LabelledFrame:
+    """One frame's detection image and its reduction to voxels (pure: runs in the mapping process
+    or a worker thread). Masks of the wrong size leave the frame unlabelled (``bad_masks``)."""
     try:
-        labels: npt.NDArray[np.uint16] | None = perception.label_image(intrinsics.height, intrinsics.width)
-        bad_masks = ""
+        index, detection_labels = perception.index_image(intrinsics.height, intrinsics.width)
     except ValueError as exc:
-        labels, bad_masks = None, str(exc)
-    return labels, prepare_frame(params, mount, depth_m, intrinsics, labels, pose), bad_masks
+        nothing = np.zeros(1, np.int64)
+        return LabelledFrame(None, nothing, prepare_frame(params, mount, depth_m, intrinsics, None, pose), str(exc))
+    reduced = prepare_frame(params, mount, depth_m, intrinsics, index, pose, detection_labels)
+    return LabelledFrame(index, detection_labels, reduced)
 
 
 class Mission:
@@ -318,6 +341,8 @@ class Mission:
         r.plan = [{"description": s.description, "status": s.status} for s in (self.plan.subgoals if self.plan else ())]
         r.camera = dict(self._camera, dropped_by_perception=self.worker.frames_skipped)
         r.perception = self.worker.stats()
+        with self._map_lock:
+            r.landmarks = [lm.as_dict() for lm in self.mapping.map.instances.landmarks()]
 
     async def _supervised(self, name: str, stage: Callable[[], Awaitable[None]]) -> None:
         """Run a stage; a crash stops the flight safely instead of tearing the task group down."""
@@ -353,43 +378,48 @@ class Mission:
             self.runner.camera_frame(self._now())
             self.frames.publish(frame, frame.t_s)
 
-    def _integrate(self, frame: Frame, perception: Perception) -> tuple[bool, Any]:
-        """In a worker thread: the label image, back-projection and the per-voxel reduction outside
-        the map lock (in the mapping process when there is one); only the merge holds the lock, so
-        an STMR read waits for the merge alone. Returns whether the frame went into the map, and its
-        label image."""
+    def _integrate(self, frame: Frame, perception: Perception) -> LabelledFrame | None:
+        """In a worker thread: the detection image, back-projection and the per-voxel reduction
+        outside the map lock (in the mapping process when there is one); only the merge holds the
+        lock, so an STMR read waits for the merge alone. Returns the frame as it went into the
+        map, or None when it did not."""
         assert frame.pose is not None
         args = (self.mapping.params, self.mapping.mount, frame.depth_m, frame.intrinsics, perception, frame.pose)
         try:
             if self.mapping_process is None:
-                labels, reduced, bad_masks = label_and_reduce(*args)
+                labelled = label_and_reduce(*args)
             else:
-                labels, reduced, bad_masks = self.mapping_process.call(
-                    label_and_reduce, *args, timeout_s=MAPPING_CALL_TIMEOUT_S
-                )
+                labelled = self.mapping_process.call(label_and_reduce, *args, timeout_s=MAPPING_CALL_TIMEOUT_S)
         except ComputeCrashed as exc:  # the next frame starts a fresh process
             log.error("mapping.process_crashed", error=str(exc), seq=frame.seq)
-            return False, None
-        if bad_masks:  # a model gave masks of the wrong size: the depth is mapped, unlabelled
-            log.warning("perception.bad_masks", error=bad_masks, seq=frame.seq)
+            return None
+        if labelled.bad_masks:  # a model gave masks of the wrong size: the depth is mapped, unlabelled
+            log.warning("perception.bad_masks", error=labelled.bad_masks, seq=frame.seq)
         with self._map_lock:
-            self.mapping.commit(reduced, frame.pose)
-        return True, labels
+            self.mapping.commit(labelled.reduced, frame.pose, frame.t_s)
+        return labelled
 
     async def _mapping_stage(self) -> None:
         seen = 0
         while True:
             seen, (frame, perception) = await self.percepts.next_after(seen)
-            mapped, labels = await run_sync(self._integrate, frame, perception)
-            if not mapped:
+            labelled = await run_sync(self._integrate, frame, perception)
+            if labelled is None:
                 continue
             if self.recorder is not None:
                 self.recorder.record_frame(
-                    frame.seq, frame.t_s, frame.rgb, frame.depth_m, frame.intrinsics, frame.pose, labels
+                    frame.seq,
+                    frame.t_s,
+                    frame.rgb,
+                    frame.depth_m,
+                    frame.intrinsics,
+                    frame.pose,
+                    labelled.label_image(),
+                    labelled.detections,
                 )
-                self._record(
-                    "/perception", {"seq": frame.seq, "instances": perception.footprint(), "note": perception.note}
-                )
+                footprint = {"seq": frame.seq, "instances": perception.footprint(), "note": perception.note}
+                footprint["detection_labels"] = labelled.detection_labels.tolist()
+                self._record("/perception", footprint)
             self.mapped.publish(frame.t_s, self._now())
 
     async def _telemetry_stage(self) -> None:
@@ -435,9 +465,12 @@ class Mission:
                 last_ping = now
 
     # ------------------------------------------------------------------ the planner loop
-    def _stmr(self, center: tuple[float, float, float], heading_deg: float, priority: tuple[int, ...]) -> Stmr:
+    def _stmr(
+        self, center: tuple[float, float, float], heading_deg: float, priority: tuple[int, ...]
+    ) -> tuple[Stmr, tuple[Landmark, ...]]:
+        """The STMR window and the landmark instances, both of the same state of the map."""
         with self._map_lock:
-            return self.mapping.map.stmr(
+            stmr = self.mapping.map.stmr(
                 center,
                 heading_deg=heading_deg,
                 cells=self.config.mapping.stmr_cells,
@@ -446,6 +479,7 @@ class Mission:
                 priority_labels=priority,
                 height_layer=self.config.mapping.height_layer,
             )
+            return stmr, tuple(self.mapping.map.instances.landmarks())
 
     async def _wait_for_map(self, after_seq: int) -> None:
         try:
@@ -477,6 +511,10 @@ class Mission:
                 self.plan = result.plan
             self._record_step(rec, request, result)
             if result.stop:
+                if result.outcome is not None and result.outcome != MissionOutcome.DECLARED_DONE:
+                    self._source_end = result.outcome
+                    await self._state_change(str(result.outcome), result.reason, step=step)
+                    return
                 self._source_end = MissionOutcome.DECLARED_DONE
                 await self._state_change("declared done", "the planner declared the instruction done", step=step)
                 return
@@ -500,7 +538,7 @@ class Mission:
         frame_t = self.mapped.peek()  # the newest frame in the map this STMR is made from
         mapped_t = self.mapped.t_s  # when that frame went into the map
         priority = self.plan.current_labels()
-        stmr = await run_sync(self._stmr, position_ned_m, yaw_deg, priority)
+        stmr, landmarks = await run_sync(self._stmr, position_ned_m, yaw_deg, priority)
         stmr_t = self._now()
         # Recorded before anything else can run on the loop: every frame recorded so far is in
         # this STMR and none after it, which is what replay reproduces.
@@ -514,6 +552,7 @@ class Mission:
             step,
             tuple(self._history[-self.config.planner.history_len :]) if self.config.planner.history_len else (),
             self.bounds,
+            landmarks,
         )
         rec = StepRecord(
             step,

@@ -18,6 +18,8 @@ import numpy.typing as npt
 from flight_app.errors import FlightAppError
 from flight_app.sources.frames import Frame
 
+MAX_DETECTIONS = 255  # per frame, what an 8-bit detection index holds
+
 
 class PerceptionError(FlightAppError):
     """A perceptor cannot work at all (model missing or invalid, no vocabulary). Per-frame trouble
@@ -50,12 +52,23 @@ class Perception:
 
     def label_image(self, height_px: int, width_px: int) -> npt.NDArray[np.uint16]:
         """HxW map labels (0 = nothing); where masks overlap the higher score wins."""
-        out = np.zeros((height_px, width_px), np.uint16)
-        for inst in sorted(self.instances, key=lambda i: i.score):
+        index, labels = self.index_image(height_px, width_px)
+        return labels.astype(np.uint16)[index]
+
+    def index_image(self, height_px: int, width_px: int) -> tuple[npt.NDArray[np.uint8], npt.NDArray[np.int64]]:
+        """HxW detections: the 1-based position in ``instances`` of the one that covers each pixel
+        (0 = none; where masks overlap the higher score wins), and each position's label (entry 0
+        is 0). At most the 255 highest-scoring instances."""
+        out = np.zeros((height_px, width_px), np.uint8)
+        best = sorted(range(len(self.instances)), key=lambda i: -self.instances[i].score)[:MAX_DETECTIONS]
+        kept = sorted(best)  # in their order in ``instances``
+        labels = np.array([0, *(self.instances[i].label for i in kept)], np.int64)
+        for slot in sorted(range(1, len(kept) + 1), key=lambda s: self.instances[kept[s - 1]].score):
+            inst = self.instances[kept[slot - 1]]  # the highest score is drawn last
             if inst.mask.shape != (height_px, width_px):
                 raise ValueError(f"mask {inst.mask.shape} does not match the frame {height_px}x{width_px}")
-            out[inst.mask] = inst.label
-        return out
+            out[inst.mask] = slot
+        return out, labels
 
     def footprint(self) -> list[dict[str, Any]]:
         """What the recorder keeps per instance (the masks themselves go in as the label image)."""

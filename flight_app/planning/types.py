@@ -12,8 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Literal, Protocol
 
+from flight_app.mapping.instances import Landmark
 from flight_app.mapping.stmr import Stmr
-from flight_app.outcomes import Verdict
+from flight_app.outcomes import MissionOutcome, Verdict
 from flight_app.safety.actions import Action
 
 SubgoalStatus = Literal["todo", "in process", "completed"]
@@ -106,6 +107,10 @@ class ActionBounds:
 
 @dataclass(frozen=True)
 class PlanRequest:
+    """What a planner is asked with: the plan with its statuses, the STMR window, the pose, the
+    recent history, the action bounds and the map's landmark instances (confirmed or not, with
+    their evidence: what the route executor resolves referents on)."""
+
     plan: MissionPlan
     stmr: Stmr
     position_ned_m: tuple[float, float, float]
@@ -114,6 +119,7 @@ class PlanRequest:
     step: int
     history: tuple[HistoryEntry, ...] = ()
     bounds: ActionBounds = ActionBounds()
+    landmarks: tuple[Landmark, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -124,7 +130,10 @@ class PlanResult:
     action: Action | None
     reason: str = ""
     plan: MissionPlan | None = None  # the plan with the statuses this step updated
-    stop: bool = False  # the planner considers the mission complete (the action is then hover)
+    stop: bool = False  # the planner ends the mission (the action is then hover)
+    #: how a stop ends the mission: None, the planner declares the instruction done; or another
+    #: outcome it knows (LANDMARK_NOT_FOUND: it looked and did not find what the words name)
+    outcome: MissionOutcome | None = None
     thought: str = ""
     raw_reply: str = ""
     prompt: str = ""

@@ -1,11 +1,12 @@
 """`flight-app replay`: re-run map -> STMR from a flight recording and compare with what was flown.
 
-The recording holds each frame's depth (16UC1 millimetres), perception labels, intrinsics and pose, the
-mapping parameters (``/mission``) and every STMR the planner saw (``/stmr``). Replay feeds the same
-frames through the same :class:`MappingPipeline`, recomputes each STMR with the recorded window
-parameters, and reports where they differ. The file is untrusted: a message that cannot be used
-(bad JSON, missing fields, an undecodable image) is reported with its channel and offset and replay
-goes on; a file whose framing is damaged is replayed up to the damage.
+The recording holds each frame's depth (16UC1 millimetres), perception labels and detections,
+intrinsics and pose, the mapping parameters (``/mission``) and every STMR the planner saw
+(``/stmr``). Replay feeds the same frames through the same :class:`MappingPipeline`, recomputes
+each STMR with the recorded window parameters, and reports where they differ. The file is
+untrusted: a message that cannot be used (bad JSON, missing fields, an undecodable image) is
+reported with its channel and offset and replay goes on; a file whose framing is damaged is
+replayed up to the damage.
 
 With a ``planner`` (the heuristic, or an LLM through its client), every recorded decision is asked
 again, in order, with the recomputed STMR and the recorded sub-goal statuses, pose and history
@@ -117,6 +118,7 @@ class _Replayer:
         elif msg.topic == "/camera/frame":
             self.flush_frame()
             frame["seq"] = d["seq"]
+            frame["t_s"] = msg.log_time_ns / 1e9
             # The exact librealsense model (the calibration carries Foxglove's name for it).
             frame["distortion"] = (d.get("distortion_model", "none"), tuple(d.get("distortion_coeffs", ())))
         elif msg.topic == "/camera/calibration":
@@ -131,6 +133,10 @@ class _Replayer:
             frame["rgb"] = decode_image(d)
         elif msg.topic == "/perception/labels":
             frame["labels"] = decode_image(d)
+        elif msg.topic == "/perception/detections":
+            frame["detections"] = decode_image(d)
+        elif msg.topic == "/perception" and "detection_labels" in d:
+            frame["detection_labels"] = np.asarray(d["detection_labels"], np.int64)
         elif msg.topic == "/stmr":
             self.flush_frame()
             self.last_stmr = _compare(self._pipeline(), d, self.report)
@@ -139,13 +145,7 @@ class _Replayer:
 
     def _mission(self, d: dict[str, Any]) -> None:
         self.mission = d
-        base = MappingParams()
-        self.params = MappingParams(
-            float(d.get("voxel_m", base.voxel_m)),
-            float(d.get("min_range_m", base.min_range_m)),
-            float(d.get("max_range_m", base.max_range_m)),
-            int(d.get("decimation", base.decimation)),
-        )
+        self.params = MappingParams.from_dict(d)
         self.label_names = {int(k): str(v) for k, v in d.get("label_names", {}).items()}
         if self.perceptor is not None:
             self.perceptor.set_vocabulary([self.label_names[k] for k in sorted(self.label_names)])
@@ -171,13 +171,17 @@ class _Replayer:
             self.report.frames_without_pose += 1
             return
         depth = depth_from_mm(frame["depth_mm"])
-        labels = frame.get("labels")
+        # The detections as the flight mapped them; a recording without them, its labels (each label
+        # one detection).
+        labels, detection_labels = frame.get("labels"), None
+        if frame.get("detections") is not None and frame.get("detection_labels") is not None:
+            labels, detection_labels = frame["detections"], frame["detection_labels"]
         if self.perceptor is not None and frame.get("rgb") is not None:
             intr = frame["intr"]
             f = Frame(frame.get("seq", 0), 0.0, frame["rgb"], depth, intr, pose)
-            labels = self.perceptor.perceive(f).label_image(intr.height, intr.width)
+            labels, detection_labels = self.perceptor.perceive(f).index_image(intr.height, intr.width)
             self.report.frames_perceived += 1
-        self._pipeline().add_frame(depth, frame["intr"], pose, labels)
+        self._pipeline().add_frame(depth, frame["intr"], pose, labels, frame.get("t_s", 0.0), detection_labels)
 
 
 def _pose(d: dict[str, Any]) -> Pose:
@@ -238,9 +242,14 @@ def _compare(pipeline: MappingPipeline, d: dict[str, Any], report: ReplayReport)
         orientation=d["orientation"],
         priority_labels=tuple(d.get("priority_labels", ())),
     )
-    recorded = stmr_matrix(d).astype(np.int16)
+    recorded = stmr_matrix(d)
+    if recorded is None:
+        raise ValueError("the /stmr message has no matrix")
     report.stmr_compared += 1
     diff = int(np.count_nonzero(recorded != s.matrix))
+    tentative = stmr_matrix(d, "tentative")  # unconfirmed landmarks (recordings since they exist)
+    if tentative is not None:
+        diff += int(np.count_nonzero(tentative != s.tentative))
     if diff == 0:
         report.stmr_identical += 1
     else:

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from flight_app.mapping.instances import InstanceParams
+
 NUM: dict[str, Any] = {"type": "number"}
 INT: dict[str, Any] = {"type": "integer"}
 STR: dict[str, Any] = {"type": "string"}
@@ -52,7 +54,20 @@ def _obj(title: str | None = None, *, extra: bool = False, **props: Any) -> dict
 
 NED = _vec(3)
 _HISTORY = _obj(step=INT, action=STR, verdict=STR, reason=STR, position_ned_m=_opt(NED), heading_deg=_opt(NUM))
-_MAPPING: dict[str, Any] = {"voxel_m": NUM, "min_range_m": NUM, "max_range_m": NUM, "decimation": NUM}
+_INSTANCES: dict[str, Any] = {
+    "title": "how the landmark instances are built and judged (flight_app.mapping.instances.InstanceParams)",
+    "type": "object",
+    "properties": {name: NUM for name in InstanceParams.__dataclass_fields__},
+    "required": sorted(InstanceParams.__dataclass_fields__),
+    "additionalProperties": False,
+}
+_MAPPING: dict[str, Any] = {
+    "voxel_m": NUM,
+    "min_range_m": NUM,
+    "max_range_m": NUM,
+    "decimation": NUM,
+    "instances": _opt(_INSTANCES),
+}
 
 #: topic -> (schema name, JSON Schema)
 SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -93,13 +108,16 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     "/perception": (
         "flight_app.Perception",
         _obj(
-            "the landmarks found in one frame (masks: /perception/labels)",
+            "the landmarks found in one frame (masks: /perception/labels, /perception/detections)",
             seq=INT,
             instances={
                 "type": "array",
                 "items": _obj(label=INT, phrase=STR, score=NUM, box_xyxy_px=_vec(4), pixels=INT, caption=STR),
             },
             note=STR,
+            detection_labels=_opt(
+                {"type": "array", "items": INT, "description": "the label of each /perception/detections index"}
+            ),
         ),
     ),
     "/stmr": (
@@ -118,6 +136,13 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
                 "items": STR,
                 "description": "the label matrix, one string of space-separated label ids per row, top row first",
             },
+            tentative_rows=_opt(
+                {
+                    "type": "array",
+                    "items": STR,
+                    "description": "the labels of landmarks not yet confirmed, as matrix_rows (0: none)",
+                }
+            ),
             text=STR,
             legend=_map(STR, "label id -> landmark"),
         ),

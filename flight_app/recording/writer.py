@@ -9,6 +9,7 @@ with the JSON Schemas of :mod:`flight_app.recording.schemas`. ``docs/recording.m
 | /camera/color | foxglove.CompressedImage | JPEG or PNG (config) |
 | /camera/depth | foxglove.RawImage | ``16UC1``, millimetres (lossless; the MCAP chunks are zstd-compressed) |
 | /perception/labels | foxglove.RawImage | ``mono8``, landmark label per pixel (the masks' footprint) |
+| /perception/detections | foxglove.RawImage | ``mono8``, detection per pixel (1-based, /perception's labels) |
 | /camera/calibration | foxglove.CameraCalibration | intrinsics (``plumb_bob`` for RealSense brown_conrady) |
 | /camera/pose | foxglove.PoseInFrame | vehicle pose (NED, frame ``ned``) the frame was mapped with |
 | /tf | foxglove.FrameTransforms | world (ENU) -> base_link (FLU) -> camera_color_optical; world -> ned |
@@ -71,7 +72,7 @@ from flight_app.sources.frames import depth_to_mm
 
 log = get_logger("recorder")
 
-IMAGE_TOPICS = ("/camera/color", "/camera/depth", "/perception/labels")
+IMAGE_TOPICS = ("/camera/color", "/camera/depth", "/perception/labels", "/perception/detections")
 #: 1-sigma horizontal, vertical position error (m) by MAVLink GPS fix type, for LocationFix's
 #: covariance (APPROXIMATED): typical receiver figures, not the vehicle's own estimate (the telemetry
 #: carries none). No fix (0, 1): covariance UNKNOWN.
@@ -189,9 +190,12 @@ class FlightRecorder:
         intrinsics: Intrinsics,
         pose: Pose | None,
         labels: npt.NDArray[np.integer] | None = None,
+        detections: npt.NDArray[np.integer] | None = None,
     ) -> None:
-        """One camera frame with what it was mapped with (non-blocking; encoding happens later)."""
-        self._put("/camera/color", ("frame", seq, t_s, rgb, depth_m, intrinsics, pose, labels))
+        """One camera frame with what it was mapped with (non-blocking; encoding happens later):
+        the label and the detection index (1-based into /perception's ``detection_labels``) of
+        each pixel."""
+        self._put("/camera/color", ("frame", seq, t_s, rgb, depth_m, intrinsics, pose, labels, detections))
 
     def record_mount(self, t_s: float, mount: CameraMount) -> None:
         self.record(
@@ -323,21 +327,30 @@ class FlightRecorder:
             self._write_proto("/vehicle/location", t_s, fix)
 
     def _scene(self, t_s: float, p: dict[str, Any]) -> None:
-        """The STMR window as cubes in the world frame: one per landmark cell, coloured by label."""
+        """The STMR window as cubes in the world frame: one per landmark cell, coloured by label;
+        faint where the landmark is not yet confirmed."""
         matrix = stmr_matrix(p)
+        if matrix is None:
+            return
+        tentative = stmr_matrix(p, "tentative")
         entity = SceneEntity(frame_id="world", id="stmr", frame_locked=False)
         entity.timestamp.FromNanoseconds(self._ns(t_s))
         entity.lifetime.SetInParent()  # zero: shown until the next window (same id) replaces it
         altitude = -float(p["center_ned"][2])
-        for r, c in np.argwhere(matrix > 0).tolist():
+        cells = [(r, c, int(matrix[r, c]), 0.35) for r, c in np.argwhere(matrix > 0).tolist()]
+        if tentative is not None:
+            cells += [
+                (r, c, int(tentative[r, c]), 0.12) for r, c in np.argwhere((tentative > 0) & (matrix <= 0)).tolist()
+            ]
+        for r, c, label, alpha in cells:
             n, e = cell_center_ned(p["center_ned"], p["heading_deg"], p["cells"], p["cell_m"], p["orientation"], r, c)
             cube = CubePrimitive()
             cube.pose.position.x, cube.pose.position.y, cube.pose.position.z = e, n, altitude / 2
             cube.pose.orientation.w = 1.0
             cube.size.x = cube.size.y = float(p["cell_m"]) * 0.9
             cube.size.z = max(altitude, 0.5)
-            red, green, blue = _SCENE_COLOURS[(int(matrix[r, c]) - 1) % len(_SCENE_COLOURS)]
-            cube.color.CopyFrom(Color(r=red, g=green, b=blue, a=0.35))
+            red, green, blue = _SCENE_COLOURS[(label - 1) % len(_SCENE_COLOURS)]
+            cube.color.CopyFrom(Color(r=red, g=green, b=blue, a=alpha))
             entity.cubes.append(cube)
         update = SceneUpdate()
         update.entities.append(entity)
@@ -371,7 +384,15 @@ class FlightRecorder:
         self._write_proto(topic, t_s, msg)
 
     def _frame(
-        self, seq: int, t_s: float, rgb: Any, depth_m: Any, intr: Intrinsics, pose: Pose | None, labels: Any
+        self,
+        seq: int,
+        t_s: float,
+        rgb: Any,
+        depth_m: Any,
+        intr: Intrinsics,
+        pose: Pose | None,
+        labels: Any,
+        detections: Any,
     ) -> None:
         frame: dict[str, Any] = {
             "seq": seq,
@@ -413,6 +434,8 @@ class FlightRecorder:
             self._raw("/camera/depth", t_s, depth_to_mm(depth_m), "16UC1", "camera_color_optical")
         if labels is not None:
             self._raw("/perception/labels", t_s, np.asarray(labels, np.uint8), "mono8", "camera_color_optical")
+        if detections is not None:
+            self._raw("/perception/detections", t_s, np.asarray(detections, np.uint8), "mono8", "camera_color_optical")
 
     def _run(self) -> None:
         while True:
@@ -446,18 +469,20 @@ def stmr_payload(s: Any, *, step: int, priority_labels: tuple[int, ...]) -> dict
         "orientation": s.orientation,
         "priority_labels": list(priority_labels),
         "matrix_rows": [" ".join(str(int(v)) for v in row) for row in s.matrix],
+        "tentative_rows": [" ".join(str(int(v)) for v in row) for row in s.tentative],
         "text": s.text,
         "legend": {str(k): v for k, v in s.legend.items()},
     }
 
 
-def stmr_matrix(payload: dict[str, Any]) -> npt.NDArray[np.int32]:
-    """A /stmr message's label matrix: ``matrix_rows`` (one string a row), or the ``matrix`` array
-    of arrays that recordings before it hold."""
-    if "matrix_rows" in payload:
-        rows = [[int(v) for v in row.split()] for row in payload["matrix_rows"]]
+def stmr_matrix(payload: dict[str, Any], key: str = "matrix") -> npt.NDArray[np.int32] | None:
+    """A /stmr message's label matrix (``key`` "matrix") or its unconfirmed landmarks' ("tentative"):
+    ``<key>_rows`` (one string a row), or the ``matrix`` array of arrays that older recordings hold;
+    None where the message has none (a recording from before the tentative matrix)."""
+    if f"{key}_rows" in payload:
+        rows = [[int(v) for v in row.split()] for row in payload[f"{key}_rows"]]
         return np.asarray(rows, np.int32).reshape(len(rows), -1)
-    return np.asarray(payload["matrix"], np.int32)
+    return np.asarray(payload[key], np.int32) if key in payload else None
 
 
 def _quaternion(r: npt.NDArray[np.float64]) -> tuple[float, float, float, float]:

@@ -9,16 +9,21 @@ from flight_app.planning.subgoals import rule_based_plan
 from flight_app.planning.types import MissionPlan, PlanRequest
 
 
-def landmark(m: SemanticMap, n: float, e: float, label: int, size_m: float = 4.0) -> None:
+def landmark(m: SemanticMap, n: float, e: float, label: int, size_m: float = 4.0, *, confirmed: bool = True) -> None:
+    """A landmark centred on (n, e): seen in three frames from three places (a confirmed landmark),
+    or with ``confirmed`` False in one."""
     g = np.arange(-size_m / 2 + 0.25, size_m / 2, 0.5)
     nn, ee = np.meshgrid(n + g, e + g, indexing="ij")
-    m.integrate(np.stack([nn.ravel(), ee.ravel(), np.full(nn.size, -2.0)], axis=1), np.full(nn.size, label))
+    pts = np.stack([nn.ravel(), ee.ravel(), np.full(nn.size, -2.0)], axis=1)
+    for k in range(3 if confirmed else 1):
+        m.integrate(pts, np.full(nn.size, label), camera_ned_m=(n - 40.0, e + 5.0 * k, -20.0), t_s=float(k))
 
 
 def request(m: SemanticMap, plan: MissionPlan, pos=(0.0, 0.0, -10.0), heading=0.0, step=0, history=()) -> PlanRequest:
     m.set_label_names(plan.label_names)
     stmr = m.stmr(pos, heading_deg=heading, priority_labels=plan.current_labels())
-    return PlanRequest(plan, stmr, pos, heading, -pos[2], step, tuple(history))
+    landmarks = tuple(m.instances.landmarks())
+    return PlanRequest(plan, stmr, pos, heading, -pos[2], step, tuple(history), landmarks=landmarks)
 
 
 PLAN = rule_based_plan("fly to the red building, then go to the white car")

@@ -58,10 +58,11 @@ def test_bench_mapping_json(capsys):
     for case in ("empty_full", "large_full", "empty_decimated_2x", "large_decimated_2x"):
         assert data[case]["points_per_frame"] > 0
         assert data[case]["whole"]["median_ms"] > 0
+        # Every stage is timed, the instance stage on its own.
+        assert all(data[case][stage]["median_ms"] > 0 for stage in ("backproject", "reduce", "merge", "instances"))
+        assert data[case]["instances_held"] > 0
     assert data["large_full"]["voxels_before"] >= 20000
     assert set(data["summary"]) == set(data["targets"])
-    # The one-pass frame reduction gives exactly what the two-pass one gave.
-    assert all(r["identical"] and r["before_ms"] > 0 for r in data["reduce"].values())
 
 
 def test_bench_eval_runs_the_split_it_names_and_prints_its_target(capsys):

@@ -105,16 +105,29 @@ def test_ground_truth_frames_give_labelled_points_and_a_correct_stmr():
     assert inst.mask.sum() == (frame.instance == 7).sum() and inst.score == pytest.approx(1.0)
     x0, y0, x1, y1 = inst.box_xyxy_px
     assert x0 < 80 < x1 and y0 < y1  # the red building straddles the image centre line... mostly left
-    labels = result.label_image(INTR.height, INTR.width)
+    index, detection_labels = result.index_image(INTR.height, INTR.width)
+    assert detection_labels.tolist() == [0, 1] and np.array_equal(index > 0, inst.mask)
+    assert np.array_equal(result.label_image(INTR.height, INTR.width), index.astype(np.uint16))
     pipe = MappingPipeline(MappingParams(max_range_m=60.0), mount, {1: "red brick building", 2: "parking lot"})
-    pipe.add_frame(frame.depth_m, INTR, pose, labels)
+    for k in range(3):  # seen from three places 4 m apart: confirmed
+        at = Pose.from_euler_deg((0.0, 4.0 * k, -10.0), yaw_deg=0.0)
+        pipe.add_frame(_frame(world, at, mount).depth_m, INTR, at, index if k == 0 else None, float(k))
+    once = pipe.map.stmr((0.0, 0.0, -10.0))  # seen labelled once, then twice not: tentative, weaker
+    assert once.tentative.any() and not (once.matrix > 0).any()
+    assert pipe.map.instances.landmarks()[0].existence < 0.6
+    for k in range(3):
+        at = Pose.from_euler_deg((0.0, 4.0 * k, -10.0), yaw_deg=0.0)
+        f = _frame(world, at, mount)
+        index, detection_labels = p.perceive(f).index_image(INTR.height, INTR.width)
+        pipe.add_frame(f.depth_m, INTR, at, index, float(k + 3), detection_labels)
     s = pipe.map.stmr((0.0, 0.0, -10.0), heading_deg=0.0, cells=20, cell_m=5.0, priority_labels=(1,))
     rows, cols = np.nonzero(s.matrix == 1)
     assert len(rows) > 0
     for r, c in zip(rows, cols, strict=True):
         n, e = s.cell_center_ned(int(r), int(c))
-        # Every labelled cell lies on the red building's footprint (cells of 5 m; centres within 2.5 m).
-        assert 20.0 - 2.5 <= n <= 30.0 + 2.5 and -8.0 - 2.5 <= e <= 2.0 + 2.5
+        # Every labelled cell lies on the red building's footprint: cells of 5 m (centres within 2.5 m)
+        # over a footprint of 2 m cells (a wall's points fall in the cell beside it: 2 m more).
+        assert 20.0 - 4.5 <= n <= 30.0 + 4.5 and -8.0 - 4.5 <= e <= 2.0 + 4.5
     assert not np.any(s.matrix == 2)  # nothing was called a parking lot
 
 

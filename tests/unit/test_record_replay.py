@@ -365,3 +365,4 @@ def test_missing_values_are_left_out_and_old_matrices_still_read():
     new = {"matrix_rows": ["0 1 2", "3 0 0"]}
     old = {"matrix": [[0, 1, 2], [3, 0, 0]]}
     assert stmr_matrix(new).tolist() == stmr_matrix(old).tolist() == [[0, 1, 2], [3, 0, 0]]
+    assert stmr_matrix(old, "tentative") is None  # recorded before the unconfirmed landmarks were

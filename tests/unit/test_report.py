@@ -17,7 +17,8 @@ from flight_app.safety.geofence import AppFence
 def _map() -> SemanticMap:
     m = SemanticMap(label_names={1: "red building"})
     pts = np.array([[30.0 + i * 0.5, 10.0 + j * 0.5, -5.0] for i in range(10) for j in range(10)], np.float32)
-    m.integrate(pts, np.ones(len(pts), np.int32))
+    for k in range(3):  # three frames from three places: a confirmed landmark
+        m.integrate(pts, np.ones(len(pts), np.int32), camera_ned_m=(0.0, 4.0 * k, -10.0))
     return m
 
 

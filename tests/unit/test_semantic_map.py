@@ -1,6 +1,5 @@
-"""SemanticMap: majority pooling, column priority, heights, trajectory, storage, bad input."""
-
-from collections import Counter, defaultdict
+"""SemanticMap: occupancy and heights, trajectory, storage, bad input; the labels are the landmark
+instances' (tests/unit/test_instances.py), read through the top-down projection here."""
 
 import numpy as np
 import pytest
@@ -20,47 +19,40 @@ def _column(m: SemanticMap, n: float, e: float, priority=()):
     return int(td.label[0, 0]), float(td.height_m[0, 0]), bool(td.visited[0, 0])
 
 
-def test_majority_label_per_voxel_and_lower_id_wins_ties():
-    m = SemanticMap(voxel_m=1.0)
-    m.integrate(_pts(*[(0.5, 0.5, -0.5)] * 3, *[(0.2, 0.8, -0.1)] * 2), np.array([2, 2, 2, 1, 1]))
-    assert _column(m, 0.5, 0.5)[0] == 2
-    m.integrate(_pts(*[(0.5, 0.5, -0.5)] * 2), np.array([1, 1]))  # label 1 now has 4 hits, label 2 has 3
-    assert _column(m, 0.5, 0.5)[0] == 1
-    m.integrate(_pts((0.5, 0.5, -0.5)), np.array([2]))  # 4 : 4 -> the lower id
-    assert _column(m, 0.5, 0.5)[0] == 1
+def _patch(n: float, e: float, size_m: float = 6.0, down: float = -0.5):
+    g = np.arange(-size_m / 2 + 0.25, size_m / 2, 0.5)
+    nn, ee = np.meshgrid(n + g, e + g, indexing="ij")
+    return np.stack([nn.ravel(), ee.ravel(), np.full(nn.size, down)], axis=1)
 
 
-def test_unlabelled_points_count_as_occupancy_and_height():
+def test_points_give_occupancy_and_the_top_of_the_highest_voxel():
     m = SemanticMap()
     m.integrate(_pts((3.5, 3.5, -2.5), (3.5, 3.5, -7.2)), np.array([4, 0]))
     label, height, _ = _column(m, 3.5, 3.5)
     assert height == 8.0  # top face of the voxel 7..8 m above the origin
-    assert label == 0  # the top voxel is unlabelled
-    assert _column(m, 3.5, 3.5, priority=(4,))[0] == 4  # ...but a sub-goal label anywhere wins
-    # Unlabelled points do not vote against labels in their voxel.
-    m.integrate(_pts(*[(3.5, 3.5, -2.5)] * 5), np.zeros(5, np.int64))
-    assert _column(m, 3.5, 3.5, priority=(4,))[0] == 4
+    assert label == 0  # one frame's labels are not a landmark yet
+    assert np.isnan(_column(m, 10.5, 3.5)[1])  # nothing seen there
 
 
-def test_column_priority_rule():
+def test_a_confirmed_landmark_labels_its_columns_and_priority_decides_where_two_overlap():
     m = SemanticMap()
-    # Column: road (1) at ground, building (2) on top.
-    m.integrate(_pts((0.5, 0.5, -0.5), (0.5, 0.5, -9.5)), np.array([1, 2]))
-    assert _column(m, 0.5, 0.5)[0] == 2
-    assert _column(m, 0.5, 0.5, priority=(1,))[0] == 1
-    assert _column(m, 0.5, 0.5, priority=(3,))[0] == 2
-    # Several priority labels in one column: the highest of them.
-    m.integrate(_pts((0.5, 0.5, -4.5)), np.array([3]))
-    assert _column(m, 0.5, 0.5, priority=(1, 3))[0] == 3
+    road, building = _patch(0.0, 0.0, 10.0), _patch(0.0, 0.0, 6.0, down=-9.5)
+    pts = np.concatenate([road, building])
+    labels = np.concatenate([np.full(len(road), 1), np.full(len(building), 2)])
+    for k in range(3):  # three frames from three places: both confirmed
+        m.integrate(pts, labels, camera_ned_m=(-30.0 + 5 * k, 0.0, -20.0), t_s=k)
+    assert _column(m, 0.5, 0.5)[0] == 2  # the more certain one, then the higher id: the building
+    assert _column(m, 0.5, 0.5, priority=(1,))[0] == 1  # a sub-goal label wins where footprints overlap
+    assert _column(m, 4.5, 4.5, priority=(2,))[0] == 1  # only the road there
 
 
 def test_negative_coordinates_and_tile_boundaries():
     m = SemanticMap(voxel_m=1.0)
-    pts = _pts((-0.5, -0.5, -1), (-32.5, 31.5, -1), (31.9, -32.1, -1), (32.0, 32.0, -1))
+    pts = _pts((-0.5, -0.5, -1), (-32.5, 31.5, -2), (31.9, -32.1, -3), (32.0, 32.0, -4))
     m.integrate(pts, np.array([1, 2, 3, 4]))
     assert m.tile_count == 4
-    for (n, e, _), lab in zip(pts, [1, 2, 3, 4], strict=True):
-        assert _column(m, n, e)[0] == lab
+    for n, e, d in pts:
+        assert _column(m, n, e)[1] == np.floor(-d) + 1.0
 
 
 def test_trajectory_marks_the_segment_between_positions():
@@ -132,7 +124,11 @@ def test_large_frame_bounding_box_takes_the_sort_path():
     pts = _pts((0.5, 0.5, -1), (3000.5, -4000.5, -1), (0.5, 0.5, -1))
     stats = m.integrate(pts, np.array([1, 2, 1]))
     assert stats.voxels_touched == 2
-    assert _column(m, 3000.5, -4000.5)[0] == 2
+    assert _column(m, 3000.5, -4000.5)[1] == 2.0
+    # The labelled points are counted per (voxel, label) by the same sort: both detections seen.
+    reduced = m.reduce(pts, np.array([1, 2, 1]))
+    assert sorted(d.label for d in reduced.sightings.detections) == []  # each below a detection's points
+    assert sorted(set(reduced.sightings.lab_labels.tolist())) == [1, 2]
 
 
 def test_points_spread_over_the_whole_representable_range_are_counted_without_overflow():
@@ -142,8 +138,9 @@ def test_points_spread_over_the_whole_representable_range_are_counted_without_ov
     pts = _pts((far, far, -far), (-far, -far, far), (far, far, -far), (-far, -far, far), (-far, -far, far))
     stats = m.integrate(pts, np.array([1, 2, 3, 2, 0]))
     assert stats.voxels_touched == 2
-    assert _column(m, far, far)[0] == 1  # a 1-1 tie between labels 1 and 3: the lower id wins
-    assert _column(m, -far, -far)[0] == 2
+    assert _column(m, far, far)[1] == pytest.approx(far + 0.5)
+    labelled = m.reduce(pts, np.array([1, 2, 3, 2, 0])).sightings
+    assert dict(zip(labelled.lab_labels.tolist(), labelled.lab_points.tolist(), strict=True)) == {1: 1, 3: 1, 2: 2}
 
 
 def test_storage_stays_compact():
@@ -157,20 +154,12 @@ def test_storage_stays_compact():
 
 
 def _reference(batches, voxel_m):
-    """Brute force: per voxel a Counter of labels; per column the top voxel and its label."""
-    hist: dict[tuple[int, int, int], Counter] = defaultdict(Counter)
-    for pts, labels in batches:
-        for p, lab in zip(pts, labels, strict=True):
-            key = (int(np.floor(p[0] / voxel_m)), int(np.floor(p[1] / voxel_m)), int(np.floor(-p[2] / voxel_m)))
-            hist[key][int(lab)] += 0  # occupancy
-            if lab:
-                hist[key][int(lab)] += 1
-    columns: dict[tuple[int, int], tuple[int, int]] = {}
-    for (i, j, u), c in hist.items():
-        labelled = {k: v for k, v in c.items() if k and v}
-        best = min(labelled, key=lambda k: (-labelled[k], k)) if labelled else 0
-        if (i, j) not in columns or u > columns[(i, j)][0]:
-            columns[(i, j)] = (u, best)
+    """Brute force: per column the highest occupied voxel."""
+    columns: dict[tuple[int, int], int] = {}
+    for pts, _labels in batches:
+        for p in pts:
+            i, j, u = int(np.floor(p[0] / voxel_m)), int(np.floor(p[1] / voxel_m)), int(np.floor(-p[2] / voxel_m))
+            columns[(i, j)] = max(u, columns.get((i, j), u))
     return columns
 
 
@@ -197,8 +186,7 @@ def test_matches_a_brute_force_reference(seed, voxel_m, batches, label_set):
     lo = min(c for key in ref for c in key)
     hi = max(c for key in ref for c in key) + 1
     td = m.topdown((lo, hi), (lo, hi))
-    for (i, j), (u, label) in ref.items():
-        assert td.label[i - lo, j - lo] == label
+    for (i, j), u in ref.items():
         assert td.height_m[i - lo, j - lo] == pytest.approx((u + 1) * voxel_m)
     assert int(np.count_nonzero(~np.isnan(td.height_m))) == len(ref)
 
@@ -211,8 +199,9 @@ def test_reduce_then_merge_is_integrate():
     a, b = SemanticMap(), SemanticMap()
     stats = a.integrate(pts, labels)
     reduced = b.reduce(pts, labels)
-    assert b.voxel_count == 0  # reduce writes nothing
+    assert b.voxel_count == 0 and len(b.instances) == 0  # reduce writes nothing
     assert b.merge(reduced) == stats
     ta, tb = a.topdown((-40, 40), (-40, 40)), b.topdown((-40, 40), (-40, 40))
     assert np.array_equal(ta.label, tb.label) and np.array_equal(ta.height_m, tb.height_m, equal_nan=True)
+    assert [lm.as_dict() for lm in a.instances.landmarks()] == [lm.as_dict() for lm in b.instances.landmarks()]
     assert b.merge(b.reduce(np.zeros((0, 3)), np.zeros(0, np.int64))).points_in == 0

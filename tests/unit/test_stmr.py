@@ -6,14 +6,25 @@ import numpy as np
 import pytest
 
 from flight_app.mapping import SemanticMap, estimate_tokens
+from flight_app.mapping.stmr import sparse_text
+
+
+def _block(n0: float, n1: float, e0: float, e1: float) -> np.ndarray:
+    """Points every 0.5 m over north n0..n1, east e0..e1, 1.5 m up."""
+    nn, ee = np.meshgrid(np.arange(n0 + 0.25, n1, 0.5), np.arange(e0 + 0.25, e1, 0.5), indexing="ij")
+    return np.stack([nn.ravel(), ee.ravel(), np.full(nn.size, -1.5)], axis=1)
+
+
+def _seen_thrice(m: SemanticMap, pts: np.ndarray, labels: np.ndarray) -> None:
+    """The same detections in three frames from three places: confirmed landmarks."""
+    for k in range(3):
+        m.integrate(pts, labels, camera_ned_m=(-50.0, 10.0 * k, -20.0), t_s=float(k))
 
 
 def _landmark(m: SemanticMap, n: float, e: float, label: int, size_m: float = 2.0) -> None:
-    """A small block of labelled columns centred on (n, e), 2 m tall."""
-    g = np.arange(-size_m / 2 + 0.25, size_m / 2, 0.5)
-    nn, ee = np.meshgrid(n + g, e + g, indexing="ij")
-    pts = np.stack([nn.ravel(), ee.ravel(), np.full(nn.size, -1.5)], axis=1)
-    m.integrate(pts, np.full(nn.size, label))
+    """A confirmed landmark: a small labelled block centred on (n, e)."""
+    pts = _block(n - size_m / 2, n + size_m / 2, e - size_m / 2, e + size_m / 2)
+    _seen_thrice(m, pts, np.full(len(pts), label))
 
 
 def _where(matrix, value):
@@ -65,14 +76,33 @@ def test_odd_size_and_other_cell_sizes():
 
 
 def test_pooling_majority_ties_prefer_sub_goal_then_lower_id():
+    # Cell (10, 11) spans north -2.5..2.5, east 2.5..7.5, sampled at columns north -2..2, east 3..7.
     m = SemanticMap()
-    # Cell (10, 11) spans east 2.5..7.5: 3 columns of label 2, 2 of label 3.
-    for e, lab in [(3.5, 2), (4.5, 2), (5.5, 2), (6.5, 3), (7.0, 3)]:
-        m.integrate(np.array([[0.5, e, -1.0]]), np.array([lab]))
+    two, three = _block(-2.0, 2.0, 2.0, 6.0), _block(-2.0, 2.0, 6.0, 8.0)  # 3 columns of 5 : 2 of 5
+    _seen_thrice(m, np.concatenate([two, three]), np.repeat([2, 3], [len(two), len(three)]))
     assert m.stmr([0.0, 0.0, -10.0]).matrix[10, 11] == 2
-    m.integrate(np.array([[1.5, 3.5, -1.0]]), np.array([3]))  # 3 : 3
+    m = SemanticMap()
+    two, three = _block(-2.0, 0.0, 2.0, 8.0), _block(0.0, 2.0, 2.0, 8.0)  # 2 rows of 5 each: a tie
+    _seen_thrice(m, np.concatenate([two, three]), np.repeat([2, 3], [len(two), len(three)]))
     assert m.stmr([0.0, 0.0, -10.0]).matrix[10, 11] == 2  # lower id
     assert m.stmr([0.0, 0.0, -10.0], priority_labels=(3,)).matrix[10, 11] == 3  # sub-goal first
+
+
+def test_a_landmark_seen_once_is_shown_unconfirmed():
+    m = SemanticMap(label_names={1: "red building", 2: "white car"})
+    pts = _block(19.0, 21.0, -11.0, -9.0)
+    m.integrate(pts, np.full(len(pts), 1), camera_ned_m=(0.0, 0.0, -20.0))
+    s = m.stmr([0.0, 0.0, -10.0])
+    assert not (s.matrix > 0).any()  # nothing confirmed yet
+    assert _where(s.tentative, 1) == {(6, 8)}
+    grid = s.text.splitlines()[-20:]
+    assert grid[6].split()[9] == "1?"
+    assert "n? = landmark n not yet confirmed" in s.text
+    assert "1 = red building (unconfirmed)" in s.text and "2 = white car (not in view)" in s.text
+    assert "r6: 8=1?" in sparse_text(s)
+    _landmark(m, 20.0, -10.0, 1)  # seen from more places: confirmed
+    s = m.stmr([0.0, 0.0, -10.0])
+    assert _where(s.matrix, 1) == {(6, 8)} and not s.tentative.any()
 
 
 def test_trajectory_is_minus_one_and_landmarks_win_over_it():

@@ -51,7 +51,8 @@ def test_back_projection_reproduces_the_scene():
     assert box[:, 0].min() >= 20.0 - 1e-3 and box[:, 0].max() <= 30.0 + 1e-3
     assert np.abs(box[:, 1]).max() <= 5.0 + 1e-3 and (-box[:, 2]).max() <= 12.0 + 1e-3
     m = SemanticMap()
-    m.integrate(pts, (inst == 7).astype(np.int64))
+    for k in range(3):  # the same view from three places (2 m apart): a confirmed landmark
+        m.integrate(pts, (inst == 7).astype(np.int64), camera_ned_m=(2.0 * k, 0.0, -15.0))
     td = m.topdown((20, 30), (-5, 5))
     # The roof at 12.0 m falls in the voxel 12..13 m, whose top is reported.
     assert (td.label == 1).sum() > 20 and 12.0 <= np.nanmax(td.height_m) <= 13.0
