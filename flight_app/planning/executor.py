@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flight_app.outcomes import Verdict
+from flight_app.mapping.instances import InstanceParams, Landmark
+from flight_app.outcomes import MissionOutcome, Verdict
 from flight_app.planning.rules import ClauseError, ParsedClause, parse_instruction
 from flight_app.planning.types import MissionPlan, PlanRequest, PlanResult, Subgoal
 from flight_app.route import (
@@ -42,6 +43,7 @@ from flight_app.route import (
     GoTo,
     Move,
     Pass,
+    Referent,
     Step,
     Stop,
     Turn,
@@ -53,6 +55,12 @@ from flight_app.safety.actions import Action
 
 GRID_M = 5.0
 ROAD = "road"
+#: Following a road: how far off its centre line the UAV may drift before it steers back, the
+#: step along it, and the half-width of the strip its line is fitted to (the road is 8 m wide).
+ROAD_KEEP_M = 3.0
+ROAD_STEP_M = 15.0
+ROAD_FIT_M = 7.0
+ROAD_FIT_MAX_DEG = 10.0
 #: How close the executor goes to an anchor ("nearest to the pond") before it chooses, where it
 #: cannot fly over it, and the height margin that lets it fly over.
 ANCHOR_VIEW_M = 25.0
@@ -78,24 +86,27 @@ def _turn(delta_deg: float, max_turn_deg: float) -> Action:
 
 
 class MapMemory:
-    """Labels seen so far on a fixed 5 m grid (local NED), fed one STMR window at a time (the
-    latest window's label of a cell wins)."""
+    """What the executor knows of the map: the landmark instances of the latest request (only
+    confirmed ones are referable), the highest obstacle tops the STMR windows showed on a fixed 5 m
+    grid (local NED, so they stay known after they leave the 100 m window) and the ground the
+    camera has looked at."""
 
     def __init__(self) -> None:
-        self.cells: dict[tuple[int, int], int] = {}
+        self.landmarks: tuple[Landmark, ...] = ()
+        self.cell_m = InstanceParams.cell_m  # the landmarks' footprint cells
         self.tops_m: dict[tuple[int, int], float] = {}  # highest obstacle top seen, m above the origin
         self.viewed: set[tuple[int, int]] = set()  # cells the camera has looked at (VIEW_* sector)
 
     def update(self, request: PlanRequest) -> None:
+        self.landmarks = request.landmarks
+        if self.landmarks:
+            self.cell_m = self.landmarks[0].cell_m
         s = request.stmr
-        rows, cols = np.nonzero(s.matrix > 0)
+        rows, cols = np.nonzero(~np.isnan(s.heights_m))
         for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
             n, e = s.cell_center_ned(r, c)
             key = (round(n / GRID_M), round(e / GRID_M))
-            self.cells[key] = int(s.matrix[r, c])
-            top = float(s.heights_m[r, c])
-            if not math.isnan(top):
-                self.tops_m[key] = max(top, self.tops_m.get(key, -math.inf))
+            self.tops_m[key] = max(float(s.heights_m[r, c]), self.tops_m.get(key, -math.inf))
         self._look(request.position_ned_m[:2], request.heading_deg)
 
     def _look(self, here: tuple[float, float], heading_deg: float) -> None:
@@ -129,32 +140,26 @@ class MapMemory:
         return max((self.tops_m.get(k, -math.inf) for k in keys), default=-math.inf)
 
     def of(self, label: int) -> list[tuple[float, float]]:
-        return [(i * GRID_M, j * GRID_M) for (i, j), v in self.cells.items() if v == label]
+        """The 5 m grid points covered by confirmed landmarks of ``label`` (a road network)."""
+        keys: set[tuple[int, int]] = set()
+        for lm in self.landmarks:
+            if lm.confirmed and lm.label == label:
+                grid = np.round(lm.cells_ne_m / GRID_M).astype(np.int64)
+                keys.update(zip(grid[:, 0].tolist(), grid[:, 1].tolist(), strict=True))
+        return [(i * GRID_M, j * GRID_M) for i, j in keys]
 
-    def objects(self, label: int, caption: str) -> list[tuple[Candidate, list[tuple[float, float]]]]:
-        """Connected groups of ``label`` cells as candidates, with their cells. The STMR marks a cell
-        when any of it is seen, so mapped objects grow by about a cell and two neighbours can touch:
-        groups are formed over the core cells (at least 3 of 8 neighbours alike, 4-connected),
-        and a label with no core cell (only small things seen) uses all of its cells."""
-        cells = {k for k, v in self.cells.items() if v == label}
-        core = {(i, j) for i, j in cells if sum((i + a, j + b) in cells for a in (-1, 0, 1) for b in (-1, 0, 1)) >= 4}
-        todo = core or cells
-        out: list[tuple[Candidate, list[tuple[float, float]]]] = []
-        while todo:
-            seed = todo.pop()
-            group, stack = [seed], [seed]
-            while stack:
-                i, j = stack.pop()
-                for k in ((i + 1, j), (i - 1, j), (i, j + 1), (i, j - 1)):
-                    if k in todo:
-                        todo.remove(k)
-                        group.append(k)
-                        stack.append(k)
-            pts = [(i * GRID_M, j * GRID_M) for i, j in group]
-            centre = (float(np.mean([p[0] for p in pts])), float(np.mean([p[1] for p in pts])))
-            h = GRID_M / 2
-            boxes = tuple((n - h, n + h, e - h, e + h) for n, e in pts)
-            out.append((Candidate(len(out), caption, centre, boxes), pts))
+    def objects(
+        self, label: int, caption: str, *, confirmed: bool = True
+    ) -> dict[int, tuple[Candidate, list[tuple[float, float]]]]:
+        """The confirmed (or, with ``confirmed`` False, the tentative ones at least
+        ``VERIFY_MIN_EXISTENCE`` likely) landmarks of ``label`` as candidates (key: the landmark's
+        id) with the centres of their footprint cells."""
+        floor = 0.0 if confirmed else VERIFY_MIN_EXISTENCE
+        out: dict[int, tuple[Candidate, list[tuple[float, float]]]] = {}
+        for lm in self.landmarks:
+            if lm.confirmed == confirmed and lm.label == label and lm.cells_ne_m.shape[0] and lm.existence >= floor:
+                cells = [(float(n), float(e)) for n, e in lm.cells_ne_m.tolist()]
+                out[lm.id] = (Candidate(lm.id, caption, lm.centre_ne_m, lm.boxes()), cells)
         return out
 
 
@@ -175,10 +180,21 @@ class _Progress:
     leg: int = 0  # the one of them it flies to now
     scan: list[float] = field(default_factory=list)
     look: list[tuple[float, float]] | None = None  # the points round an anchor still to visit
+    checked: dict[int, int] = field(default_factory=dict)  # tentative landmark id -> actions spent on it
 
 
 #: How far a pass turns to look at its target when beside it.
 PASS_LOOK_DEG = 75.0
+#: Confirming a referent the map is not sure of: the UAV flies toward the tentative landmark in
+#: steps of ``VERIFY_STEP_M`` until ``VERIFY_NEAR_M`` from it, then sidesteps (a new viewpoint each
+#: action), spending at most ``VERIFY_ACTIONS`` actions on one landmark and giving up on at most
+#: ``VERIFY_CANDIDATES`` of them for one referent.
+VERIFY_STEP_M = 10.0
+VERIFY_NEAR_M = 20.0
+VERIFY_ACTIONS = 4
+VERIFY_CANDIDATES = 2
+#: A tentative landmark less likely than this to exist is not worth a look.
+VERIFY_MIN_EXISTENCE = 0.5
 
 
 class RouteExecutor:
@@ -193,6 +209,7 @@ class RouteExecutor:
         self.search_m = search_m
         self.memory = MapMemory()
         self.p = _Progress()
+        self.not_found: str | None = None  # why the route ended without its landmark
 
     @property
     def index(self) -> int:
@@ -306,20 +323,56 @@ class RouteExecutor:
             angles = np.radians([_bearing(here, c) for c in ahead])
             p.heading_deg = math.degrees(math.atan2(np.sin(angles).sum(), np.cos(angles).sum())) % 360.0
             p.start_ne, p.phase = here, 2
+        self._refine_road(road, here)
         crossings = self._intersections(p.start_ne, p.heading_deg, road)
         if len(crossings) >= step.intersections:
-            s = crossings[step.intersections - 1]
-            h = math.radians(p.heading_deg)
-            to = (p.start_ne[0] + s * math.cos(h), p.start_ne[1] + s * math.sin(h))
+            to = self._on_road(crossings[step.intersections - 1])
             there = self._fly_to(to, req, 2.5, f"to intersection {step.intersections}")
             return there if there is not None else self._face(p.heading_deg, req, "face along the road")
+        along, lateral = relative(p.start_ne, p.heading_deg, here)
+        if along > 400.0:
+            return None, f"no intersection {step.intersections} within 400 m", False
+        if abs(lateral) > ROAD_KEEP_M:  # drifted off the road's centre line: back onto it, ahead
+            return self._fly_to(self._on_road(along + ROAD_STEP_M), req, 2.0, "back onto the road")
         turned = self._face(p.heading_deg, req, "along the road")
         if turned is not None:
             return turned
-        along = relative(p.start_ne, p.heading_deg, here)[0]
-        if along > 400.0:
-            return None, f"no intersection {step.intersections} within 400 m", False
-        return Action(kind="forward", value=float(min(15.0, req.bounds.max_step_m))), "follow the road", False
+        return Action(kind="forward", value=float(min(ROAD_STEP_M, req.bounds.max_step_m))), "follow the road", False
+
+    def _on_road(self, along_m: float) -> tuple[float, float]:
+        """The point ``along_m`` along the road's line from where following it began."""
+        h = math.radians(self.p.heading_deg)
+        return (self.p.start_ne[0] + along_m * math.cos(h), self.p.start_ne[1] + along_m * math.sin(h))
+
+    def _refine_road(self, road: int, here: tuple[float, float]) -> None:
+        """Fit the road's line again to the road cells near it (``ROAD_FIT_M`` of it, from a little
+        behind to well ahead of the UAV): the direction taken at the start is a few degrees off
+        (the map is as good as the heading estimate), and over hundreds of metres that is metres
+        off the road. A fit that would turn the line by more than ``ROAD_FIT_MAX_DEG`` is ignored
+        (a crossing road, not this one)."""
+        p = self.p
+        here_along = relative(p.start_ne, p.heading_deg, here)[0]
+        pts = [relative(p.start_ne, p.heading_deg, c) for c in self.memory.of(road)]
+        near = [(a, lat) for a, lat in pts if -20.0 <= a - here_along <= 60.0 and abs(lat) <= ROAD_FIT_M]
+        if len(near) < 6:
+            return
+        al = np.array([a for a, _ in near])
+        lat = np.array([v for _, v in near])
+        if al.max() - al.min() < 20.0:
+            return
+        slope, offset = np.polyfit(al, lat, 1)
+        turn = math.degrees(math.atan(slope))
+        if abs(turn) > ROAD_FIT_MAX_DEG:
+            return
+        # The fitted line through its point beside the UAV, along-distances kept.
+        base = self._on_road(here_along)
+        h = math.radians(p.heading_deg)
+        right = (-math.sin(h), math.cos(h))
+        shift = slope * here_along + offset
+        beside = (base[0] + right[0] * shift, base[1] + right[1] * shift)
+        p.heading_deg = (p.heading_deg + turn) % 360.0
+        h = math.radians(p.heading_deg)
+        p.start_ne = (beside[0] - here_along * math.cos(h), beside[1] - here_along * math.sin(h))
 
     def _intersections(self, origin: tuple[float, float], heading_deg: float, road: int) -> list[float]:
         """Along-road distances (m) of the intersections ahead of ``origin``: clusters of road cells
@@ -343,8 +396,9 @@ class RouteExecutor:
         may stand beyond what is in view from here, even on the pond's far side. Flies over the
         middle of the nearest mapped anchor where nothing on it reaches within
         ``OVERFLY_CLEARANCE_M`` of the flight altitude (a pond, a parking lot), else to within
-        ``ANCHOR_VIEW_M`` of its nearest part. None once there, or when the anchor is not mapped."""
-        objects = self._mapped(anchor)
+        ``ANCHOR_VIEW_M`` of its nearest part; to a tentative anchor while none is confirmed (going
+        there is how it gets confirmed, or not). None once there, or when the anchor is not mapped."""
+        objects = self._mapped(anchor) or self._mapped(anchor, confirmed=False)
         if not objects:
             return None
         here = req.position_ned_m[:2]
@@ -360,10 +414,10 @@ class RouteExecutor:
             (here[0] + (near[0] - here[0]) * k, here[1] + (near[1] - here[1]) * k), req, 3.0, f"toward the {anchor}"
         )
 
-    def _mapped(self, phrase: str) -> list[tuple[Candidate, list[tuple[float, float]]]]:
-        """The mapped objects a phrase's label has (none when the phrase has no label)."""
+    def _mapped(self, phrase: str, *, confirmed: bool = True) -> list[tuple[Candidate, list[tuple[float, float]]]]:
+        """The confirmed (or tentative) landmarks a phrase's label has (none when it has no label)."""
         label = self.labels.get(phrase)
-        return self.memory.objects(label, phrase) if label is not None else []
+        return list(self.memory.objects(label, phrase, confirmed=confirmed).values()) if label is not None else []
 
     def _anchor_surveyed(self, anchor: str, order: list[tuple[float, Candidate]], k: int) -> bool:
         """Whether a relation can be decided: the best candidate stands near enough to the anchor
@@ -417,10 +471,11 @@ class RouteExecutor:
                 p.scan = [45.0, -90.0, 45.0]
                 return self._goto(step, req)
         objects = self.memory.objects(label, ref.caption)
-        candidates = [c for c, _ in objects]
+        candidates = [c for c, _ in objects.values()]
+        anchors: dict[int, tuple[Candidate, list[tuple[float, float]]]] = {}
         if ref.anchor is not None and ref.anchor in self.labels:
             anchors = self.memory.objects(self.labels[ref.anchor], ref.anchor)
-            candidates += [Candidate(1000 + c.key, c.caption, c.centre_ne_m, c.boxes) for c, _ in anchors]
+            candidates += [c for key, (c, _) in anchors.items() if key not in objects]
         here = req.position_ned_m[:2]
         order = ranked(ref, candidates, p.start_ne, p.start_heading_deg)
         k = (ref.ordinal or 1) - 1
@@ -429,9 +484,13 @@ class RouteExecutor:
             around = self._around_anchor(ref.anchor, req)
             if around is not None:
                 return around
+        commit_m = 0.0 if ref.ordinal is not None else 25.0
+        if p.target_ne is None or math.dist(p.target_ne, here) >= commit_m:
+            doubt = self._doubt(ref, label, candidates, k)
+            if doubt is not None:
+                return self._verify(doubt, req, ref.caption)
         # Committed once close enough that the answer will not change; an ordinal never, since
         # the object that comes first may show up late (beyond the map window) and reorder them.
-        commit_m = 0.0 if ref.ordinal is not None else 25.0
         committed = p.target_ne is not None and (hit is None or math.dist(p.target_ne, here) < commit_m)
         # A pass follows the newest map of its target all the way (its far end shows up late).
         if hit is not None and (isinstance(step, Pass) or not committed):
@@ -439,7 +498,8 @@ class RouteExecutor:
             p.target_ne = p.route[0]
         elif not committed:
             if p.searched_m >= self.search_m:
-                return None, f"the {ref.caption} is not in sight after {self.search_m:g} m", False
+                self.not_found = f"the {ref.caption} was not found within {self.search_m:g} m"
+                return Action(kind="hover"), self.not_found, True
             turned = self._face(p.start_heading_deg, req, f"search for the {ref.caption}")
             if turned is not None:
                 return turned
@@ -457,18 +517,66 @@ class RouteExecutor:
                 look = max(-PASS_LOOK_DEG, min(PASS_LOOK_DEG, look))
                 p.scan = [look, -look]
                 return self._goto(step, req)
+        if isinstance(step, GoTo) and p.route and math.dist(p.start_ne, p.route[-1]) > 5.0:
+            # Arrived: face the way from where the clause began, as a person who headed there
+            # would, whatever detours looking and confirming took (the next turn counts from it).
+            return self._face(_bearing(p.start_ne, p.route[-1]), req, f"face on from the {ref.caption}")
         return None
+
+    def _doubt(
+        self, ref: Referent, label: int, candidates: list[Candidate], k: int
+    ) -> tuple[Candidate, list[tuple[float, float]]] | None:
+        """A tentative landmark that could be the referent: one that ranks at or before the
+        answer when the tentative landmarks count too (and still has actions to spend on it)."""
+        p = self.p
+        given_up = sum(n >= VERIFY_ACTIONS for n in p.checked.values())
+        if given_up >= VERIFY_CANDIDATES:
+            return None
+        tentative = {
+            key: v
+            for key, v in self.memory.objects(label, ref.caption, confirmed=False).items()
+            if p.checked.get(key, 0) < VERIFY_ACTIONS
+        }
+        if not tentative:
+            return None
+        order = ranked(ref, candidates + [c for c, _ in tentative.values()], p.start_ne, p.start_heading_deg)
+        for _, c in order[: k + 1]:
+            if c.key in tentative:
+                return tentative[c.key]
+        return None
+
+    def _verify(
+        self, doubt: tuple[Candidate, list[tuple[float, float]]], req: PlanRequest, caption: str
+    ) -> tuple[Action | None, str, bool]:
+        """One action toward confirming a tentative landmark: face it, fly nearer at
+        ``VERIFY_STEP_M`` (slower than the gate allows), and once near, sidestep for another view."""
+        cand, cells = doubt
+        self.p.checked[cand.key] = self.p.checked.get(cand.key, 0) + 1
+        here = req.position_ned_m[:2]
+        near = min(cells, key=lambda c: math.dist(c, here))
+        why = f"confirm the {caption} (seen too little to be sure)"
+        off = _wrap(_bearing(here, cand.centre_ne_m) - req.heading_deg)
+        if abs(off) > 15.0:
+            return _turn(off, req.bounds.max_turn_deg), why, False
+        d = math.dist(near, here)
+        if d > VERIFY_NEAR_M:
+            step = float(round(min(VERIFY_STEP_M, d - VERIFY_NEAR_M + 2.0, req.bounds.max_step_m), 1))
+            return Action(kind="forward", value=max(1.0, step)), why, False
+        step_m = min(5.0, req.bounds.max_step_m)
+        return Action(kind="right" if self.p.checked[cand.key] % 2 else "left", value=step_m), why, False
 
     def _arrival(self, step: GoTo | Pass, cells: list[tuple[float, float]]) -> list[tuple[float, float]]:
         """The points to fly to the mapped ``cells`` of the target: for a GoTo the stand-off point
         on the side facing where the clause began (the way a person heading there would arrive,
         wherever looking round took the UAV since); for a Pass the two of :func:`pass_points`."""
         frm = self.p.start_ne
-        if isinstance(step, Pass):
-            return list(pass_points(frm, cells, step.side))
+        if isinstance(step, Pass):  # the footprint's extent: its cells' corners, not their centres
+            h = self.memory.cell_m / 2
+            corners = [(n + a, e + b) for n, e in cells for a in (-h, h) for b in (-h, h)]
+            return list(pass_points(frm, corners, step.side))
         near = min(cells, key=lambda c: math.dist(c, frm))
         d = math.dist(near, frm)
-        f = max(0.0, d - self.standoff_m - GRID_M / 2) / max(d, 1e-6)
+        f = max(0.0, d - self.standoff_m - self.memory.cell_m / 2) / max(d, 1e-6)
         return [(frm[0] + (near[0] - frm[0]) * f, frm[1] + (near[1] - frm[1]) * f)]
 
 
@@ -510,6 +618,9 @@ class _ProgramPlanner:
         if self._executor is None:
             return PlanResult(None, self._error or "no route", plan=plan, prompt_version=_VERSION)
         action, reason, stop = self._executor.act(request)
+        if self._executor.not_found is not None:
+            outcome = MissionOutcome.LANDMARK_NOT_FOUND
+            return PlanResult(action, reason, plan=plan, stop=True, prompt_version=_VERSION, outcome=outcome)
         done = min(self._executor.index, len(plan.subgoals))
         for i in range(done):
             if plan.subgoals[i].status != "completed":
