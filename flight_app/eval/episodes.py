@@ -66,7 +66,7 @@ from flight_app.route import (
 )
 from flight_app.sim.camera import d435_like_intrinsics
 from flight_app.sim.scenario import Scenario, approach_point
-from flight_app.sim.world import CLASS_IDS, SceneObject, World, generate_world, render
+from flight_app.sim.world import CLASS_IDS, SceneObject, World, generate_world, referent_objects, render
 
 REACH_M = 180.0
 START_WITHIN_M = 100.0  # episodes start on a road this near the origin
@@ -80,26 +80,8 @@ DISTRACTOR_M = 80.0  # same-caption objects this near the clause start are its d
 #: Ordinals and sides need every object of the caption clearly ahead / behind or left / right: a
 #: UAV that follows the words stands a few metres and degrees off the reference pose.
 CLEAR_M = 10.0
-_REFERENT_CLASSES = {CLASS_IDS[c] for c in ("building", "tower", "parking lot", "water")}
 _VIEW = d435_like_intrinsics(160, 120)
 _MOUNT = CameraMount(pitch_deg=-30.0)
-
-
-def referent_objects(world: World) -> list[SceneObject]:
-    """What instructions can name: buildings, the tower, and the ground regions (parking lots, the
-    pond) as boxes around their raster cells."""
-    out = [o for o in world.objects if o.class_id in _REFERENT_CLASSES]
-    half = world.half_size_m
-    for inst, cls in world.instance_class.items():
-        if cls not in (CLASS_IDS["parking lot"], CLASS_IDS["water"]):
-            continue
-        rows, cols = np.nonzero(world.ground_instance == inst)
-        if rows.size == 0:
-            continue
-        north = (float(rows.min()) - half, float(rows.max() + 1) - half)
-        east = (float(cols.min()) - half, float(cols.max() + 1) - half)
-        out.append(SceneObject(inst, cls, world.captions[inst], (0, 0, 0), north, east, (0.0, 0.0)))
-    return out
 
 
 def _gap_m(a: SceneObject, b: SceneObject) -> float:

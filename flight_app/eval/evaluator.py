@@ -31,6 +31,7 @@ import numpy as np
 
 from flight_app.clock import run_virtual
 from flight_app.config import AppConfig
+from flight_app.mapping.quality import MapQuality
 from flight_app.metrics import SUCCESS_RADIUS_M, mcnemar_p, path_length_m, wilson_interval
 from flight_app.mission.app import MissionParts
 from flight_app.mission.simulated import SimOutcome, simulate_mission
@@ -39,6 +40,7 @@ from flight_app.route import TAGS
 from flight_app.sim.scenario import Scenario
 
 METRICS = ("ne_m", "sr", "osr", "ndtw", "sdtw")
+MAP_COUNTS = tuple(MapQuality.__dataclass_fields__)
 
 
 @dataclass(frozen=True)
@@ -150,9 +152,8 @@ def wrong_referent(scenario: Scenario, final_ne_m: tuple[float, float], metrics:
     start = scenario.start_ned_m
     if metrics.get("sr") or math.dist(final_ne_m, (start[0], start[1])) <= SUCCESS_RADIUS_M:
         return False
-    from flight_app.eval.episodes import referent_objects
     from flight_app.sim.scenario import approach_point
-    from flight_app.sim.world import generate_world
+    from flight_app.sim.world import generate_world, referent_objects
 
     objects = {o.instance_id: o for o in referent_objects(generate_world(scenario.seed))}
     return any(
@@ -199,6 +200,7 @@ def episode_result(outcome: SimOutcome, planner: str, wall_time_s: float) -> dic
         "llm_latency_s": round(float(np.mean(latencies)) if latencies else 0.0, 3),
         "actions": [s.action for s in m.steps],
         "path_ned_m": [[round(c, 1) for c in p] for p in m.path_ned_m],
+        "map": outcome.map_quality.as_dict() if outcome.map_quality is not None else None,
     }
 
 
@@ -368,7 +370,14 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "wall_time_s": round(float(sum(r.get("wall_time_s", 0.0) for r in rows)), 1),
         "llm_tokens_per_episode": round(float(np.mean([r.get("llm_tokens", 0) for r in rows])), 1),
         "llm_latency_s": round(float(np.mean([r.get("llm_latency_s", 0.0) for r in rows])), 3),
+        "map": _map_summary(rows),
     }
+
+
+def _map_summary(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The landmark maps' quality over the episodes: counts summed, then the ratios."""
+    maps = [MapQuality(**{k: r["map"][k] for k in MAP_COUNTS}) for r in rows if r.get("map")]
+    return sum(maps, MapQuality()).as_dict() if maps else None
 
 
 def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
@@ -419,8 +428,8 @@ def markdown_table(reports: list[dict[str, Any]]) -> str:
     """The main table: one row a run, SR with its 95 % Wilson interval."""
     lines = [
         "| split | planner | episodes | NE (m) | SR [95% CI] | OSR | nDTW | SDTW | wrong ref. | stop obeyed | steps "
-        "| fence viol. | failsafes | episode-s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| fence viol. | failsafes | map P / R / label | episode-s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in reports:
         s = r["summary"]
@@ -429,9 +438,16 @@ def markdown_table(reports: list[dict[str, Any]]) -> str:
             f"| {r['split']} | {r['run']} | {s['episodes']} | {s['ne_m']:.1f} | {s['sr']:.2f} [{lo:.2f}, {hi:.2f}] "
             f"| {s['osr']:.2f} | {s['ndtw']:.3f} | {s['sdtw']:.3f} | {_ci(s.get('wrong_referent'))} "
             f"| {_ci(s.get('stop_obeyed'))} | {s['steps']:.1f} | {s['fence_violations']} | {s['failsafes']} "
-            f"| {s['wall_time_s']:.0f} |"
+            f"| {_map_cell(s.get('map'))} | {s['wall_time_s']:.0f} |"
         )
     return "\n".join(lines)
+
+
+def _map_cell(m: dict[str, Any] | None) -> str:
+    """Instance precision / recall / label accuracy of the landmark maps, or '-'."""
+    if not m:
+        return "-"
+    return " / ".join("-" if m[k] is None else f"{m[k]:.2f}" for k in ("precision", "recall", "label_accuracy"))
 
 
 def tag_table(reports: list[dict[str, Any]]) -> str:

@@ -32,6 +32,7 @@ from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.notify import sd_notify
 from flight_app.mission.runtime import Mission, MissionResult
 from flight_app.outcomes import MissionOutcome
+from flight_app.perception.ground_truth import NOISE_PROFILES, GroundTruthNoise
 from flight_app.perception.in_child import ProcessPerceptor
 from flight_app.perception.matching import make_matcher
 from flight_app.perception.types import PerceptionError, Perceptor
@@ -86,13 +87,19 @@ def mapping_decimation(config: AppConfig) -> int:
     return 2 if config.mapping.voxel_m >= 0.5 and config.camera.width_px >= 640 else 1
 
 
+def sim_sensor_noise(config: AppConfig) -> GroundTruthNoise:
+    """The noise profile ``perception.noise`` names, whose pose, yaw and depth parts the simulated
+    camera applies (with any perception backend: they are the sensors', not the detector's)."""
+    return NOISE_PROFILES[config.perception.noise]
+
+
 def build_perceptor(config: AppConfig, world: World | None = None) -> Perceptor:
     p = config.perception
     matcher = make_matcher(p.matcher, p.match_threshold)
     if p.backend == "ground_truth":
         if world is None:
             raise PerceptionError("perception backend 'ground_truth' works only with the simulated camera")
-        from flight_app.perception.ground_truth import NOISE_PROFILES, GroundTruthPerceptor
+        from flight_app.perception.ground_truth import GroundTruthPerceptor
 
         classes = {i: CLASSES[c] for i, c in world.instance_class.items()}
         return GroundTruthPerceptor(classes, matcher=matcher, noise=NOISE_PROFILES[p.noise], seed=world.seed)
@@ -178,7 +185,7 @@ def build_source(
     if cam.source == "sim":
         if world is None:
             raise ValueError("camera source 'sim' needs the simulated world")
-        from flight_app.sim.camera import SimCamera, d435_like_intrinsics
+        from flight_app.sim.camera import PoseError, SimCamera, d435_like_intrinsics
 
         def pose_now() -> Pose | None:
             s = vehicle.state()
@@ -186,19 +193,32 @@ def build_source(
                 return None
             return Pose.from_quaternion(s.position_ned_m, s.attitude_q_wxyz)
 
+        sensors = sim_sensor_noise(config)
+        pose_error = None
+        if sensors.pose_drift_m or sensors.yaw_error_deg:
+            pose_error = PoseError(
+                sensors.pose_drift_m,
+                sensors.yaw_error_deg,
+                position_tau_s=sensors.pose_drift_tau_s,
+                yaw_tau_s=sensors.yaw_error_tau_s,
+                seed=seed,
+            )
+        # D435-like error (sigma = k z^2) scaled so that it reaches the D435's error at its 20 m
+        # limit only at this camera's range: the simulated camera sees farther, not worse; a noise
+        # profile scales it.
+        k_per_m = 0.004 * (20.0 / max(cam.depth_max_m, 20.0)) ** 2 * sensors.depth_error_scale
         return SimCamera(
             world,
             pose_now,
             intrinsics=d435_like_intrinsics(cam.width_px, cam.height_px),
             mount=camera_mount(config),
             fps=cam.sim_fps,
-            # D435-like error (sigma = k z^2) scaled so that it reaches the D435's error at its 20 m
-            # limit only at this camera's range: the simulated camera sees farther, not worse.
-            noise=DepthNoise(k_per_m=0.004 * (20.0 / max(cam.depth_max_m, 20.0)) ** 2, max_range_m=cam.depth_max_m),
+            noise=DepthNoise(k_per_m=k_per_m, max_range_m=cam.depth_max_m),
             timeout_s=cam.frame_timeout_s,
             seed=seed,
             clock=clock,
             colour=colour,
+            pose_error=pose_error,
         )
     from flight_app.sources.realsense import RealSenseCamera, RealSensePlayback
 

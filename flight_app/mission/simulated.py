@@ -21,6 +21,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 import structlog
 
 from flight_app import __version__
@@ -29,6 +31,8 @@ from flight_app.config import AppConfig
 from flight_app.flight import bringup
 from flight_app.flight.preflight import apply_profile, settled_state
 from flight_app.logs import get_logger
+from flight_app.mapping.quality import MapQuality, map_quality
+from flight_app.mapping.semantic_map import SemanticMap
 from flight_app.mission.app import MissionParts, MissionRun, run_mission
 from flight_app.mission.report import write_report
 from flight_app.mission.runtime import MissionResult
@@ -37,7 +41,7 @@ from flight_app.recording.writer import RecorderReport
 from flight_app.sim.kinematic import KinematicVehicle
 from flight_app.sim.px4 import GcsHeartbeat, SimPx4
 from flight_app.sim.scenario import Scenario, builtin_scenario, widen_fence
-from flight_app.sim.world import generate_world
+from flight_app.sim.world import World, generate_world, referent_objects
 from flight_app.threads import run_sync
 from flight_app.vehicle.base import Vehicle
 
@@ -56,6 +60,7 @@ class SimOutcome:
     checks: list[dict[str, str]] = field(default_factory=list)
     setpoint_send_times: list[float] = field(default_factory=list)  # the runner's, on the mission clock
     duration_s: float = 0.0  # from connecting to the end of the mission, on the mission clock
+    map_quality: MapQuality | None = None  # the landmark map against the world
 
     @property
     def outcome(self) -> MissionOutcome:
@@ -280,10 +285,48 @@ async def simulate_mission(
         checks=[{"name": i.name, "status": i.status, "detail": i.detail} for i in run.checks.items],
         setpoint_send_times=run.setpoint_times_s,
         duration_s=clock.monotonic() - t0,
+        map_quality=None if run.semantic_map is None else await run_sync(judge_map, run.semantic_map, world),
     )
     if report:
         await _write_report(outcome, run, config, out_dir, started)
     return outcome
+
+
+#: An object counts as seen when this share of the ground under it is in the map; a landmark's
+#: cell this far outside an object's box still counts as on it.
+SEEN_SHARE = 0.25
+JUDGE_SLACK_M = 2.0
+
+
+def judge_map(semantic_map: SemanticMap, world: World) -> MapQuality:
+    """The map's confirmed landmarks against the world's nameable objects (buildings, the tower,
+    parking lots, the pond: :func:`~flight_app.sim.world.referent_objects`), each point judged by
+    what stands there (an object's box, else the ground region under it, else an object's box
+    grown by ``JUDGE_SLACK_M`` for pose and depth error)."""
+    objects = referent_objects(world)
+    captions = {o.instance_id: o.caption for o in objects}
+    boxes = np.array([(*o.north, *o.east) for o in world.objects if o.instance_id in captions], np.float64)
+    box_keys = np.array([o.instance_id for o in world.objects if o.instance_id in captions], np.int64)
+
+    def what_is_at(points: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
+        n, e = points[:, 0:1], points[:, 1:2]
+        out = np.zeros(points.shape[0], np.int64)
+        if box_keys.size:
+            for slack in (JUDGE_SLACK_M, 0.0):  # the exact box last, so it wins
+                inside = (n >= boxes[:, 0] - slack) & (n <= boxes[:, 1] + slack)
+                inside &= (e >= boxes[:, 2] - slack) & (e <= boxes[:, 3] + slack)
+                hit = inside.any(axis=1)
+                if slack:
+                    ground = world.ground_at(points[:, 0], points[:, 1])[1]
+                    out = np.where(np.isin(ground, list(captions)), ground, 0)
+                    out = np.where(hit & (out == 0), box_keys[inside.argmax(axis=1)], out)
+                else:
+                    out = np.where(hit, box_keys[inside.argmax(axis=1)], out)
+        return out
+
+    observed = {o.instance_id for o in objects if semantic_map.seen_share((*o.north, *o.east)) >= SEEN_SHARE}
+    vocabulary = list(semantic_map.label_names.values())
+    return map_quality(semantic_map.instances.landmarks(), what_is_at, captions, observed, vocabulary)
 
 
 async def _give_profile(config: AppConfig, autopilot: Vehicle) -> None:

@@ -7,8 +7,13 @@ detector. :class:`GroundTruthNoise` emulates real detectors: recall that grows w
 size in the image, misses that last several frames (a detector that misses an object in one frame
 tends to miss it in the next), labels confused between landmarks that share a head noun ("white
 building" / "grey office building"), false positives on real surfaces (a box on the road or the
-grass labelled with a landmark) and masks eroded at their edges. :data:`NOISE_PROFILES` are the
-named settings of ``perception.noise``. Pure numpy.
+grass labelled with a landmark), masks eroded at their edges and then bleeding past them onto
+what lies beside and behind (a box-prompted segmenter's boundary is a few pixels off). Its
+``pose_*``, ``yaw_*`` and ``depth_*`` fields are the sensors' part of a profile, which the
+simulated camera applies (:class:`flight_app.sim.camera.PoseError`, its depth noise): the pose a
+frame carries drifts from the one it was taken at as a GPS-fed EKF's does, and depth error grows
+with range as a stereo camera's. :data:`NOISE_PROFILES` are the named settings of
+``perception.noise``. Pure numpy.
 """
 
 from __future__ import annotations
@@ -36,6 +41,15 @@ class GroundTruthNoise:
     recall_max: float = 1.0
     miss_run_frames: float = 1.0  # mean length (frames) of a run of misses once one starts
     confusion_rate: float = 0.0  # a detection labelled as another landmark with the same head noun
+    mask_bleed_px: int = 0  # after the erosion, masks grow by this many pixels onto their surroundings
+    #: The pose a frame is tagged with: a horizontal position error (per axis, standard deviation)
+    #: and a heading error, each a first-order Gauss-Markov process with its correlation time.
+    pose_drift_m: float = 0.0
+    pose_drift_tau_s: float = 120.0
+    yaw_error_deg: float = 0.0
+    yaw_error_tau_s: float = 60.0
+    #: The simulated camera's depth error (sigma proportional to z^2) times this.
+    depth_error_scale: float = 1.0
 
 
 #: ``perception.noise`` profiles. The figures are assumptions, not a fit to a detector: anchored
@@ -43,7 +57,15 @@ class GroundTruthNoise:
 #: score about half the AP of large ones, "detector" detects a 12 x 12 px object (150 px at
 #: 320 x 240) half the time and a 40 x 40 px one 87 % of the time, misses last 3 frames on average,
 #: 5 % of detections take a same-head-noun landmark's label and 0.2 boxes a frame land on the
-#: ground; "harsh" doubles each (and halves the large-object recall's headroom).
+#: ground; "harsh" doubles each (and halves the large-object recall's headroom). The sensors
+#: (docs/camera.md has the sources): masks bleed 2 px past their (eroded) edge at 320 x 240, a
+#: few pixels as SAM's boundaries are (HQ-SAM, Ke et al. 2023, shows them coarse); position drifts
+#: with 1 m standard deviation per axis over a 120 s correlation time, the error of a GPS-fed EKF
+#: with a u-blox M8/M9-class receiver (1.5-2.5 m CEP); heading is off by 1.5 degrees over 60 s, a
+#: calibrated magnetometer's 1-2 degrees (Honeywell HMC5883L datasheet); depth error is Intel's
+#: stereo RMS formula z^2 * subpixel / (focal * baseline) with twice the camera's own subpixel
+#: error (0.16 px instead of Intel's typical 0.08: outdoor grass and asphalt have little texture).
+#: "harsh" doubles each again.
 NOISE_PROFILES: dict[str, GroundTruthNoise] = {
     "none": GroundTruthNoise(),
     "detector": GroundTruthNoise(
@@ -53,6 +75,10 @@ NOISE_PROFILES: dict[str, GroundTruthNoise] = {
         recall_max=0.95,
         miss_run_frames=3.0,
         confusion_rate=0.05,
+        mask_bleed_px=2,
+        pose_drift_m=1.0,
+        yaw_error_deg=1.5,
+        depth_error_scale=2.0,
     ),
     "harsh": GroundTruthNoise(
         false_positives_per_frame=0.4,
@@ -61,6 +87,10 @@ NOISE_PROFILES: dict[str, GroundTruthNoise] = {
         recall_max=0.9,
         miss_run_frames=6.0,
         confusion_rate=0.10,
+        mask_bleed_px=4,
+        pose_drift_m=2.0,
+        yaw_error_deg=3.0,
+        depth_error_scale=4.0,
     ),
 }
 _SURFACES = ("grass", "road", "parking lot", "water")  # the surfaces a false positive lands on
@@ -92,6 +122,18 @@ def _instance_pixels(instance: npt.NDArray[np.integer]) -> tuple[npt.NDArray[np.
         return ids, counts[ids]
     ids, counts = np.unique(flat, return_counts=True)
     return ids, counts
+
+
+def dilate(mask: npt.NDArray[np.bool_], px: int) -> npt.NDArray[np.bool_]:
+    """Binary dilation with a (2 px + 1) square."""
+    out: npt.NDArray[np.bool_] = mask.copy()
+    for _ in range(px):
+        m = out.copy()
+        out[1:, :] |= m[:-1, :]
+        out[:-1, :] |= m[1:, :]
+        out[:, 1:] |= m[:, :-1]
+        out[:, :-1] |= m[:, 1:]
+    return out
 
 
 def box_of(mask: npt.NDArray[np.bool_]) -> tuple[float, float, float, float]:
@@ -152,6 +194,8 @@ class GroundTruthPerceptor:
                 mask = erode(mask, self.noise.erosion_px)
                 if not mask.any():
                     continue
+            if self.noise.mask_bleed_px:
+                mask = dilate(mask, self.noise.mask_bleed_px)
             idx, score = match
             idx = self._confused(idx)
             found.append(Instance(mask, idx + 1, self._vocabulary[idx], float(score), box_of(mask), caption))

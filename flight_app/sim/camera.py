@@ -1,8 +1,8 @@
 """The simulated camera: renders the built-in world from the vehicle's pose, as a FrameSource.
 
 Rendering runs in a worker thread (never on the event loop). Each frame carries the pose it was
-rendered from and the simulator's ground truth (instance ids and their captions) for the
-ground-truth perceptor.
+rendered from, or with a :class:`PoseError` that pose as a drifting state estimate reports it, and
+the simulator's ground truth (instance ids and their captions) for the ground-truth perceptor.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight_app.clock import Clock, RealClock
-from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose
+from flight_app.mapping.geometry import CameraMount, Intrinsics, Pose, rotation_from_euler_deg
 from flight_app.sim.world import DepthNoise, World, render
 from flight_app.sources.frames import Frame, SourceTimeout, depth_from_mm, depth_to_mm
 from flight_app.threads import run_sync
@@ -35,11 +35,52 @@ def _grey(height_px: int, width_px: int) -> npt.NDArray[np.uint8]:
     return image
 
 
+class PoseError:
+    """The error of a GPS-fed state estimate: a horizontal position offset (``position_sigma_m`` per
+    axis) and a heading offset (``yaw_sigma_deg``), each a first-order Gauss-Markov process
+    (exponentially correlated over ``*_tau_s``: it drifts slowly, as GNSS error does, rather than
+    jumping frame to frame), started from its stationary distribution. ``apply`` gives the pose an
+    estimator would report for the true one at ``t_s``."""
+
+    def __init__(
+        self,
+        position_sigma_m: float,
+        yaw_sigma_deg: float,
+        *,
+        position_tau_s: float = 120.0,
+        yaw_tau_s: float = 60.0,
+        seed: int = 0,
+    ) -> None:
+        self.sigma = np.array([position_sigma_m, position_sigma_m, yaw_sigma_deg])
+        self.tau = np.array([position_tau_s, position_tau_s, yaw_tau_s])
+        self._rng = np.random.default_rng(seed + 7919)
+        self._state = self.sigma * self._rng.standard_normal(3)
+        self._t: float | None = None
+
+    def apply(self, pose: Pose, t_s: float) -> Pose:
+        if self._t is not None and t_s > self._t:
+            a = np.exp(-(t_s - self._t) / self.tau)
+            self._state = a * self._state + self.sigma * np.sqrt(1.0 - a * a) * self._rng.standard_normal(3)
+        self._t = t_s if self._t is None else max(self._t, t_s)
+        dn, de, dyaw = (float(v) for v in self._state)
+        n, e, d = pose.position_ned_m
+        r = rotation_from_euler_deg(dyaw, 0.0, 0.0) @ pose.r_ned_from_body  # a turn about down
+        return Pose((n + dn, e + de, d), r)
+
+    @property
+    def offset(self) -> tuple[float, float, float]:
+        """The current (north m, east m, yaw degrees) error."""
+        dn, de, dyaw = (float(v) for v in self._state)
+        return (dn, de, dyaw)
+
+
 class SimCamera:
     """Renders ``world`` at ``fps`` from ``pose_now()`` (None while the pose is unknown); frames are
     stamped and paced with ``clock``. Without ``colour`` (nothing reads it: the ground-truth
     perceptor works on instances, and no recording) the colour stream is off, as a RealSense's can
-    be: frames carry one flat grey image and the renderer skips the colour pass."""
+    be: frames carry one flat grey image and the renderer skips the colour pass. With
+    ``pose_error`` a frame carries the pose as a drifting estimate reports it (the image is drawn
+    from the true one)."""
 
     def __init__(
         self,
@@ -54,8 +95,10 @@ class SimCamera:
         seed: int = 0,
         clock: Clock | None = None,
         colour: bool = True,
+        pose_error: PoseError | None = None,
     ) -> None:
         self.clock = clock or RealClock()
+        self.pose_error = pose_error
         self.colour = colour
         self.world = world
         self.pose_now = pose_now
@@ -84,7 +127,8 @@ class SimCamera:
         self._seq += 1
         depth = depth_from_mm(depth_to_mm(out.depth_m))  # what a z16 stream delivers: whole millimetres
         rgb = out.rgb if out.rgb is not None else _grey(self.intrinsics.height, self.intrinsics.width)
-        return Frame(self._seq, t, rgb, depth, self.intrinsics, pose, out.instance, self.world.captions)
+        reported = pose if self.pose_error is None else self.pose_error.apply(pose, t)
+        return Frame(self._seq, t, rgb, depth, self.intrinsics, reported, out.instance, self.world.captions)
 
     async def read(self) -> Frame:
         now = self.clock.monotonic()

@@ -113,6 +113,26 @@ class World:
         return [k for k, v in self.captions.items() if v == caption]
 
 
+_REFERENT_CLASSES = {CLASS_IDS[c] for c in ("building", "tower", "parking lot", "water")}
+
+
+def referent_objects(world: World) -> list[SceneObject]:
+    """What instructions can name: buildings, the tower, and the ground regions (parking lots, the
+    pond) as boxes around their raster cells."""
+    out = [o for o in world.objects if o.class_id in _REFERENT_CLASSES]
+    half = world.half_size_m
+    for inst, cls in world.instance_class.items():
+        if cls not in (CLASS_IDS["parking lot"], CLASS_IDS["water"]):
+            continue
+        rows, cols = np.nonzero(world.ground_instance == inst)
+        if rows.size == 0:
+            continue
+        north = (float(rows.min()) - half, float(rows.max() + 1) - half)
+        east = (float(cols.min()) - half, float(cols.max() + 1) - half)
+        out.append(SceneObject(inst, cls, world.captions[inst], (0, 0, 0), north, east, (0.0, 0.0)))
+    return out
+
+
 _ROAD_W_M = 8.0
 _BUILDING_COLOURS = [
     ("red brick building", (170, 60, 50)),
